@@ -1,0 +1,1 @@
+"""Pure simulation code (numpy/numba). Nothing under core/ imports rclpy."""

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes: messages -> arrays -> core -> messages."""
