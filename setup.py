@@ -1,0 +1,41 @@
+"""ament_python package destruction_sim.
+
+`colcon build` installs every node as a console script in lib/destruction_sim/ (where
+`ros2 run destruction_sim <node>` looks), the ament index marker, package.xml and the
+scene configs under share/destruction_sim/.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "destruction_sim"
+
+# One console script per node (ros2/examples style) plus the dsim command.
+NODES = {
+    "edem_node": "destruction_sim.nodes.edem_node:main",
+    "bag_recorder": "destruction_sim.nodes.bag_recorder:main",
+    "bag_player": "destruction_sim.nodes.bag_player:main",
+}
+TOOLS = {
+    "dsim": "destruction_sim.cli.dsim:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    package_data={PACKAGE: ["render/shaders/*.glsl"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/config", sorted(glob("config/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="destruction_sim developers",
+    description="Destruction simulation with dust and fine debris as a ROS 2 pipeline",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [f"{k} = {v}" for k, v in {**NODES, **TOOLS}.items()],
+    },
+)
