@@ -539,6 +539,9 @@ class _McapFile:
                 if op == OP_FOOTER:
                     return
                 if op == OP_DATA_END:
+                    if not self.finalized:
+                        self.problem(BagTruncatedError, "file ends after its data section, "
+                                     "without summary or footer; no data is missing", pos)
                     return              # what follows is the summary (not trusted here)
                 body = memoryview(f.read(length))
                 rec_off = pos
