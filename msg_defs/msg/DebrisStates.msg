@@ -6,6 +6,7 @@ std_msgs/Header header          # stamp: simulation time; frame_id: world
 uint64 frame                    # frame index (same as the ElementStates it follows)
 
 uint32 count                    # D
+uint32 dust_sources_in_frame    # sources published for this frame on /dust/sources (0 = no message)
 uint64 spawned_total            # debris created since the start
 uint64 retired_total            # resting debris removed to honour the live cap since the start
 uint32[] ids                    # D, unique debris id

@@ -7,6 +7,8 @@
 std_msgs/Header header          # stamp: simulation time of this frame; frame_id: world
 uint64 frame                    # frame index since the start of the run (0 = initial state)
 uint32 count                    # N, number of elements in this message
+uint32 spring_breaks_in_frame   # breaks published for this frame on /edem/spring_breaks (0 = no message)
+uint32 fractures_in_frame       # fractures published for this frame on /edem/element_fractures (0 = no message)
 
 uint32[] ids                    # N, element id (index into ElementGeometry arrays)
 uint32[] object_ids             # N, id of the object (wall, ball, ...) the element belongs to
