@@ -1,0 +1,415 @@
+"""numba kernels of the dust fluid on a MAC grid (arrays C-ordered (z, y, x)).
+
+u: (nz, ny, nx+1) x-velocity on x-faces; v: (nz, ny+1, nx); w: (nz+1, ny, nx);
+scalars (nz, ny, nx) at cell centres.  Positions inside kernels are in cell
+units with cell (i, j, k) spanning [i, i+1) etc.; h is applied by the caller
+through dt/h.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def _clampf(x, lo, hi):
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True)
+def _trilinear(f, x, y, z):
+    """Sample f at continuous array index (x, y, z), clamped to the array."""
+    nz, ny, nx = f.shape
+    x = _clampf(x, 0.0, nx - 1.0)
+    y = _clampf(y, 0.0, ny - 1.0)
+    z = _clampf(z, 0.0, nz - 1.0)
+    i = min(int(x), nx - 2) if nx > 1 else 0
+    j = min(int(y), ny - 2) if ny > 1 else 0
+    k = min(int(z), nz - 2) if nz > 1 else 0
+    fx = x - i
+    fy = y - j
+    fz = z - k
+    c00 = f[k, j, i] * (1 - fx) + f[k, j, i + 1] * fx
+    c10 = f[k, j + 1, i] * (1 - fx) + f[k, j + 1, i + 1] * fx
+    c01 = f[k + 1, j, i] * (1 - fx) + f[k + 1, j, i + 1] * fx
+    c11 = f[k + 1, j + 1, i] * (1 - fx) + f[k + 1, j + 1, i + 1] * fx
+    c0 = c00 * (1 - fy) + c10 * fy
+    c1 = c01 * (1 - fy) + c11 * fy
+    return c0 * (1 - fz) + c1 * fz
+
+
+@njit(cache=True)
+def _vel_at(u, v, w, x, y, z):
+    """Velocity (cells/s scaled as stored) at position (x, y, z) in cell units."""
+    return (_trilinear(u, x, y - 0.5, z - 0.5),
+            _trilinear(v, x - 0.5, y, z - 0.5),
+            _trilinear(w, x - 0.5, y - 0.5, z))
+
+
+@njit(cache=True, parallel=True)
+def _advect_u(u, v, w, u_out, s):
+    nz, ny, nxp = u.shape
+    nx = nxp - 1
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx + 1):
+                ia = max(i - 1, 0)
+                ib = min(i, nx - 1)
+                vx = u[k, j, i]
+                vy = 0.25 * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
+                vz = 0.25 * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
+                u_out[k, j, i] = _trilinear(u, i - s * vx, j - s * vy, k - s * vz)
+
+
+@njit(cache=True, parallel=True)
+def _advect_v(u, v, w, v_out, s):
+    nz, nyp, nx = v.shape
+    ny = nyp - 1
+    for k in prange(nz):
+        for j in range(ny + 1):
+            ja = max(j - 1, 0)
+            jb = min(j, ny - 1)
+            for i in range(nx):
+                vy = v[k, j, i]
+                vx = 0.25 * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
+                vz = 0.25 * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
+                v_out[k, j, i] = _trilinear(v, i - s * vx, j - s * vy, k - s * vz)
+
+
+@njit(cache=True, parallel=True)
+def _advect_w(u, v, w, w_out, s):
+    nzp, ny, nx = w.shape
+    nz = nzp - 1
+    for kq in prange(nz + 1):
+        k = np.int64(kq)  # prange indices may be unsigned; keep index arithmetic signed
+        ka = max(k - 1, 0)
+        kb = min(k, nz - 1)
+        for j in range(ny):
+            for i in range(nx):
+                vz = w[k, j, i]
+                vx = 0.25 * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
+                vy = 0.25 * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
+                w_out[k, j, i] = _trilinear(w, i - s * vx, j - s * vy, k - s * vz)
+
+
+def advect_velocity(u, v, w, u_out, v_out, w_out, s):
+    """Semi-Lagrangian self-advection of the MAC velocity; s = dt / h (velocities in m/s).
+
+    Euler backtrace x - s u(x) from each face centre (in the face array's own
+    index space, where the face (i, j, k) sits at integer coordinates), trilinear
+    sampling with clamping (outside values are the nearest boundary values).
+    """
+    _advect_u(u, v, w, u_out, s)
+    _advect_v(u, v, w, v_out, s)
+    _advect_w(u, v, w, w_out, s)
+
+
+@njit(cache=True, parallel=True)
+def advect_scalars(u, v, w, q, q_out, s, w_extra, zero_outside):
+    """Semi-Lagrangian advection of a stack of cell-centred fields q (m, nz, ny, nx).
+
+    Backtrace: RK2 midpoint (the Euler backtrace of Crane et al. is not volume
+    preserving: in a rotation its departure map has Jacobian 1 + (omega dt)^2 and
+    the total mass decays by that factor every step; RK2 makes it O(dt^3)).  An
+    extra vertical velocity w_extra (m/s) is added for every field.  The trilinear
+    weights are computed once per cell and applied to all m fields.
+    zero_outside: fields with a True entry read 0 outside the grid (inflow of
+    clean air through open boundaries) instead of the clamped boundary value.
+    """
+    m, nz, ny, nx = q.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                vx = 0.5 * (u[k, j, i] + u[k, j, i + 1])
+                vy = 0.5 * (v[k, j, i] + v[k, j + 1, i])
+                vz = 0.5 * (w[k, j, i] + w[k + 1, j, i]) + w_extra
+                # RK2 (midpoint) backtrace in cell units (cell centre (i, j, k) at (i+.5, j+.5, k+.5))
+                mx = i + 0.5 - 0.5 * s * vx
+                my = j + 0.5 - 0.5 * s * vy
+                mz = k + 0.5 - 0.5 * s * vz
+                vx, vy, vz = _vel_at(u, v, w, mx, my, mz)
+                vz += w_extra
+                x = i - s * vx
+                y = j - s * vy
+                z = k - s * vz
+                outside = x < -0.5 or y < -0.5 or z < -0.5 or x > nx - 0.5 or y > ny - 0.5 or z > nz - 0.5
+                x = _clampf(x, 0.0, nx - 1.0)
+                y = _clampf(y, 0.0, ny - 1.0)
+                z = _clampf(z, 0.0, nz - 1.0)
+                i0 = min(int(x), nx - 2)
+                j0 = min(int(y), ny - 2)
+                k0 = min(int(z), nz - 2)
+                fx = x - i0
+                fy = y - j0
+                fz = z - k0
+                gx = 1 - fx
+                gy = 1 - fy
+                gz = 1 - fz
+                w000 = gx * gy * gz
+                w100 = fx * gy * gz
+                w010 = gx * fy * gz
+                w110 = fx * fy * gz
+                w001 = gx * gy * fz
+                w101 = fx * gy * fz
+                w011 = gx * fy * fz
+                w111 = fx * fy * fz
+                for f in range(m):
+                    if outside and zero_outside[f]:
+                        q_out[f, k, j, i] = 0.0
+                    else:
+                        q_out[f, k, j, i] = (w000 * q[f, k0, j0, i0] + w100 * q[f, k0, j0, i0 + 1]
+                                             + w010 * q[f, k0, j0 + 1, i0] + w110 * q[f, k0, j0 + 1, i0 + 1]
+                                             + w001 * q[f, k0 + 1, j0, i0] + w101 * q[f, k0 + 1, j0, i0 + 1]
+                                             + w011 * q[f, k0 + 1, j0 + 1, i0] + w111 * q[f, k0 + 1, j0 + 1, i0 + 1])
+
+
+@njit(cache=True, parallel=True)
+def maccormack_correct(q, q_fwd, q_back, u, v, w, s, out):
+    """MacCormack (Selle et al. 2008): out = fwd + (q - back) / 2, clamped to the
+    min/max of the 8 values the forward step interpolated from (keeps it stable)."""
+    m, nz, ny, nx = q.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                vx = 0.5 * (u[k, j, i] + u[k, j, i + 1])
+                vy = 0.5 * (v[k, j, i] + v[k, j + 1, i])
+                vz = 0.5 * (w[k, j, i] + w[k + 1, j, i])
+                x = _clampf(i - s * vx, 0.0, nx - 1.0)
+                y = _clampf(j - s * vy, 0.0, ny - 1.0)
+                z = _clampf(k - s * vz, 0.0, nz - 1.0)
+                i0 = min(int(x), nx - 2)
+                j0 = min(int(y), ny - 2)
+                k0 = min(int(z), nz - 2)
+                for f in range(m):
+                    lo = 1e30
+                    hi = -1e30
+                    for dk in range(2):
+                        for dj in range(2):
+                            for di in range(2):
+                                val = q[f, k0 + dk, j0 + dj, i0 + di]
+                                lo = min(lo, val)
+                                hi = max(hi, val)
+                    r = q_fwd[f, k, j, i] + 0.5 * (q[f, k, j, i] - q_back[f, k, j, i])
+                    out[f, k, j, i] = _clampf(r, lo, hi)
+
+
+@njit(cache=True, parallel=True)
+def divergence(u, v, w, inv_h, div):
+    nz, ny, nx = div.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                div[k, j, i] = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
+                                + w[k + 1, j, i] - w[k, j, i]) * inv_h
+
+
+@njit(cache=True)
+def max_abs(a):
+    r = 0.0
+    for x in a.ravel():
+        if abs(x) > r:
+            r = abs(x)
+    return r
+
+
+@njit(cache=True, parallel=True)
+def subtract_gradient(u, v, w, phi, inv_h, open_x, open_y, open_z_top):
+    """u -= grad(phi) on interior faces and on open boundary faces (ghost phi = -phi:
+    phi = 0 on the open face); closed faces and the floor keep their value."""
+    nz, ny, nx = phi.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(1, nx):
+                u[k, j, i] -= (phi[k, j, i] - phi[k, j, i - 1]) * inv_h
+            if open_x:
+                u[k, j, 0] -= (2.0 * phi[k, j, 0]) * inv_h
+                u[k, j, nx] -= (-2.0 * phi[k, j, nx - 1]) * inv_h
+        for j in range(1, ny):
+            for i in range(nx):
+                v[k, j, i] -= (phi[k, j, i] - phi[k, j - 1, i]) * inv_h
+        if open_y:
+            for i in range(nx):
+                v[k, 0, i] -= (2.0 * phi[k, 0, i]) * inv_h
+                v[k, ny, i] -= (-2.0 * phi[k, ny - 1, i]) * inv_h
+        if k > 0:
+            for j in range(ny):
+                for i in range(nx):
+                    w[k, j, i] -= (phi[k, j, i] - phi[k - 1, j, i]) * inv_h
+    if open_z_top:
+        for j in range(ny):
+            for i in range(nx):
+                w[nz, j, i] -= (-2.0 * phi[nz - 1, j, i]) * inv_h
+
+
+@njit(cache=True, parallel=True)
+def add_buoyancy(w, rho, coef_dt):
+    """w += dt * b * rho on interior z-faces (rho averaged over the two cells)."""
+    nz1, ny, nx = w.shape
+    for k in prange(1, nz1 - 1):
+        for j in range(ny):
+            for i in range(nx):
+                w[k, j, i] += coef_dt * 0.5 * (rho[k - 1, j, i] + rho[k, j, i])
+
+
+@njit(cache=True, parallel=True)
+def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
+    """Vorticity confinement (Fedkiw et al. 2001): f = eps h (N x omega), N = grad|omega| / |grad|omega||.
+    Writes the cell-centred force times dt into fx, fy, fz (scratch wx, wy, wz, wmag)."""
+    nz, ny, nx = fx.shape
+    for kq in prange(nz):
+        k = np.int64(kq)
+        for j in range(ny):
+            for i in range(nx):
+                ip = min(i + 1, nx - 1)
+                im = max(i - 1, 0)
+                jp = min(j + 1, ny - 1)
+                jm = max(j - 1, 0)
+                kp = min(k + 1, nz - 1)
+                km = max(k - 1, 0)
+                # cell-centred velocities of the neighbours
+                dwdy = (0.5 * (w[k, jp, i] + w[k + 1, jp, i]) - 0.5 * (w[k, jm, i] + w[k + 1, jm, i])) / max(jp - jm, 1)
+                dvdz = (0.5 * (v[kp, j, i] + v[kp, j + 1, i]) - 0.5 * (v[km, j, i] + v[km, j + 1, i])) / max(kp - km, 1)
+                dudz = (0.5 * (u[kp, j, i] + u[kp, j, i + 1]) - 0.5 * (u[km, j, i] + u[km, j, i + 1])) / max(kp - km, 1)
+                dwdx = (0.5 * (w[k, j, ip] + w[k + 1, j, ip]) - 0.5 * (w[k, j, im] + w[k + 1, j, im])) / max(ip - im, 1)
+                dvdx = (0.5 * (v[k, j, ip] + v[k, j + 1, ip]) - 0.5 * (v[k, j, im] + v[k, j + 1, im])) / max(ip - im, 1)
+                dudy = (0.5 * (u[k, jp, i] + u[k, jp, i + 1]) - 0.5 * (u[k, jm, i] + u[k, jm, i + 1])) / max(jp - jm, 1)
+                a = (dwdy - dvdz) * inv_h
+                b = (dudz - dwdx) * inv_h
+                c = (dvdx - dudy) * inv_h
+                wx[k, j, i] = a
+                wy[k, j, i] = b
+                wz[k, j, i] = c
+                wmag[k, j, i] = math.sqrt(a * a + b * b + c * c)
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                ip = min(i + 1, nx - 1)
+                im = max(i - 1, 0)
+                jp = min(j + 1, ny - 1)
+                jm = max(j - 1, 0)
+                kp = min(k + 1, nz - 1)
+                km = max(k - 1, 0)
+                gx = (wmag[k, j, ip] - wmag[k, j, im]) / max(ip - im, 1)
+                gy = (wmag[k, jp, i] - wmag[k, jm, i]) / max(jp - jm, 1)
+                gz = (wmag[kp, j, i] - wmag[km, j, i]) / max(kp - km, 1)
+                gl = math.sqrt(gx * gx + gy * gy + gz * gz) + 1e-20
+                nx_ = gx / gl
+                ny_ = gy / gl
+                nz_ = gz / gl
+                a = wx[k, j, i]
+                b = wy[k, j, i]
+                c = wz[k, j, i]
+                fx[k, j, i] = eps_h_dt * (ny_ * c - nz_ * b)
+                fy[k, j, i] = eps_h_dt * (nz_ * a - nx_ * c)
+                fz[k, j, i] = eps_h_dt * (nx_ * b - ny_ * a)
+
+
+@njit(cache=True, parallel=True)
+def add_cell_force_to_faces(u, v, w, fx, fy, fz):
+    """Add a cell-centred velocity increment to the interior faces (mean of the two cells)."""
+    nz, ny, nx = fx.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(1, nx):
+                u[k, j, i] += 0.5 * (fx[k, j, i - 1] + fx[k, j, i])
+        for j in range(1, ny):
+            for i in range(nx):
+                v[k, j, i] += 0.5 * (fy[k, j - 1, i] + fy[k, j, i])
+        if k > 0:
+            for j in range(ny):
+                for i in range(nx):
+                    w[k, j, i] += 0.5 * (fz[k - 1, j, i] + fz[k, j, i])
+
+
+@njit(cache=True, parallel=True)
+def settle(rho, c, deposited_per_column):
+    """Conservative upwind settling: a fraction c = w_s dt / h (<= 1) of each cell moves
+    one cell down; what leaves the bottom cell lands on the floor (per column, kg/m^3 * cell)."""
+    nz, ny, nx = rho.shape
+    for j in prange(ny):
+        for i in range(nx):
+            deposited_per_column[j, i] += c * rho[0, j, i]
+            for k in range(nz - 1):
+                rho[k, j, i] = rho[k, j, i] * (1.0 - c) + c * rho[k + 1, j, i]
+            rho[nz - 1, j, i] *= (1.0 - c)
+
+
+@njit(cache=True)
+def outflow_mass(u, v, w, rho, s, open_x, open_y, open_z_top):
+    """Upwind estimate of the density (x cell volume / h^3) leaving through open faces in one step."""
+    nz, ny, nx = rho.shape
+    out = 0.0
+    for k in range(nz):
+        for j in range(ny):
+            if open_x:
+                out += max(-u[k, j, 0], 0.0) * s * rho[k, j, 0]
+                out += max(u[k, j, nx], 0.0) * s * rho[k, j, nx - 1]
+        if open_y:
+            for i in range(nx):
+                out += max(-v[k, 0, i], 0.0) * s * rho[k, 0, i]
+                out += max(v[k, ny, i], 0.0) * s * rho[k, ny - 1, i]
+    if open_z_top:
+        for j in range(ny):
+            for i in range(nx):
+                out += max(w[nz, j, i], 0.0) * s * rho[nz - 1, j, i]
+    return out
+
+
+@njit(cache=True)
+def splat_sources(rho, u, v, w, pos, vel, amount, splat):
+    """Add amount[k] (kg/m^3 in one cell) at continuous cell position pos[k] (cell units).
+
+    splat False: all into the containing cell, whose 6 faces take vel[k] (the paper).
+    splat True: trilinear weights over the 8 nearest cell centres; each of those cells'
+    faces is blended towards vel[k] by weight / max weight.
+    """
+    nz, ny, nx = rho.shape
+    for s_ in range(pos.shape[0]):
+        x = pos[s_, 0]
+        y = pos[s_, 1]
+        z = pos[s_, 2]
+        if not splat:
+            i = min(max(int(math.floor(x)), 0), nx - 1)
+            j = min(max(int(math.floor(y)), 0), ny - 1)
+            k = min(max(int(math.floor(z)), 0), nz - 1)
+            rho[k, j, i] += amount[s_]
+            u[k, j, i] = vel[s_, 0]
+            u[k, j, i + 1] = vel[s_, 0]
+            v[k, j, i] = vel[s_, 1]
+            v[k, j + 1, i] = vel[s_, 1]
+            w[k, j, i] = vel[s_, 2]
+            w[k + 1, j, i] = vel[s_, 2]
+            continue
+        cx = _clampf(x - 0.5, 0.0, nx - 1.0)
+        cy = _clampf(y - 0.5, 0.0, ny - 1.0)
+        cz = _clampf(z - 0.5, 0.0, nz - 1.0)
+        i0 = min(int(cx), nx - 2)
+        j0 = min(int(cy), ny - 2)
+        k0 = min(int(cz), nz - 2)
+        fx = cx - i0
+        fy = cy - j0
+        fz = cz - k0
+        wmax = max(fx, 1 - fx) * max(fy, 1 - fy) * max(fz, 1 - fz)
+        for dk in range(2):
+            for dj in range(2):
+                for di in range(2):
+                    wt = (fx if di else 1 - fx) * (fy if dj else 1 - fy) * (fz if dk else 1 - fz)
+                    if wt <= 0.0:
+                        continue
+                    i = i0 + di
+                    j = j0 + dj
+                    k = k0 + dk
+                    rho[k, j, i] += amount[s_] * wt
+                    a = wt / wmax
+                    u[k, j, i] += a * (vel[s_, 0] - u[k, j, i])
+                    u[k, j, i + 1] += a * (vel[s_, 0] - u[k, j, i + 1])
+                    v[k, j, i] += a * (vel[s_, 1] - v[k, j, i])
+                    v[k, j + 1, i] += a * (vel[s_, 1] - v[k, j + 1, i])
+                    w[k, j, i] += a * (vel[s_, 2] - w[k, j, i])
+                    w[k + 1, j, i] += a * (vel[s_, 2] - w[k + 1, j, i])

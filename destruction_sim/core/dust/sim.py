@@ -1,0 +1,374 @@
+"""Dust as a grid fluid (Sect. 3.3, 4.3) after Stam 1999 / Crane et al. 2007 (GPU Gems 3, ch. 30).
+
+Choices where the paper is open (it only cites [14] and adds animated noise [21]):
+
+* Grid: staggered MAC grid (velocity components on cell faces, density at cell
+  centres).  Divergence and pressure gradient are then compact, the discrete
+  projection is exact with no checkerboard null space (a collocated grid needs
+  the wide stencil), and "divergence after projection" is a meaningful number.
+* Step order (Stam): forces (dust buoyancy, vorticity confinement) -> velocity
+  self-advection -> projection -> density advection with the projected velocity
+  -> settling -> dissipation -> detail field.
+* Advection: semi-Lagrangian, one Euler backtrace, trilinear (Crane et al.);
+  ``advection='maccormack'`` uses MacCormack with min/max clamping for the cell
+  fields (density, detail).  Semi-Lagrangian advection is not conservative; with
+  ``conserve_mass`` (default) the total dust mass after advection is reset to
+  the mass before it minus the upwind outflow through open faces (closed box:
+  exactly the mass before).  Sources, settling onto the floor, dissipation and
+  outflow are accounted for separately (``mass_added``, ``mass_deposited``,
+  ``mass_dissipated``, ``mass_outflow``).
+* Pressure: direct spectral Poisson solver.  The MAC Laplacian on a box is
+  diagonalised by fast trigonometric transforms per axis: DCT-II for closed
+  (Neumann) walls, DST-II for open faces (phi = 0 on the face), DCT-IV for the
+  open-top / free-slip-floor z axis.  One forward and one inverse transform
+  solve the projection to rounding error (float32), no iteration count to tune;
+  ``max_divergence`` (1/s) and ``residual`` (max |div| * dt, dimensionless, the
+  fraction of a cell volume created per step) are measured after every step.
+  The dust grid has no internal obstacles (the paper's dust does not collide
+  with the debris or the walls), which is what makes the direct solver exact.
+* Boundaries: ``boundary='closed'``: all six walls free-slip (zero normal
+  velocity).  ``'open'``: the floor (z = grid bottom) stays free-slip, the
+  other five faces are open (phi = 0, clean air flows in, dust flows out).
+* Dust: a density field (kg/m^3) with buoyancy f_z = buoyancy * rho (default
+  -g / rho_air: dusty air is heavier and sinks; a positive value makes it rise)
+  and a settling velocity w_s (m/s, default the Stokes speed of a 1 um granite
+  grain) applied as a conservative upwind flux; what settles out of the bottom
+  cells lands on the floor (``deposited`` per column, ``mass_deposited``).
+* Sources (the paper): the dust mass goes into the density of the cell nearest
+  the element centre (kg / cell volume) and that cell's face velocities are set
+  to the element's; ``splat=True`` spreads over the 8 nearest cells instead.
+* Detail (ref. [21], advected textures): two sets of texture coordinates (in
+  cells) advected with the flow, each reset to the rest position every
+  ``detail_period`` seconds, half a period apart; ``detail_weights`` gives the
+  triangle-blend weights of the two layers (sum 1).  A renderer samples noise
+  at both coordinate sets and blends.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+
+from . import kernels as K
+from .grid import Grid
+
+ENCODING_FLOAT32 = 0
+ENCODING_UINT8 = 1
+ENCODING_FLOAT16 = 2
+_ENC_NAMES = {"float32": ENCODING_FLOAT32, "uint8": ENCODING_UINT8, "float16": ENCODING_FLOAT16}
+
+
+@dataclass
+class DustParams:
+    """Dust fluid parameters (SI units)."""
+
+    boundary: str = "open"                 # 'open' or 'closed'
+    advection: str = "semi_lagrangian"     # or 'maccormack'
+    vorticity: float = 2.0                 # 1, confinement strength epsilon
+    buoyancy: float = -9.81 / 1.2          # m^4 kg^-1 s^-2: w acceleration per kg/m^3 of dust
+    settling_velocity: float = 3.15e-4     # m/s, downward (Stokes, 1 um granite grain)
+    density_dissipation: float = 0.0       # 1/s
+    velocity_dissipation: float = 0.0      # 1/s
+    conserve_mass: bool = True
+    detail: bool = True
+    detail_period: float = 1.0             # s
+    workers: int = 2                       # FFT threads
+
+    def __post_init__(self):
+        if self.boundary not in ("open", "closed"):
+            raise ValueError("boundary must be 'open' or 'closed'")
+        if self.advection not in ("semi_lagrangian", "maccormack"):
+            raise ValueError("advection must be 'semi_lagrangian' or 'maccormack'")
+        if self.settling_velocity < 0:
+            raise ValueError("settling_velocity is a downward speed, >= 0")
+        if self.detail_period <= 0:
+            raise ValueError("detail_period must be > 0")
+
+
+def _eigs(n, kind):
+    k = np.arange(n, dtype=np.float64)
+    if kind == "neumann":
+        th = np.pi * k / n
+    elif kind == "dirichlet":
+        th = np.pi * (k + 1) / n
+    else:  # neumann low, dirichlet high
+        th = np.pi * (k + 0.5) / n
+    return 2.0 * np.cos(th) - 2.0
+
+
+def _fwd(a, axis, kind, workers):
+    if kind == "neumann":
+        return sfft.dct(a, type=2, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+    if kind == "dirichlet":
+        return sfft.dst(a, type=2, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+    return sfft.dct(a, type=4, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+
+
+def _inv(a, axis, kind, workers):
+    if kind == "neumann":
+        return sfft.idct(a, type=2, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+    if kind == "dirichlet":
+        return sfft.idst(a, type=2, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+    return sfft.idct(a, type=4, axis=axis, norm="ortho", workers=workers, overwrite_x=True)
+
+
+class DustSim:
+    """Dust grid fluid; see the module docstring.  ``density`` is (nx, ny, nz) kg/m^3."""
+
+    def __init__(self, grid: Grid, params: DustParams | None = None):
+        self.grid = grid
+        self.params = params or DustParams()
+        nx, ny, nz = grid.dims
+        f32 = np.float32
+        self._rho = np.zeros((nz, ny, nx), f32)
+        self.u = np.zeros((nz, ny, nx + 1), f32)
+        self.v = np.zeros((nz, ny + 1, nx), f32)
+        self.w = np.zeros((nz + 1, ny, nx), f32)
+        self._u2, self._v2, self._w2 = np.zeros_like(self.u), np.zeros_like(self.v), np.zeros_like(self.w)
+        self._div = np.zeros((nz, ny, nx), f32)
+        self._scratch = [np.zeros((nz, ny, nx), f32) for _ in range(7)]
+        self.deposited = np.zeros((ny, nx), np.float64)   # kg/m^3-cells landed per floor column
+        opn = self.params.boundary == "open"
+        self._open = opn
+        self._kinds = ("neumann_dirichlet" if opn else "neumann",          # z (axis 0)
+                       "dirichlet" if opn else "neumann",                  # y (axis 1)
+                       "dirichlet" if opn else "neumann")                  # x (axis 2)
+        h = grid.cell_size
+        lam = (_eigs(nz, self._kinds[0])[:, None, None] + _eigs(ny, self._kinds[1])[None, :, None]
+               + _eigs(nx, self._kinds[2])[None, None, :]) / (h * h)
+        with np.errstate(divide="ignore"):
+            inv = np.where(lam != 0.0, 1.0 / lam, 0.0)  # all-Neumann: drop the constant mode
+        self._inv_lam = inv.astype(f32)
+        n_fields = 7 if self.params.detail else 1
+        self._fields = np.zeros((n_fields, nz, ny, nx), f32)  # [rho, detail a xyz, detail b xyz]
+        self._fields_out = np.zeros_like(self._fields)
+        self._zero_outside = np.zeros(n_fields, dtype=np.bool_)
+        self._zero_outside[0] = opn
+        self._rest = None
+        if self.params.detail:
+            kk, jj, ii = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+            self._rest = np.stack([ii, jj, kk]).astype(f32) + 0.5
+            self._fields[1:4] = self._rest
+            self._fields[4:7] = self._rest
+        self._detail_phase = np.array([0.0, 0.5]) * self.params.detail_period
+        self.time = 0.0
+        self.steps = 0
+        self.max_divergence = 0.0
+        self.residual = 0.0
+        self.mass_added = 0.0
+        self.mass_deposited = 0.0
+        self.mass_outflow = 0.0
+        self.mass_dissipated = 0.0
+        self.mass_correction = 0.0   # total |relative| correction applied by conserve_mass
+        self.timings = {}
+
+    # ---------------------------------------------------------------- fields
+    @property
+    def density(self) -> np.ndarray:
+        """(nx, ny, nz) view, kg/m^3; its memory is x fastest (flat index i + nx (j + ny k))."""
+        return self._fields[0].T
+
+    @property
+    def density_zyx(self) -> np.ndarray:
+        """The C-ordered (nz, ny, nx) array behind ``density``."""
+        return self._fields[0]
+
+    def total_mass(self) -> float:
+        """Dust mass in the grid, kg (float64 sum of density * cell volume)."""
+        return float(np.sum(self._fields[0], dtype=np.float64)) * self.grid.cell_volume
+
+    def deposited_mass(self) -> float:
+        return float(self.deposited.sum()) * self.grid.cell_volume
+
+    @property
+    def detail_coords(self):
+        """(2, 3, nz, ny, nx) float32 texture coordinates in cells (u v w) of the two layers, or None."""
+        if not self.params.detail:
+            return None
+        return self._fields[1:7].reshape(2, 3, *self._fields.shape[1:])
+
+    @property
+    def detail_weights(self) -> np.ndarray:
+        """(2,) blend weights of the two detail layers (triangle in each layer's phase)."""
+        t = self._detail_phase / self.params.detail_period
+        wgt = 1.0 - np.abs(2.0 * t - 1.0)
+        s = wgt.sum()
+        return wgt / s if s > 0 else np.array([0.5, 0.5])
+
+    # ---------------------------------------------------------------- sources
+    def add_sources(self, positions, velocities, masses, splat: bool = False):
+        """Inject dust: masses (K,) kg at positions (K,3) m with velocities (K,3) m/s.
+
+        Points outside the grid go to the nearest cell (clamped)."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        if len(pos) == 0:
+            return
+        vel = np.ascontiguousarray(np.asarray(velocities, dtype=np.float64).reshape(-1, 3))
+        m = np.asarray(masses, dtype=np.float64).reshape(-1)
+        if np.any(m < 0):
+            raise ValueError("negative dust mass")
+        g = self.grid
+        cell_pos = (pos - g.origin) / g.cell_size
+        hi = np.asarray(g.dims, dtype=np.float64) - 1e-6
+        cell_pos = np.clip(cell_pos, 0.0, hi)
+        amount = m / g.cell_volume
+        K.splat_sources(self._fields[0], self.u, self.v, self.w, np.ascontiguousarray(cell_pos),
+                        vel, amount, bool(splat))
+        self._enforce_walls()
+        self.mass_added += float(m.sum())
+
+    # ---------------------------------------------------------------- step
+    def _enforce_walls(self):
+        self.w[0] = 0.0  # free-slip floor
+        if not self._open:
+            self.u[:, :, 0] = 0.0
+            self.u[:, :, -1] = 0.0
+            self.v[:, 0, :] = 0.0
+            self.v[:, -1, :] = 0.0
+            self.w[-1] = 0.0
+
+    def project(self):
+        """Make the velocity discretely divergence-free (spectral solve of L phi = div)."""
+        h = self.grid.cell_size
+        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), self._div)
+        a = self._div.copy()
+        wk = self.params.workers
+        for ax in (2, 1, 0):
+            a = _fwd(a, ax, self._kinds[ax], wk)
+        a *= self._inv_lam
+        for ax in (0, 1, 2):
+            a = _inv(a, ax, self._kinds[ax], wk)
+        phi = np.ascontiguousarray(a, dtype=np.float32)
+        K.subtract_gradient(self.u, self.v, self.w, phi, np.float32(1.0 / h), self._open, self._open, self._open)
+        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), self._div)
+        self.max_divergence = float(K.max_abs(self._div))
+        return phi
+
+    def step(self, dt: float):
+        import time as _t
+
+        p = self.params
+        g = self.grid
+        h = g.cell_size
+        s = np.float32(dt / h)
+        t0 = _t.perf_counter()
+        rho = self._fields[0]
+        # forces
+        if p.buoyancy != 0.0:
+            K.add_buoyancy(self.w, rho, np.float32(p.buoyancy * dt))
+        if p.vorticity != 0.0:
+            fx, fy, fz, wx, wy, wz, wm = self._scratch
+            K.vorticity_force(self.u, self.v, self.w, np.float32(p.vorticity * h * dt), np.float32(1.0 / h),
+                              fx, fy, fz, wx, wy, wz, wm)
+            K.add_cell_force_to_faces(self.u, self.v, self.w, fx, fy, fz)
+        self._enforce_walls()
+        t1 = _t.perf_counter()
+        # velocity self-advection
+        K.advect_velocity(self.u, self.v, self.w, self._u2, self._v2, self._w2, s)
+        self.u, self._u2 = self._u2, self.u
+        self.v, self._v2 = self._v2, self.v
+        self.w, self._w2 = self._w2, self.w
+        if p.velocity_dissipation > 0:
+            f = np.float32(1.0 / (1.0 + p.velocity_dissipation * dt))
+            self.u *= f
+            self.v *= f
+            self.w *= f
+        self._enforce_walls()
+        t2 = _t.perf_counter()
+        self.project()
+        self.residual = self.max_divergence * dt
+        t3 = _t.perf_counter()
+        # density (+ detail) advection with the projected velocity
+        m_before = float(np.sum(rho, dtype=np.float64))
+        out_flow = 0.0
+        if self._open:
+            out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
+        K.advect_scalars(self.u, self.v, self.w, self._fields, self._fields_out, s, np.float32(0.0), self._zero_outside)
+        if p.advection == "maccormack":
+            back = np.empty_like(self._fields)
+            K.advect_scalars(self.u, self.v, self.w, self._fields_out, back, -s, np.float32(0.0), self._zero_outside)
+            corrected = np.empty_like(self._fields)
+            K.maccormack_correct(self._fields, self._fields_out, back, self.u, self.v, self.w, s, corrected)
+            self._fields_out = corrected
+        self._fields, self._fields_out = self._fields_out, self._fields
+        rho = self._fields[0]
+        out_flow = min(out_flow, m_before)
+        self.mass_outflow += out_flow * g.cell_volume
+        if p.conserve_mass:
+            m_after = float(np.sum(rho, dtype=np.float64))
+            target = m_before - out_flow
+            if m_after > 0 and target > 0:
+                f = target / m_after
+                rho *= np.float32(f)
+                self.mass_correction += abs(f - 1.0)
+        t4 = _t.perf_counter()
+        # settling (conservative, substepped for CFL <= 1)
+        if p.settling_velocity > 0:
+            c_tot = p.settling_velocity * dt / h
+            n_sub = int(np.ceil(c_tot))
+            before = self.deposited.sum()
+            for _ in range(n_sub):
+                K.settle(rho, c_tot / n_sub, self.deposited)
+            self.mass_deposited += float(self.deposited.sum() - before) * g.cell_volume
+        if p.density_dissipation > 0:
+            m0 = self.total_mass()
+            rho *= np.float32(1.0 / (1.0 + p.density_dissipation * dt))
+            self.mass_dissipated += m0 - self.total_mass()
+        # detail layers: reset each layer at the end of its period
+        if p.detail:
+            self._detail_phase += dt
+            for layer in range(2):
+                if self._detail_phase[layer] >= p.detail_period:
+                    self._detail_phase[layer] %= p.detail_period
+                    self._fields[1 + 3 * layer:4 + 3 * layer] = self._rest
+        t5 = _t.perf_counter()
+        self.timings = {"forces": t1 - t0, "advect_velocity": t2 - t1, "project": t3 - t2,
+                        "advect_scalars": t4 - t3, "settle_detail": t5 - t4, "total": t5 - t0}
+        self.time += dt
+        self.steps += 1
+
+    # ---------------------------------------------------------------- encodings
+    def encode(self, encoding="float32"):
+        """Density as bytes for DustGrid.msg: returns (encoding id, scale, uint8 array).
+
+        'float32': little-endian float32 kg/m^3 (scale 1); 'float16': IEEE half
+        (values above 65504 saturate); 'uint8': q = round(rho / scale) with
+        scale = max(rho) / 255 (scale 0 for an empty grid).  x fastest."""
+        enc = _ENC_NAMES.get(encoding, encoding)
+        rho = self._fields[0]
+        if enc == ENCODING_FLOAT32:
+            return enc, 1.0, np.frombuffer(rho.astype("<f4").tobytes(), dtype=np.uint8)
+        if enc == ENCODING_FLOAT16:
+            return enc, 1.0, np.frombuffer(np.minimum(rho, 65504.0).astype("<f2").tobytes(), dtype=np.uint8)
+        if enc == ENCODING_UINT8:
+            mx = float(rho.max())
+            scale = mx / 255.0 if mx > 0 else 0.0
+            q = np.zeros(rho.shape, np.uint8) if scale == 0 else np.clip(np.rint(rho / scale), 0, 255).astype(np.uint8)
+            return enc, scale, q.reshape(-1)
+        raise ValueError(f"unknown encoding {encoding!r}")
+
+    def encode_detail(self):
+        """Detail coordinates of the layer with the larger weight as float16 bytes,
+        u v w per cell, x fastest (DustGrid.msg ``detail``); empty without detail."""
+        if not self.params.detail:
+            return np.zeros(0, np.uint8)
+        layer = int(np.argmax(self.detail_weights))
+        c = self.detail_coords[layer]            # (3, nz, ny, nx)
+        inter = np.moveaxis(c, 0, -1)            # (nz, ny, nx, 3)
+        return np.frombuffer(np.ascontiguousarray(inter).astype("<f2").tobytes(), dtype=np.uint8)
+
+
+def decode(encoding, scale, data, dims):
+    """Inverse of ``DustSim.encode``: (nx, ny, nz) float32 density (x fastest in memory)."""
+    nx, ny, nz = dims
+    data = np.asarray(data, dtype=np.uint8)
+    if encoding == ENCODING_FLOAT32:
+        a = np.frombuffer(data.tobytes(), dtype="<f4")
+    elif encoding == ENCODING_FLOAT16:
+        a = np.frombuffer(data.tobytes(), dtype="<f2").astype(np.float32)
+    elif encoding == ENCODING_UINT8:
+        a = data.astype(np.float32) * np.float32(scale)
+    else:
+        raise ValueError(f"unknown encoding {encoding}")
+    return a.reshape(nz, ny, nx).T

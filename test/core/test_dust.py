@@ -1,0 +1,203 @@
+"""Dust grid fluid: projection, advection, mass, buoyancy/settling, sources, encodings."""
+import numpy as np
+import pytest
+
+from destruction_sim.core.dust import DustParams, DustSim, Grid
+from destruction_sim.core.dust.sim import ENCODING_FLOAT16, ENCODING_FLOAT32, ENCODING_UINT8, decode
+
+N = 24
+
+
+def grid(n=N):
+    return Grid(origin=(0.0, 0.0, 0.0), cell_size=1.0 / n, dims=(n, n, n))
+
+
+def random_velocity(sim, seed=0):
+    rng = np.random.default_rng(seed)
+    sim.u[:] = rng.normal(size=sim.u.shape)
+    sim.v[:] = rng.normal(size=sim.v.shape)
+    sim.w[:] = rng.normal(size=sim.w.shape)
+    sim._enforce_walls()
+
+
+def centre_of_mass_z(sim):
+    r = sim.density_zyx.astype(np.float64)
+    z = (np.arange(r.shape[0]) + 0.5) * sim.grid.cell_size
+    return float((r.sum(axis=(1, 2)) * z).sum() / r.sum())
+
+
+@pytest.mark.parametrize("boundary", ["closed", "open"])
+def test_projection_removes_divergence(boundary):
+    sim = DustSim(grid(), DustParams(boundary=boundary, detail=False))
+    random_velocity(sim)
+    from destruction_sim.core.dust import kernels as K
+    div = np.zeros_like(sim.density_zyx)
+    K.divergence(sim.u, sim.v, sim.w, np.float32(N), div)
+    before = float(np.abs(div).max())
+    assert before > 10.0
+    sim.project()
+    # stated tolerance: float32 rounding of a direct solve, 1e-5 of the initial divergence
+    assert sim.max_divergence < 1e-5 * before
+    # a divergence-free field is left alone
+    u = sim.u.copy()
+    sim.project()
+    assert np.abs(sim.u - u).max() < 1e-5 * np.abs(u).max()
+    # closed walls and the floor carry no normal flow
+    assert np.all(sim.w[0] == 0)
+    if boundary == "closed":
+        assert np.all(sim.u[:, :, 0] == 0) and np.all(sim.w[-1] == 0)
+    else:
+        assert np.abs(sim.u[:, :, 0]).max() > 0  # open faces do carry flow
+
+
+def test_step_reports_small_divergence_and_residual():
+    sim = DustSim(grid(), DustParams(boundary="open"))
+    sim.add_sources([[0.5, 0.5, 0.2]], [[2.0, 0.0, 3.0]], [0.01])
+    for _ in range(5):
+        sim.step(1 / 60)
+        assert sim.max_divergence < 1e-3  # 1/s, against ~(3 m/s)/(1/24 m) = 72 1/s at the source
+        assert sim.residual == pytest.approx(sim.max_divergence / 60)
+
+
+def test_uniform_density_stays_uniform_under_advection():
+    sim = DustSim(grid(), DustParams(boundary="closed", buoyancy=0.0, settling_velocity=0.0,
+                                     conserve_mass=False, vorticity=2.0))
+    random_velocity(sim, seed=3)
+    sim.project()
+    sim.density_zyx[:] = 0.25
+    for _ in range(20):
+        sim.step(1 / 60)
+    assert np.abs(sim.density_zyx - 0.25).max() < 1e-5
+    assert np.abs(sim.u).max() > 0.1  # the flow did move things
+
+
+def test_uniform_velocity_stays_uniform_in_open_box():
+    sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, vorticity=0.0, detail=False))
+    sim.u[:] = 0.7
+    sim.v[:] = -0.2
+    for _ in range(10):
+        sim.step(1 / 60)
+    np.testing.assert_allclose(sim.u, 0.7, atol=1e-5)
+    np.testing.assert_allclose(sim.v, -0.2, atol=1e-5)
+
+
+@pytest.mark.parametrize("advection", ["semi_lagrangian", "maccormack"])
+def test_mass_conserved_in_closed_box(advection):
+    sim = DustSim(grid(), DustParams(boundary="closed", settling_velocity=0.0, density_dissipation=0.0,
+                                     advection=advection, buoyancy=-8.0))
+    rng = np.random.default_rng(1)
+    sim.add_sources(rng.uniform(0.3, 0.7, (30, 3)), rng.normal(size=(30, 3)) * 2.0, np.full(30, 1e-3),
+                    splat=True)
+    m0 = sim.total_mass()
+    assert m0 == pytest.approx(0.03, rel=1e-6)
+    for _ in range(200):
+        sim.step(1 / 60)
+    assert abs(sim.total_mass() - m0) / m0 < 1e-3
+    assert np.all(sim.density_zyx >= 0)
+    assert sim.mass_deposited == 0 and sim.mass_outflow == 0
+
+
+def _puff(buoyancy, settling, boundary="closed"):
+    sim = DustSim(grid(), DustParams(boundary=boundary, buoyancy=buoyancy, settling_velocity=settling,
+                                     vorticity=0.0, detail=False))
+    sim.add_sources([[0.5, 0.5, 0.5]], [[0, 0, 0]], [1e-3], splat=True)
+    z0 = centre_of_mass_z(sim)
+    for _ in range(60):
+        sim.step(1 / 60)
+    return sim, z0, centre_of_mass_z(sim)
+
+
+def test_puff_rises_or_sinks_with_its_buoyancy_sign():
+    _, z0, z_up = _puff(+50.0, 0.0)
+    _, _, z_down = _puff(-50.0, 0.0)
+    assert z_up > z0 + 0.05
+    assert z_down < z0 - 0.05
+
+
+def test_settling_moves_dust_down_at_the_settling_speed_and_deposits_it():
+    ws = 0.2
+    sim, z0, z1 = _puff(0.0, ws)
+    assert z1 - z0 == pytest.approx(-ws * 1.0, rel=0.05)   # 60 steps of 1/60 s
+    assert sim.mass_deposited < 0.01 * 1e-3  # only the upwind scheme's numerical spread has landed
+    for _ in range(240):
+        sim.step(1 / 60)
+    assert sim.mass_deposited > 0.1 * 1e-3
+    assert sim.total_mass() + sim.mass_deposited == pytest.approx(1e-3, rel=1e-4)
+    assert sim.deposited_mass() == pytest.approx(sim.mass_deposited, rel=1e-9)
+
+
+def test_open_box_lets_dust_out_and_counts_it():
+    sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, settling_velocity=0.0, vorticity=0.0))
+    sim.add_sources([[0.8, 0.5, 0.5]], [[0, 0, 0]], [1e-3], splat=True)
+    sim.u[:] = 2.0
+    for _ in range(40):
+        sim.step(1 / 60)
+    assert sim.total_mass() < 0.2e-3
+    assert sim.total_mass() + sim.mass_outflow == pytest.approx(1e-3, rel=1e-3)
+
+
+def test_sources_go_into_the_nearest_cell_and_set_its_velocity():
+    g = Grid(origin=(-1.0, 0.0, 0.0), cell_size=0.1, dims=(20, 10, 8))
+    sim = DustSim(g, DustParams(detail=False))
+    sim.add_sources([[-0.65, 0.32, 0.41]], [[1.0, -2.0, 3.0]], [0.5])
+    i, j, k = 3, 3, 4
+    d = sim.density
+    assert d.shape == (20, 10, 8)
+    assert d[i, j, k] == pytest.approx(0.5 / 0.001, rel=1e-6)
+    assert np.count_nonzero(d) == 1
+    assert sim.total_mass() == pytest.approx(0.5, rel=1e-6)
+    assert sim.u[k, j, i] == sim.u[k, j, i + 1] == 1.0
+    assert sim.v[k, j, i] == sim.v[k, j + 1, i] == -2.0
+    assert sim.w[k, j, i] == sim.w[k + 1, j, i] == 3.0
+    # flat order x fastest
+    flat = sim.density_zyx.reshape(-1)
+    assert flat[i + 20 * (j + 10 * k)] == d[i, j, k]
+    assert g.flat_index([[i, j, k]])[0] == i + 20 * (j + 10 * k)
+    # splat conserves the amount too
+    sim.add_sources([[0.0, 0.5, 0.5]], [[0, 0, 0]], [0.25], splat=True)
+    assert sim.total_mass() == pytest.approx(0.75, rel=1e-6)
+
+
+def test_encodings_round_trip():
+    sim = DustSim(grid(8), DustParams(detail=False))
+    rng = np.random.default_rng(0)
+    sim.density_zyx[:] = rng.uniform(0, 3.0, sim.density_zyx.shape)
+    for name, enc_id, tol in (("float32", ENCODING_FLOAT32, 0), ("float16", ENCODING_FLOAT16, 2e-3),
+                              ("uint8", ENCODING_UINT8, None)):
+        enc, scale, data = sim.encode(name)
+        assert enc == enc_id and data.dtype == np.uint8
+        back = decode(enc, scale, data, sim.grid.dims)
+        assert back.shape == sim.density.shape
+        err = np.abs(back - sim.density).max()
+        if tol is None:
+            assert err <= 0.5 * scale + 1e-7 and scale == pytest.approx(sim.density.max() / 255)
+        else:
+            assert err <= tol * sim.density.max()
+    assert len(sim.encode("uint8")[2]) == 8 ** 3 and len(sim.encode("float16")[2]) == 2 * 8 ** 3
+
+
+def test_detail_coordinates_advect_and_reset():
+    sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, vorticity=0.0, detail=True,
+                                     detail_period=0.5))
+    sim.u[:] = 0.6
+    c0 = sim.detail_coords[0, 0].copy()
+    for _ in range(6):
+        sim.step(1 / 60)
+    shift = 0.6 * 6 / 60 * N  # cells
+    mid = sim.detail_coords[0, 0][:, :, 5:-5]
+    np.testing.assert_allclose(mid, c0[:, :, 5:-5] - shift, atol=1e-3)  # float32 coords
+    w = sim.detail_weights
+    assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    for _ in range(25):  # past the period: layer 0 was reset to the rest position
+        sim.step(1 / 60)
+    assert np.abs(sim.detail_coords[0, 0] - c0).max() < 0.6 * 2 / 60 * N + 1e-4
+    assert len(sim.encode_detail()) == 2 * 3 * N ** 3
+
+
+def test_fit_to_scene():
+    g = Grid.fit_to_scene((-0.5, -0.2, 0.0), (0.5, 0.3, 1.0), resolution=64, margin=0.1, floor_z=0.0)
+    assert g.dims == (64, 64, 64)
+    assert np.all(g.lo <= [-0.5, -0.2, 0.0]) and np.all(g.hi >= [0.5, 0.3, 1.0])
+    assert g.origin[2] == 0.0
+    g2 = Grid.fit_to_scene((0, 0, 0), (2.0, 1.0, 0.5), resolution=32, margin=0.0, cubic=False)
+    assert g2.dims == (32, 16, 8) and g2.cell_size == pytest.approx(2.0 / 32)
