@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _clampf(x, lo, hi):
     if x < lo:
         return lo
@@ -22,7 +22,7 @@ def _clampf(x, lo, hi):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _trilinear(f, x, y, z):
     """Sample f at continuous array index (x, y, z), clamped to the array."""
     nz, ny, nx = f.shape
@@ -44,7 +44,7 @@ def _trilinear(f, x, y, z):
     return c0 * (1 - fz) + c1 * fz
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _vel_at(u, v, w, x, y, z):
     """Velocity (cells/s scaled as stored) at position (x, y, z) in cell units."""
     return (_trilinear(u, x, y - 0.5, z - 0.5),
@@ -52,7 +52,7 @@ def _vel_at(u, v, w, x, y, z):
             _trilinear(w, x - 0.5, y - 0.5, z))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def _advect_u(u, v, w, u_out, s):
     nz, ny, nxp = u.shape
     nx = nxp - 1
@@ -67,7 +67,7 @@ def _advect_u(u, v, w, u_out, s):
                 u_out[k, j, i] = _trilinear(u, i - s * vx, j - s * vy, k - s * vz)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def _advect_v(u, v, w, v_out, s):
     nz, nyp, nx = v.shape
     ny = nyp - 1
@@ -82,7 +82,7 @@ def _advect_v(u, v, w, v_out, s):
                 v_out[k, j, i] = _trilinear(v, i - s * vx, j - s * vy, k - s * vz)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def _advect_w(u, v, w, w_out, s):
     nzp, ny, nx = w.shape
     nz = nzp - 1
@@ -110,7 +110,7 @@ def advect_velocity(u, v, w, u_out, v_out, w_out, s):
     _advect_w(u, v, w, w_out, s)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def advect_scalars(u, v, w, q, q_out, s, w_extra, zero_outside):
     """Semi-Lagrangian advection of a stack of cell-centred fields q (m, nz, ny, nx).
 
@@ -169,7 +169,7 @@ def advect_scalars(u, v, w, q, q_out, s, w_extra, zero_outside):
                                              + w011 * q[f, k0 + 1, j0 + 1, i0] + w111 * q[f, k0 + 1, j0 + 1, i0 + 1])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def maccormack_correct(q, q_fwd, q_back, u, v, w, s, out):
     """MacCormack (Selle et al. 2008): out = fwd + (q - back) / 2, clamped to the
     min/max of the 8 values the forward step interpolated from (keeps it stable)."""
@@ -199,7 +199,7 @@ def maccormack_correct(q, q_fwd, q_back, u, v, w, s, out):
                     out[f, k, j, i] = _clampf(r, lo, hi)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def divergence(u, v, w, inv_h, div):
     nz, ny, nx = div.shape
     for k in prange(nz):
@@ -209,7 +209,7 @@ def divergence(u, v, w, inv_h, div):
                                 + w[k + 1, j, i] - w[k, j, i]) * inv_h
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def max_abs(a):
     r = 0.0
     for x in a.ravel():
@@ -218,7 +218,7 @@ def max_abs(a):
     return r
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def subtract_gradient(u, v, w, phi, inv_h, open_x, open_y, open_z_top):
     """u -= grad(phi) on interior faces and on open boundary faces (ghost phi = -phi:
     phi = 0 on the open face); closed faces and the floor keep their value."""
@@ -247,7 +247,7 @@ def subtract_gradient(u, v, w, phi, inv_h, open_x, open_y, open_z_top):
                 w[nz, j, i] -= (-2.0 * phi[nz - 1, j, i]) * inv_h
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def add_buoyancy(w, rho, coef_dt):
     """w += dt * b * rho on interior z-faces (rho averaged over the two cells)."""
     nz1, ny, nx = w.shape
@@ -257,7 +257,7 @@ def add_buoyancy(w, rho, coef_dt):
                 w[k, j, i] += coef_dt * 0.5 * (rho[k - 1, j, i] + rho[k, j, i])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
     """Vorticity confinement (Fedkiw et al. 2001): f = eps h (N x omega), N = grad|omega| / |grad|omega||.
     Writes the cell-centred force times dt into fx, fy, fz (scratch wx, wy, wz, wmag)."""
@@ -310,7 +310,7 @@ def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
                 fz[k, j, i] = eps_h_dt * (nx_ * b - ny_ * a)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def add_cell_force_to_faces(u, v, w, fx, fy, fz):
     """Add a cell-centred velocity increment to the interior faces (mean of the two cells)."""
     nz, ny, nx = fx.shape
@@ -327,7 +327,7 @@ def add_cell_force_to_faces(u, v, w, fx, fy, fz):
                     w[k, j, i] += 0.5 * (fz[k - 1, j, i] + fz[k, j, i])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def settle(rho, c, deposited_per_column):
     """Conservative upwind settling: a fraction c = w_s dt / h (<= 1) of each cell moves
     one cell down; what leaves the bottom cell lands on the floor (per column, kg/m^3 * cell)."""
@@ -340,7 +340,7 @@ def settle(rho, c, deposited_per_column):
             rho[nz - 1, j, i] *= (1.0 - c)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def outflow_mass(u, v, w, rho, s, open_x, open_y, open_z_top):
     """Upwind estimate of the density (x cell volume / h^3) leaving through open faces in one step."""
     nz, ny, nx = rho.shape
@@ -361,7 +361,7 @@ def outflow_mass(u, v, w, rho, s, open_x, open_y, open_z_top):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def splat_sources(rho, u, v, w, pos, vel, amount, splat):
     """Add amount[k] (kg/m^3 in one cell) at continuous cell position pos[k] (cell units).
 
