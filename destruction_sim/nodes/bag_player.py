@@ -1,0 +1,337 @@
+"""bag_player: replay a rosbag2 MCAP bag into the graph with its recorded timing.
+
+Contract
+--------
+* Message ``k`` (log time ``t_k``) is published at wall time
+  ``T0 + (t_k - t_start) / rate``, where ``t_start`` = first log time + ``start_offset``
+  and ``T0`` the start of the pass; messages come in file order, one whose time already
+  passed goes out at once. ``loop`` starts another pass after the last message.
+* ``topics`` limits playback (empty: all), ``remap`` entries ``from:=to`` rename topics
+  (``--ros-args -r`` remaps apply too).
+* Publishers use the recorded QoS: when every recorded publisher offered the same
+  reliability/durability those are used (else rosbag2's default: reliable, volatile),
+  history keep_last(``qos_depth``). Transient_local topics are re-latched: their
+  publisher keeps the last ``min(count, qos_depth)`` messages for late subscribers, and
+  with a ``start_offset`` the latched messages recorded before the offset are published
+  first so a subscriber still gets the static data.
+* ``/clock`` (rosgraph_msgs/Clock): when the bag has no /clock topic and
+  ``publish_clock`` is true, the player publishes the bag time before each message and at
+  ``clock_hz`` while it waits; it never goes backwards within a pass (a loop restarts it).
+* Types are imported as ``pkg.msg.Type``. A topic whose type is unknown here (or whose
+  schema is missing or unusable in the bag) is reported by name and skipped while the
+  rest plays; truncated or damaged files play up to what is readable, and each problem
+  the reader finds is reported (BagError text: file, offset, topic).
+* At the end the player waits up to ``ack_timeout_s`` for reliable subscribers to
+  acknowledge, prints a JSON line ``{"published": {topic: n}, "skipped": {...},
+  "problems": [...]}``, and exits (``exit_at_end``) or keeps serving latched data until
+  SIGINT/SIGTERM. :func:`main` returns 0, or 2 for a bad parameter or an unreadable bag.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from destruction_sim.bag.reader import BagReader
+from destruction_sim.bag.rosbag2 import BagError
+from destruction_sim.nodes.bag_recorder import _strings, import_type
+from destruction_sim.nodes.common import ParameterError, declare
+
+__all__ = ["BagPlayer", "main", "playback_qos"]
+
+CLOCK_TOPIC = "/clock"
+
+
+def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
+    """The publisher QoS for a recorded topic (v9 offer dicts; see module docstring)."""
+    rel = {o["reliability"] for o in offers}
+    dur = {o["durability"] for o in offers}
+    q = QoSProfile(depth=max(1, depth))
+    q.history = HistoryPolicy.KEEP_LAST
+    q.reliability = (ReliabilityPolicy.BEST_EFFORT if rel == {"best_effort"}
+                     else ReliabilityPolicy.RELIABLE)
+    q.durability = DurabilityPolicy.VOLATILE
+    if dur == {"transient_local"}:
+        q.durability = DurabilityPolicy.TRANSIENT_LOCAL
+        q.depth = max(1, min(int(count) or 1, depth))
+    return q
+
+
+class _Stop(Exception):
+    pass
+
+
+class BagPlayer(Node):
+    """The player node (see module docstring); :meth:`play` runs the playback."""
+
+    def __init__(self, stop_flag=None, **kwargs):
+        super().__init__("bag_player", **kwargs)
+        self._stop_flag = stop_flag or (lambda: False)
+        self.bag = declare(self, "bag", "", "bag directory (or .mcap file) to play")
+        self.rate = declare(self, "rate", 1.0, "playback speed factor", lo=0.001, hi=1000.0)
+        self.loop = declare(self, "loop", False, "start again after the last message")
+        self.start_offset = declare(self, "start_offset", 0.0, "seconds of bag time to skip "
+                                    "at the start", lo=0.0, hi=1e9)
+        self.topic_filter = _strings(self, "topics", [], "topics to play; empty = all")
+        remaps = _strings(self, "remap", [], "topic renames, each 'from:=to'")
+        self.publish_clock = declare(self, "publish_clock", True, "publish /clock from the "
+                                     "bag's times when the bag has no /clock")
+        self.clock_hz = declare(self, "clock_hz", 100.0, "/clock rate while waiting",
+                                lo=1.0, hi=10000.0)
+        self.qos_depth = declare(self, "qos_depth", 1000, "publisher history depth",
+                                 lo=1, hi=1_000_000)
+        self.delay_s = declare(self, "delay_s", 0.0, "wait before playing", lo=0.0, hi=3600.0)
+        self.wait_subs_s = declare(self, "wait_for_subscribers_s", 0.0, "before playing, wait "
+                                   "up to this long for a subscriber on every topic",
+                                   lo=0.0, hi=3600.0)
+        self.exit_at_end = declare(self, "exit_at_end", True, "exit after the last message "
+                                   "(false: keep serving latched data until stopped)")
+        self.ack_timeout_s = declare(self, "ack_timeout_s", 5.0, "at the end, wait this long "
+                                     "for reliable subscribers to acknowledge", lo=0.0, hi=600.0)
+        if not self.bag:
+            raise ParameterError("parameter 'bag' is required (the bag directory to play)")
+        self.remap = {}
+        for r in remaps:
+            if ":=" not in r:
+                raise ParameterError(f"parameter 'remap' entry {r!r} is not 'from:=to'")
+            a, b = r.split(":=", 1)
+            self.remap[a] = b
+        self.reader = BagReader(self.bag)          # BagNotFoundError if absent
+        self.published: dict[str, int] = {}
+        self.skipped: dict[str, str] = {}
+        self.problems: list[str] = []
+        self._reported = 0
+        self.pubs: dict[str, object] = {}
+        self.latched: set[str] = set()
+        self._setup()
+
+    # ------------------------------------------------------------------ set-up
+    def _report(self, text: str) -> None:
+        self.problems.append(text)
+        self.get_logger().error(text)
+
+    def _drain_problems(self) -> None:
+        while self._reported < len(self.reader.problems):
+            e = self.reader.problems[self._reported]
+            self._reported += 1
+            self._report(f"{type(e).__name__}: {e}")
+
+    def _setup(self) -> None:
+        info = self.reader.info()
+        self.info = info
+        self._drain_problems()
+        names = [t.name for t in info.topics]
+        for want in self.topic_filter:
+            if want not in names:
+                self._report(f"topic {want}: not in the bag")
+        self.has_clock = CLOCK_TOPIC in names
+        for t in info.topics:
+            if self.topic_filter and t.name not in self.topic_filter:
+                continue
+            if not t.type or t.schema_encoding not in ("ros2msg", "ros2idl") or \
+                    t.serialization_format != "cdr":
+                self.skipped[t.name] = f"no usable schema in the bag (type {t.type!r})"
+                self._report(f"topic {t.name}: {self.skipped[t.name]}; skipped")
+                continue
+            try:
+                cls = import_type(t.type)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self.skipped[t.name] = f"type {t.type} unknown here ({exc})"
+                self._report(f"topic {t.name}: {self.skipped[t.name]}; skipped")
+                continue
+            qos = playback_qos(t.offered_qos_profiles, t.message_count, self.qos_depth)
+            out = self.remap.get(t.name, t.name)
+            try:
+                self.pubs[t.name] = self.create_publisher(cls, out, qos)
+            except Exception as exc:  # noqa: BLE001 - e.g. an invalid remapped name
+                self.skipped[t.name] = f"cannot publish on {out!r}: {exc}"
+                self._report(f"topic {t.name}: {self.skipped[t.name]}; skipped")
+                continue
+            if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                self.latched.add(t.name)
+            self.published[t.name] = 0
+        self.clock_pub = None
+        self._clock_floor = 0
+        if self.publish_clock and not self.has_clock:
+            from rosgraph_msgs.msg import Clock
+            self._Clock = Clock
+            self.clock_pub = self.create_publisher(
+                Clock, self.remap.get(CLOCK_TOPIC, CLOCK_TOPIC),
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.get_logger().info(
+            f"playing {self.bag}: {len(self.pubs)} topic(s), {info.message_count} messages, "
+            f"rate {self.rate}, latched {sorted(self.latched)}")
+
+    # ------------------------------------------------------------------ playback
+    def _pub_clock(self, t_ns: int) -> None:
+        """Publish bag time ``t_ns`` on /clock; never backwards within a pass."""
+        if self.clock_pub is not None:
+            t_ns = max(int(t_ns), self._clock_floor)
+            self._clock_floor = t_ns
+            msg = self._Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+            self.clock_pub.publish(msg)
+
+    def _sleep_until(self, wall: float, bag_now) -> None:
+        period = 1.0 / self.clock_hz
+        while True:
+            if self._stop_flag():
+                raise _Stop
+            left = wall - time.monotonic()
+            if left <= 0:
+                return
+            if self.clock_pub is not None:
+                self._pub_clock(bag_now())
+                time.sleep(min(left, period))
+            else:
+                time.sleep(min(left, 0.05))
+
+    def _publish(self, topic: str, data: bytes, t: int) -> None:
+        self.pubs[topic].publish(data)
+        self.published[topic] += 1
+
+    def _wait_for_subscribers(self) -> None:
+        deadline = time.monotonic() + self.wait_subs_s
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self.pubs.values()):
+                return
+            if self._stop_flag():
+                raise _Stop
+            time.sleep(0.02)
+        missing = [n for n, p in self.pubs.items() if p.get_subscription_count() == 0]
+        if missing:
+            self.get_logger().warning(f"no subscriber yet on {missing}; playing anyway")
+
+    def play(self) -> dict:
+        """Run the playback (blocking); return the report."""
+        try:
+            if self.delay_s:
+                self._sleep_until(time.monotonic() + self.delay_s, lambda: self.info.start_ns)
+            if self.wait_subs_s:
+                self._wait_for_subscribers()
+            if self.pubs:
+                self._passes()
+            self._finish()
+        except _Stop:
+            self.get_logger().info("stopped")
+        self._drain_problems()
+        report = {"bag": str(self.bag), "published": self.published, "skipped": self.skipped,
+                  "problems": self.problems}
+        print(json.dumps(report), flush=True)
+        return report
+
+    def _passes(self) -> None:
+        topics = list(self.pubs)
+        t_first = self.info.start_ns
+        t_start = t_first + int(round(self.start_offset * 1e9))
+        first_pass = True
+        while True:
+            if first_pass and self.start_offset > 0 and self.latched:
+                self._relatch(t_start)
+            w0 = time.monotonic()
+            rate = self.rate
+
+            def bag_now():
+                return t_start + int((time.monotonic() - w0) * rate * 1e9)
+
+            last_clock = None
+            self._clock_floor = 0          # a new pass may start the clock again
+            n = 0
+            for m in self.reader.messages(topics=topics, start_ns=t_start):
+                self._drain_problems()
+                target = w0 + (m.log_time - t_start) / 1e9 / rate
+                self._sleep_until(target, bag_now)
+                if self.clock_pub is not None and m.log_time != last_clock:
+                    self._pub_clock(m.log_time)
+                    last_clock = m.log_time
+                self._publish(m.topic, m.data, m.log_time)
+                n += 1
+            self._drain_problems()
+            first_pass = False
+            if not self.loop or n == 0 or self._stop_flag():
+                return
+
+    def _relatch(self, t_start: int) -> None:
+        """Publish latched messages recorded before the start offset (last depth of each)."""
+        keep: dict[str, list] = {}
+        for m in self.reader.messages(topics=sorted(self.latched), end_ns=t_start):
+            lst = keep.setdefault(m.topic, [])
+            lst.append(m)
+            depth = self.pubs[m.topic].qos_profile.depth
+            if len(lst) > depth:
+                del lst[0]
+        for topic, msgs in keep.items():
+            for m in msgs:
+                self._publish(topic, m.data, m.log_time)
+
+    def _finish(self) -> None:
+        deadline = time.monotonic() + self.ack_timeout_s
+        for name, p in self.pubs.items():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            if p.get_subscription_count() and not p.wait_for_all_acked(
+                    Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(f"topic {name}: not every subscriber acknowledged")
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console entry: play the bag (see module docstring)."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    rc = 0
+    ex = None
+    spinner = None
+    try:
+        node = BagPlayer(stop_flag=lambda: stop["sig"] is not None)
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        spinner = threading.Thread(target=ex.spin, daemon=True)   # parameter services
+        spinner.start()
+        node.play()
+        if not node.exit_at_end:
+            while stop["sig"] is None:
+                time.sleep(0.05)
+    except ParameterError as exc:
+        print(f"bag_player: {exc}", file=sys.stderr)
+        rc = 2
+    except BagError as exc:
+        print(f"bag_player: error: {exc}", file=sys.stderr)
+        rc = 2
+    except Exception:  # noqa: BLE001
+        traceback.print_exc()
+        rc = 1
+    finally:
+        if ex is not None:
+            ex.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=2.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
