@@ -1,0 +1,772 @@
+"""Headless renderer (moderngl on a standalone EGL context): crack-free Voronoi cell meshes by
+eq. (8) in the vertex shader, instanced debris, volumetric dust.  No rclpy here.
+
+Paper: Imagire et al. 2009, Sect. 3.4 / 4.4 (eq. 8, weight texture, Fig. 5).
+
+Data on the GPU
+---------------
+* pose texture (RGBA32F, ``POSE_TEX_WIDTH`` texels per row, 2 texels per element):
+  texel 2i = (x, y, z, active), texel 2i+1 = quaternion (x, y, z, w).  Rewritten every frame.
+* per vertex (uploaded once by ``set_geometry``): the <= 4 sharing elements as a uvec4
+  (``NO_ELEMENT`` = unused), the owner's slot, and the 4 relative coordinates (vertex minus the
+  element's centre in that element's frame).  Slots are stored **sorted by element id** (owner
+  wherever it falls, ``owner_slot`` says where) and the relative coordinates of all copies of
+  one geometric vertex are taken from one representative copy, so every copy of a shared vertex
+  evaluates eq. (8) with the same terms in the same order: while the springs hold, the copies
+  land on bit-identical positions and the rasterizer leaves no crack.
+* weight texture (RGBA8, one texel per vertex, ``WEIGHT_TEX_WIDTH`` per row): channel k is the
+  weight of slot k: 1 if that slot is the owner, or the owner and that element are joined by an
+  intact pore spring; else 0 (also 0 for an unused slot, and when no spring joins the pair).
+  ``update_springs`` rewrites only the texels of the vertices of the faces whose spring changed
+  (two faces per spring, one in each cell; ``face_springs`` tells which).
+
+Eq. (8), read with orientation: p_A = sum_J w_J (x_J + R_J rel_AJ) / sum_J w_J.  In the shader a
+neighbour whose element is inactive (fractured) also gets weight 0; the cells of inactive
+elements are not drawn.  ``naive=True`` draws every cell rigidly with its owner's pose (Fig. 3).
+
+Passes (each timed, ``last_timings`` in ms): upload, meshes (floor + element cells), debris,
+dust_light (compute shader: transmittance of every grid cell towards the light), dust (ray
+march, composited against the opaque depth), readback.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .camera import Camera
+
+NO_ELEMENT = np.uint32(0xFFFFFFFF)
+POSE_TEX_WIDTH = 2048     # texels per row of the pose texture (1024 elements per row)
+WEIGHT_TEX_WIDTH = 1024   # texels (vertices) per row of the weight texture
+TRI_KIND_WIDTH = 2048
+SHADER_DIR = Path(__file__).resolve().parent / "shaders"
+
+
+def _shader(name: str) -> str:
+    src = (SHADER_DIR / name).read_text()
+    if "//#include eq8.glsl" in src:
+        src = src.replace("//#include eq8.glsl", (SHADER_DIR / "eq8.glsl").read_text())
+    return src
+
+
+# ----------------------------------------------------------------------------- parameters
+
+@dataclass
+class RenderParams:
+    """Lights, materials and pass settings.  Colours linear RGB in [0, 1]."""
+
+    background: tuple = (0.70, 0.77, 0.86)
+    light_dir: tuple = (-0.45, -0.60, 0.66)       # towards the light (normalised on use)
+    light_color: tuple = (0.95, 0.92, 0.85)
+    sky_color: tuple = (0.42, 0.46, 0.52)          # hemisphere ambient, from above
+    ground_color: tuple = (0.22, 0.20, 0.18)       # hemisphere ambient, from below
+    mesh_color: tuple = (0.72, 0.66, 0.58)         # default element colour
+    color_variation: float = 0.12                  # per-element brightness jitter (0 = none)
+    interior_tint: float = 0.72                    # multiplier on interior (fracture) faces
+    specular: float = 0.06
+    shininess: float = 24.0
+    debris_color: tuple = (0.60, 0.55, 0.48)
+    floor: bool = True
+    floor_z: float = 0.0
+    floor_tile: float = 0.25                       # m, checker tile (dark lines every metre)
+    floor_half_extent: Optional[float] = None      # m; None: 4 x the scene's radius, >= 2 m
+    floor_a: tuple = (0.78, 0.78, 0.76)
+    floor_b: tuple = (0.62, 0.62, 0.60)
+    # dust
+    dust_extinction: float = 1000.0     # m^2/kg: 1/m of extinction per kg/m^3 (~1 um particles)
+    dust_albedo: tuple = (0.80, 0.75, 0.68)
+    dust_ambient: tuple = (0.30, 0.32, 0.36)
+    dust_g: float = 0.3                 # Henyey-Greenstein asymmetry (forward scattering)
+    dust_step_cells: float = 1.0        # view-march step, in cells
+    dust_light_steps: int = 256         # cap on light-march steps (cells) per grid cell
+    detail_strength: float = 0.6        # 0: detail field ignored
+    noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
+    noise_size: int = 32
+    noise_seed: int = 7
+    sync_timings: bool = True           # ctx.finish() after every pass (true per-pass times)
+
+
+@dataclass
+class DebrisFrame:
+    """Debris of one frame: positions (D,3), orientations (D,4 xyzw), sizes R (D,) [m],
+    source elements (D,) whose cell mesh is drawn scaled by R / (2 r)."""
+
+    positions: np.ndarray
+    orientations: np.ndarray
+    sizes: np.ndarray
+    source_elements: np.ndarray
+    colors: Optional[np.ndarray] = None   # (D,3) optional
+
+
+@dataclass
+class DustFrame:
+    """Dust density on a regular grid.
+
+    density: (nx, ny, nz) array indexed [i, j, k] (any memory order), or flat with x fastest
+      (index i + nx (j + ny k)) together with ``dims``; kg/m^3.
+    origin (3,) m: min corner; cell_size m.
+    detail: optional advected texture coordinates in cells, (3, nx, ny, nz) indexed [c, i, j, k],
+      or two layers (2, 3, nx, ny, nz) blended with ``detail_weights`` (2,).
+    """
+
+    density: np.ndarray
+    origin: np.ndarray
+    cell_size: float
+    dims: Optional[tuple] = None
+    detail: Optional[np.ndarray] = None
+    detail_weights: Optional[np.ndarray] = None
+
+    def grid_dims(self):
+        if self.dims is not None:
+            return tuple(int(d) for d in self.dims)
+        d = np.asarray(self.density)
+        if d.ndim != 3:
+            raise ValueError("flat dust density needs dims=(nx, ny, nz)")
+        return tuple(int(s) for s in d.shape)
+
+    def density_xfast(self) -> np.ndarray:
+        """float32 C-array of shape (nz, ny, nx) (flat order x fastest)."""
+        nx, ny, nz = self.grid_dims()
+        d = np.asarray(self.density, dtype=np.float32)
+        if d.ndim == 3:
+            if d.shape != (nx, ny, nz):
+                raise ValueError(f"density shape {d.shape} != dims {(nx, ny, nz)}")
+            return np.ascontiguousarray(d.transpose(2, 1, 0))
+        return np.ascontiguousarray(d.reshape(nz, ny, nx))
+
+    def detail_layers(self):
+        """List of (nz, ny, nx, 3) float32 arrays, and weights."""
+        if self.detail is None:
+            return [], []
+        nx, ny, nz = self.grid_dims()
+        d = np.asarray(self.detail, dtype=np.float32)
+        if d.ndim == 4:
+            d = d[None]
+        if d.shape[1:] != (3, nx, ny, nz):
+            raise ValueError(f"detail shape {d.shape} does not match dims {(nx, ny, nz)}")
+        layers = [np.ascontiguousarray(x.transpose(3, 2, 1, 0)) for x in d[:2]]
+        w = np.ones(len(layers)) if self.detail_weights is None else np.asarray(self.detail_weights, float)
+        return layers, list(w[:len(layers)])
+
+
+# ----------------------------------------------------------------------------- CPU side of eq. (8)
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate v (..., 3) by unit quaternions q (..., 4) in x y z w order."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def spring_lookup(spring_elements: np.ndarray, n_elements: int):
+    """Sorted pair keys and spring ids: key = min * N + max."""
+    se = np.asarray(spring_elements, dtype=np.int64).reshape(-1, 2)
+    a, b = np.minimum(se[:, 0], se[:, 1]), np.maximum(se[:, 0], se[:, 1])
+    keys = a * n_elements + b
+    order = np.argsort(keys, kind="stable")
+    return keys[order], order
+
+
+def slot_springs(vertex_elements, owners, spring_elements, n_elements) -> np.ndarray:
+    """(V,4) int64: spring joining the vertex owner and the slot's element; -2 for the owner's
+    own slot, -1 for an unused slot or a pair without a spring."""
+    ve = np.asarray(vertex_elements, dtype=np.int64)
+    ve = np.where(ve == int(NO_ELEMENT), -1, ve)
+    own = np.asarray(owners, dtype=np.int64)[:, None]
+    out = np.full(ve.shape, -1, dtype=np.int64)
+    used = ve >= 0
+    out[used & (ve == own)] = -2
+    other = used & (ve != own)
+    keys, ids = spring_lookup(spring_elements, n_elements)
+    if len(keys):
+        a = np.minimum(ve, own)[other]
+        b = np.maximum(ve, own)[other]
+        k = a * n_elements + b
+        pos = np.clip(np.searchsorted(keys, k), 0, len(keys) - 1)
+        hit = keys[pos] == k
+        vals = np.where(hit, ids[pos], -1)
+        out[other] = vals
+    return out
+
+
+def eq8_weights(slot_spring: np.ndarray, intact: np.ndarray) -> np.ndarray:
+    """(V,4) uint8 in {0, 1}: owner slot 1, slot with an intact spring 1, else 0."""
+    intact = np.asarray(intact, dtype=bool)
+    ss = slot_spring
+    w = (ss == -2)
+    ok = ss >= 0
+    w[ok] = intact[ss[ok]]
+    return w.astype(np.uint8)
+
+
+def eq8_positions(elems, rel, weights, positions, orientations, active=None, owner_slot=None) -> np.ndarray:
+    """Reference (numpy, float64) eq. (8): (V,3) vertex positions.  elems (V,4) with
+    NO_ELEMENT/-1 unused, rel (V,4,3), weights (V,4) 0/1, owner_slot (V,) (default 0).
+    With ``active``, an inactive non-owner element gets weight 0 (as in the shader)."""
+    e = np.asarray(elems, dtype=np.int64)
+    e = np.where(e == int(NO_ELEMENT), -1, e)
+    w = np.asarray(weights, dtype=np.float64) * (e >= 0)
+    ec = np.clip(e, 0, None)
+    x = np.asarray(positions, dtype=np.float64)[ec]
+    q = np.asarray(orientations, dtype=np.float64)[ec]
+    if active is not None:
+        os_ = np.zeros(len(e), dtype=np.int64) if owner_slot is None else np.asarray(owner_slot, np.int64)
+        is_owner = np.arange(4)[None, :] == os_[:, None]
+        w = w * (np.asarray(active, dtype=bool)[ec] | is_owner)
+    p = x + quat_rotate(q, np.asarray(rel, dtype=np.float64))
+    return (w[..., None] * p).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0)[:, None]
+
+
+# ----------------------------------------------------------------------------- renderer
+
+class Renderer:
+    """Headless renderer.
+
+    Renderer(width, height, camera=None, params=None, ctx=None)
+      set_geometry(cell_geometry, spring_elements, radii=None, element_colors=None)
+      update_springs(intact) -> int          (texels written)
+      render(positions, orientations, active=None, debris=None, dust=None, naive=False)
+          -> (H, W, 3) uint8
+      eq8_vertex_positions(positions, orientations, active=None, naive=False) -> (V, 4) float32
+    """
+
+    def __init__(self, width: int, height: int, camera: Optional[Camera] = None,
+                 params: Optional[RenderParams] = None, ctx=None):
+        import moderngl
+
+        self.width, self.height = int(width), int(height)
+        self.camera = camera
+        self.params = params or RenderParams()
+        self._mgl = moderngl
+        self._own_ctx = ctx is None
+        self.ctx = ctx or moderngl.create_standalone_context(backend="egl")
+        if self.ctx.version_code < 430:
+            raise RuntimeError(f"need OpenGL 4.3 (compute, indirect), got {self.ctx.version_code}")
+        self.gl_renderer = self.ctx.info.get("GL_RENDERER", "?")
+        ctx = self.ctx
+        self.color_tex = ctx.texture((self.width, self.height), 4)
+        self.depth_tex = ctx.depth_texture((self.width, self.height))
+        self.fbo = ctx.framebuffer(color_attachments=[self.color_tex], depth_attachment=self.depth_tex)
+        self.fbo_dust = ctx.framebuffer(color_attachments=[self.color_tex])
+        self.prog_mesh = ctx.program(vertex_shader=_shader("mesh.vert"), fragment_shader=_shader("lit.frag"))
+        self.prog_debris = ctx.program(vertex_shader=_shader("debris.vert"), fragment_shader=_shader("lit.frag"))
+        self.prog_floor = ctx.program(vertex_shader=_shader("floor.vert"), fragment_shader=_shader("floor.frag"))
+        self.prog_dust = ctx.program(vertex_shader=_shader("fullscreen.vert"), fragment_shader=_shader("dust.frag"))
+        self.prog_feedback = ctx.program(vertex_shader=_shader("feedback.vert"), varyings=["out_pos"])
+        self.cs_light = ctx.compute_shader(_shader("dust_light.comp"))
+        self.floor_vao = ctx.vertex_array(self.prog_floor, [(ctx.buffer(np.array(
+            [-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4").tobytes()), "2f", "in_xy")])
+        self.fullscreen_vao = ctx.vertex_array(self.prog_dust, [])
+        self._noise_tex = None
+        self._dust_tex = {}
+        self.geometry = None
+        self.last_timings: dict = {}
+        self.last_weight_texels: np.ndarray = np.zeros(0, dtype=np.int64)
+        self.stats: dict = {}
+
+    # ------------------------------------------------------------------ geometry
+    def set_geometry(self, geometry, spring_elements, radii=None, element_colors=None) -> None:
+        """Upload the static cell meshes once.
+
+        geometry: ``destruction_sim.core.cells.CellGeometry`` (ElementGeometry.msg layout).
+        spring_elements: (S, 2) element pairs of the pore springs (all intact initially).
+        radii: (N,) element radii r [m] for the debris scale R / (2r); default: the radius of
+          the sphere with the cell's volume.
+        element_colors: optional (N, 3) colours in [0, 1].
+        """
+        g = geometry
+        ctx = self.ctx
+        n = int(g.n_elements)
+        off = np.asarray(g.cell_vertex_offsets, dtype=np.int64)
+        nv = int(off[-1])
+        owners = np.repeat(np.arange(n), np.diff(off))
+        ve = np.asarray(g.vertex_elements, dtype=np.uint32).reshape(nv, 4)
+        rel = np.asarray(g.vertex_relative, dtype=np.float64).reshape(nv, 4, 3)
+        if not np.all(ve[:, 0] == owners):
+            raise ValueError("vertex_elements slot 0 must be the vertex owner")
+        se = np.asarray(spring_elements, dtype=np.int64).reshape(-1, 2)
+        n_springs = len(se)
+
+        # canonical relative coordinates: every copy of a geometric vertex takes, for each of
+        # its sharing elements, the offset stored with one representative copy
+        rel = self._canonical_relative(g, ve, rel, owners)
+        # sort slots by element id (NO_ELEMENT = max sorts last)
+        order = np.argsort(ve, axis=1, kind="stable")
+        ve_s = np.take_along_axis(ve, order, axis=1)
+        rel_s = np.take_along_axis(rel, order[..., None], axis=1)
+        owner_slot = np.argmax(order == 0, axis=1).astype(np.int32)
+
+        self._slot_spring = slot_springs(ve_s, owners, se, n)
+        self._intact = np.ones(n_springs, dtype=bool)
+        self._weights = eq8_weights(self._slot_spring, self._intact)
+        self._vertex_elements = ve_s
+        self._vertex_relative = rel_s
+        self._owner_slot = owner_slot
+        self._owners = owners
+
+        # spring -> vertices of the faces across it (CSR), plus any vertex whose slot references
+        # the spring without lying on those faces (none in general position; counted in stats)
+        fo = np.asarray(g.face_vertex_offsets, dtype=np.int64)
+        fvi = np.asarray(g.face_vertex_indices, dtype=np.int64)
+        fs = np.asarray(g.face_springs, dtype=np.int64)
+        face_len = np.diff(fo)
+        face_of_idx = np.repeat(np.arange(len(fs)), face_len)
+        sp_of_idx = fs[face_of_idx]
+        m = sp_of_idx >= 0
+        pair_face = np.unique(sp_of_idx[m] * nv + fvi[m])
+        ss = self._slot_spring
+        sl = ss >= 0
+        pair_slot = np.unique(ss[sl] * nv + np.nonzero(sl)[0])
+        extra = np.setdiff1d(pair_slot, pair_face)
+        pairs = np.union1d(pair_face, extra)
+        sp_ids, v_ids = pairs // max(nv, 1), pairs % max(nv, 1)
+        self._spring_vptr = np.searchsorted(sp_ids, np.arange(n_springs + 1))
+        self._spring_verts = v_ids
+        self.stats = {"vertices": nv, "elements": n, "springs": n_springs,
+                      "weight_vertices_off_face": int(len(np.unique(extra % max(nv, 1)))),
+                      "springs_without_face": int(n_springs - len(np.unique(sp_of_idx[m])))}
+
+        # triangles (fans of the CCW polygons), grouped by element (faces are ordered by element)
+        tri_count = np.maximum(face_len - 2, 0)
+        t_face = np.repeat(np.arange(len(face_len)), tri_count)
+        t_k = np.arange(len(t_face)) - np.repeat(np.cumsum(tri_count) - tri_count, tri_count)
+        base = fo[t_face]
+        tris = np.stack([fvi[base], fvi[base + t_k + 1], fvi[base + t_k + 2]], axis=1).astype(np.uint32)
+        cfo = np.asarray(g.cell_face_offsets, dtype=np.int64)
+        tri_off = np.concatenate([[0], np.cumsum(tri_count)])[cfo]          # (N+1) per element
+        self._elem_index_first = (3 * tri_off[:-1]).astype(np.uint32)
+        self._elem_index_count = (3 * np.diff(tri_off)).astype(np.uint32)
+        self.n_triangles = len(tris)
+        interior = (np.asarray(g.face_neighbors) >= 0)[t_face].astype(np.uint8) * 255
+
+        # colours
+        if element_colors is None:
+            base_c = np.asarray(self.params.mesh_color, dtype=np.float64)
+            h = (np.arange(n, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
+            jitter = (h.astype(np.float64) / 2.0 ** 32 - 0.5) * 2.0 * self.params.color_variation
+            element_colors = np.clip(base_c[None, :] * (1.0 + jitter[:, None]), 0, 1)
+        self._element_colors = np.asarray(element_colors, dtype=np.float32).reshape(n, 3)
+
+        # radii for debris
+        if radii is None:
+            radii = np.cbrt(3.0 * np.asarray(g.cell_volumes, dtype=np.float64) / (4.0 * np.pi))
+        self._radii = np.asarray(radii, dtype=np.float64).reshape(n)
+
+        # --- GPU buffers
+        self._release_geometry()
+        vdata = np.zeros(nv, dtype=[("elems", "<u4", 4), ("owner", "<i4"), ("rel", "<f4", (4, 3)),
+                                    ("color", "<f4", 3)])
+        vdata["elems"] = ve_s
+        vdata["owner"] = owner_slot
+        vdata["rel"] = rel_s.astype(np.float32)
+        vdata["color"] = self._element_colors[owners]
+        self._vbo = ctx.buffer(vdata.tobytes())
+        self._ibo = ctx.buffer(tris.tobytes())
+        fmt = "4u4 i4 3f4 3f4 3f4 3f4 3f4"
+        names = ["in_elems", "in_owner_slot", "in_rel0", "in_rel1", "in_rel2", "in_rel3", "in_color"]
+        self._mesh_vao = ctx.vertex_array(self.prog_mesh, [(self._vbo, fmt, *names)], index_buffer=self._ibo,
+                                          index_element_size=4)
+        self._fb_vao = ctx.vertex_array(self.prog_feedback, [(self._vbo, "4u4 i4 3f4 3f4 3f4 3f4 12x", *names[:6])])
+        self._debris_vbo = ctx.buffer(g.vertex_positions.astype(np.float32).tobytes())
+        self._debris_inst = None
+        self._debris_vao = None
+        self._debris_cap = 0
+
+        ph = -(-(2 * n) // POSE_TEX_WIDTH)
+        self._pose_tex = ctx.texture((POSE_TEX_WIDTH, ph), 4, dtype="f4")
+        self._pose_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+        self._pose_buf = np.zeros((ph * POSE_TEX_WIDTH, 4), dtype=np.float32)
+        wh = -(-nv // WEIGHT_TEX_WIDTH)
+        self._weight_tex = ctx.texture((WEIGHT_TEX_WIDTH, wh), 4, dtype="f1")
+        self._weight_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+        wfull = np.zeros((wh * WEIGHT_TEX_WIDTH, 4), dtype=np.uint8)
+        wfull[:nv] = self._weights * 255
+        self._weight_tex.write(wfull.tobytes())
+        th = max(-(-len(tris) // TRI_KIND_WIDTH), 1)
+        tk = np.zeros(th * TRI_KIND_WIDTH, dtype=np.uint8)
+        tk[:len(tris)] = interior
+        self._tri_kind_tex = ctx.texture((TRI_KIND_WIDTH, th), 1, tk.tobytes(), dtype="f1")
+        self._tri_kind_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+        self.geometry = g
+        self._n = n
+        self._nv = nv
+        lo = g.world_vertices().min(axis=0)
+        hi = g.world_vertices().max(axis=0)
+        self.scene_bounds = (lo, hi)
+        if self.camera is None:
+            self.camera = Camera.frame_bounds(lo, hi, aspect=self.width / self.height)
+
+    @staticmethod
+    def _canonical_relative(g, ve, rel, owners):
+        """Copies of one geometric vertex (same sharing set, within the cells' tolerance) take
+        their per-element offsets from the copy with the smallest index."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.spatial import cKDTree
+
+        wv = g.world_vertices()
+        nv = len(wv)
+        diag = float(np.linalg.norm(wv.max(axis=0) - wv.min(axis=0))) or 1.0
+        pairs = cKDTree(wv).query_pairs(1e-7 * diag, output_type="ndarray")
+        if len(pairs) == 0:
+            return rel
+        same = np.all(np.sort(ve[pairs[:, 0]], axis=1) == np.sort(ve[pairs[:, 1]], axis=1), axis=1)
+        pairs = pairs[same]
+        adj = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(nv, nv))
+        _, lab = connected_components(adj, directed=False)
+        rep = np.full(lab.max() + 1, nv, dtype=np.int64)
+        np.minimum.at(rep, lab, np.arange(nv))
+        r = rep[lab]                                        # representative copy of each vertex
+        # for slot k of v find the slot of the same element in r
+        match = ve[:, :, None] == ve[r][:, None, :]         # (V, 4, 4)
+        has = match.any(axis=2)
+        src = np.argmax(match, axis=2)
+        out = rel.copy()
+        rr = rel[r]
+        canon = np.take_along_axis(rr, src[..., None], axis=1)
+        out[has] = canon[has]
+        return out
+
+    def release_geometry(self):
+        """Free the geometry's GPU objects (the renderer needs set_geometry again)."""
+        self._release_geometry()
+        self.geometry = None
+
+    def _release_geometry(self):
+        for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_debris_vbo", "_debris_inst",
+                     "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex"):
+            obj = getattr(self, name, None)
+            if obj is not None:
+                obj.release()
+            setattr(self, name, None)
+
+    # ------------------------------------------------------------------ springs
+    @property
+    def weights(self) -> np.ndarray:
+        """(V,4) uint8 CPU copy of the weight texture (slot order: sorted, see module doc)."""
+        return self._weights
+
+    @property
+    def vertex_slots(self):
+        """(elements (V,4) uint32 sorted, owner_slot (V,), relative (V,4,3)) as uploaded."""
+        return self._vertex_elements, self._owner_slot, self._vertex_relative
+
+    def vertices_of_spring(self, s: int) -> np.ndarray:
+        return self._spring_verts[self._spring_vptr[s]:self._spring_vptr[s + 1]]
+
+    def update_springs(self, intact) -> int:
+        """New intact state (S,) bool of the pore springs.  Rewrites only the weight texels of the
+        vertices of the faces whose spring changed; returns the number of texels written (their
+        vertex ids are in ``last_weight_texels``)."""
+        intact = np.asarray(intact, dtype=bool).reshape(-1)
+        if intact.shape != self._intact.shape:
+            raise ValueError(f"intact has {intact.size} springs, geometry has {self._intact.size}")
+        changed = np.nonzero(intact != self._intact)[0]
+        self._intact = intact.copy()
+        if len(changed) == 0:
+            self.last_weight_texels = np.zeros(0, dtype=np.int64)
+            return 0
+        ptr = self._spring_vptr
+        verts = np.unique(np.concatenate([self._spring_verts[ptr[s]:ptr[s + 1]] for s in changed]))
+        self._weights[verts] = eq8_weights(self._slot_spring[verts], self._intact)
+        # contiguous runs within a texture row -> one write each
+        rows = verts // WEIGHT_TEX_WIDTH
+        brk = np.nonzero((np.diff(verts) != 1) | (np.diff(rows) != 0))[0] + 1
+        starts = np.concatenate([[0], brk])
+        ends = np.concatenate([brk, [len(verts)]])
+        for a, b in zip(starts, ends):
+            v0 = int(verts[a])
+            data = (self._weights[v0:v0 + (b - a)] * 255).astype(np.uint8)
+            self._weight_tex.write(data.tobytes(), viewport=(v0 % WEIGHT_TEX_WIDTH, v0 // WEIGHT_TEX_WIDTH,
+                                                             int(b - a), 1))
+        self.last_weight_texels = verts
+        return int(len(verts))
+
+    def read_weight_texture(self) -> np.ndarray:
+        """(V,4) uint8 read back from the GPU (for tests)."""
+        raw = np.frombuffer(self._weight_tex.read(), dtype=np.uint8).reshape(-1, 4)
+        return raw[:self._nv] // 255
+
+    # ------------------------------------------------------------------ per frame
+    def _upload_poses(self, positions, orientations, active):
+        n = self._n
+        p = np.asarray(positions, dtype=np.float32).reshape(n, 3)
+        q = np.asarray(orientations, dtype=np.float32).reshape(n, 4)
+        a = np.ones(n, np.float32) if active is None else np.asarray(active, dtype=np.float32).reshape(n)
+        buf = self._pose_buf
+        buf[0:2 * n:2, :3] = p
+        buf[0:2 * n:2, 3] = a
+        buf[1:2 * n:2] = q
+        self._pose_tex.write(buf.tobytes())
+
+    def _set_common(self, prog, vp, eye):
+        pr = self.params
+        ld = np.asarray(pr.light_dir, float)
+        ld = ld / np.linalg.norm(ld)
+        vals = {"u_vp": vp.T.astype("f4").tobytes(), "u_eye": tuple(eye), "u_light_dir": tuple(ld),
+                "u_light_color": pr.light_color, "u_sky_color": pr.sky_color,
+                "u_ground_color": pr.ground_color, "u_specular": pr.specular, "u_shininess": pr.shininess,
+                "u_interior_tint": pr.interior_tint}
+        for k, v in vals.items():
+            if k in prog:
+                if isinstance(v, bytes):
+                    prog[k].write(v)
+                else:
+                    prog[k].value = v
+
+    def _bind_eq8(self, prog, naive):
+        self._pose_tex.use(0)
+        self._weight_tex.use(1)
+        prog["u_pose"].value = 0
+        if "u_weights" in prog:
+            prog["u_weights"].value = 1
+        prog["u_pose_width"].value = POSE_TEX_WIDTH
+        if "u_weight_width" in prog:
+            prog["u_weight_width"].value = WEIGHT_TEX_WIDTH
+        prog["u_naive"].value = int(bool(naive))
+
+    def eq8_vertex_positions(self, positions, orientations, active=None, naive=False) -> np.ndarray:
+        """(V,4) float32: the vertex shader's eq. (8) output (xyz, owner active) by transform feedback."""
+        self._upload_poses(positions, orientations, active)
+        self._bind_eq8(self.prog_feedback, naive)
+        out = self.ctx.buffer(reserve=self._nv * 16)
+        self._fb_vao.transform(out, mode=self._mgl.POINTS, vertices=self._nv)
+        res = np.frombuffer(out.read(), dtype=np.float32).reshape(self._nv, 4).copy()
+        out.release()
+        return res
+
+    def _floor_extent(self):
+        lo, hi = self.scene_bounds
+        rad = 0.5 * float(np.linalg.norm(hi - lo))
+        half = self.params.floor_half_extent or max(4.0 * rad, 2.0)
+        c = 0.5 * (lo + hi)
+        return (float(c[0]), float(c[1]), float(self.params.floor_z)), float(half)
+
+    def render(self, positions, orientations, active=None, debris: Optional[DebrisFrame] = None,
+               dust: Optional[DustFrame] = None, naive: bool = False, springs_intact=None) -> np.ndarray:
+        """Draw one frame; returns (H, W, 3) uint8 (row 0 = top).  ``springs_intact`` (S,) is
+        passed to ``update_springs`` first when given."""
+        if self.geometry is None:
+            raise RuntimeError("set_geometry first")
+        mgl, ctx, pr = self._mgl, self.ctx, self.params
+        sync = ctx.finish if pr.sync_timings else (lambda: None)
+        tm = {}
+        t0 = t_prev = time.perf_counter()
+
+        def lap(name):
+            nonlocal t_prev
+            sync()
+            t = time.perf_counter()
+            tm[name] = (t - t_prev) * 1e3
+            t_prev = t
+
+        if springs_intact is not None:
+            self.update_springs(springs_intact)
+        self._upload_poses(positions, orientations, active)
+        n_debris = 0
+        if debris is not None and len(np.asarray(debris.sizes).reshape(-1)):
+            n_debris = self._upload_debris(debris)
+        dust_ok = dust is not None and self._upload_dust(dust)
+        lap("upload")
+
+        aspect = self.width / self.height
+        cam = self.camera
+        vp = cam.view_projection(aspect)
+        self.fbo.use()
+        ctx.viewport = (0, 0, self.width, self.height)
+        ctx.clear(*pr.background, 1.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        ctx.disable(mgl.BLEND | mgl.CULL_FACE)
+        if pr.floor:
+            p = self.prog_floor
+            self._set_common(p, vp, cam.eye)
+            c, half = self._floor_extent()
+            p["u_floor_center"].value = c
+            p["u_floor_half"].value = half
+            p["u_tile"].value = pr.floor_tile
+            p["u_floor_a"].value = pr.floor_a
+            p["u_floor_b"].value = pr.floor_b
+            p["u_background"].value = pr.background
+            self.floor_vao.render(mgl.TRIANGLE_STRIP)
+        p = self.prog_mesh
+        self._set_common(p, vp, cam.eye)
+        self._bind_eq8(p, naive)
+        self._tri_kind_tex.use(2)
+        p["u_tri_kind"].value = 2
+        p["u_tri_kind_width"].value = TRI_KIND_WIDTH
+        p["u_use_tri_kind"].value = 1
+        self._mesh_vao.render(mgl.TRIANGLES)
+        lap("meshes")
+
+        if n_debris:
+            p = self.prog_debris
+            self._set_common(p, vp, cam.eye)
+            if "u_use_tri_kind" in p:
+                p["u_use_tri_kind"].value = 0
+            self._debris_vao.render_indirect(self._debris_ind, mgl.TRIANGLES, count=n_debris)
+        lap("debris")
+
+        if dust_ok:
+            self._dust_light()
+            lap("dust_light")
+            self._dust_march(vp, cam.eye)
+            lap("dust")
+        else:
+            tm["dust_light"] = tm["dust"] = 0.0
+
+        raw = self.fbo.read(components=3, alignment=1)
+        img = np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 3)[::-1].copy()
+        lap("readback")
+        tm["total"] = (time.perf_counter() - t0) * 1e3
+        self.last_timings = tm
+        return img
+
+    # ------------------------------------------------------------------ debris
+    def _upload_debris(self, d: DebrisFrame) -> int:
+        ctx = self.ctx
+        src = np.asarray(d.source_elements, dtype=np.int64).reshape(-1)
+        nd = len(src)
+        if np.any((src < 0) | (src >= self._n)):
+            raise ValueError("debris source element out of range")
+        inst = np.zeros(nd, dtype=[("pos", "<f4", 3), ("quat", "<f4", 4), ("scale", "<f4"), ("color", "<f4", 3)])
+        inst["pos"] = np.asarray(d.positions, dtype=np.float32).reshape(nd, 3)
+        inst["quat"] = np.asarray(d.orientations, dtype=np.float32).reshape(nd, 4)
+        inst["scale"] = np.asarray(d.sizes, dtype=np.float64).reshape(nd) / (2.0 * self._radii[src])
+        inst["color"] = (np.asarray(d.colors, dtype=np.float32).reshape(nd, 3) if d.colors is not None
+                         else np.asarray(self.params.debris_color, dtype=np.float32))
+        ind = np.zeros((nd, 5), dtype=np.uint32)     # count, instances, first index, base vertex, base instance
+        ind[:, 0] = self._elem_index_count[src]
+        ind[:, 1] = 1
+        ind[:, 2] = self._elem_index_first[src]
+        ind[:, 4] = np.arange(nd, dtype=np.uint32)
+        if nd > self._debris_cap:
+            for name in ("_debris_vao", "_debris_inst", "_debris_ind"):
+                if getattr(self, name, None) is not None:
+                    getattr(self, name).release()
+            cap = max(nd, 2 * self._debris_cap, 256)
+            self._debris_inst = ctx.buffer(reserve=cap * inst.itemsize)
+            self._debris_ind = ctx.buffer(reserve=cap * 20)
+            self._debris_vao = ctx.vertex_array(
+                self.prog_debris,
+                [(self._debris_vbo, "3f4", "in_vert"),
+                 (self._debris_inst, "3f4 4f4 f4 3f4/i", "i_pos", "i_quat", "i_scale", "i_color")],
+                index_buffer=self._ibo, index_element_size=4)
+            self._debris_cap = cap
+        self._debris_inst.write(inst.tobytes())
+        self._debris_ind.write(ind.tobytes())
+        return nd
+
+    # ------------------------------------------------------------------ dust
+    def _tex3d(self, key, dims, comps):
+        t = self._dust_tex.get(key)
+        if t is None or t.size != dims or t.components != comps:
+            if t is not None:
+                t.release()
+            t = self.ctx.texture3d(dims, comps, dtype="f4")
+            t.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            t.repeat_x = t.repeat_y = t.repeat_z = False
+            self._dust_tex[key] = t
+        return t
+
+    def _noise(self):
+        if self._noise_tex is None:
+            s = int(self.params.noise_size)
+            rng = np.random.default_rng(self.params.noise_seed)
+            f = np.zeros((s, s, s))
+            # tileable fractal noise: band-limited white noise (periodic FFT filter), 3 octaves
+            k = np.fft.fftfreq(s) * s
+            kk = np.sqrt(k[:, None, None] ** 2 + k[None, :, None] ** 2 + k[None, None, :] ** 2)
+            for octave, amp in ((2.0, 1.0), (4.0, 0.5), (8.0, 0.25)):
+                w = np.fft.fftn(rng.standard_normal((s, s, s)))
+                band = np.exp(-((kk - octave) / (0.5 * octave)) ** 2)
+                f += amp * np.real(np.fft.ifftn(w * band))
+            f = (f - f.mean()) / (3.0 * f.std()) + 0.5
+            data = np.clip(f, 0, 1).astype(np.float32)
+            t = self.ctx.texture3d((s, s, s), 1, data.tobytes(), dtype="f4")
+            t.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            t.repeat_x = t.repeat_y = t.repeat_z = True
+            self._noise_tex = t
+        return self._noise_tex
+
+    def _upload_dust(self, dust: DustFrame) -> bool:
+        dims = dust.grid_dims()
+        rho = dust.density_xfast()
+        if not np.any(rho > 0):
+            return False
+        self._tex3d("density", dims, 1).write(rho.tobytes())
+        lt = self._tex3d("light", dims, 1)
+        layers, w = dust.detail_layers()
+        for i, layer in enumerate(layers):
+            self._tex3d(f"detail{i}", dims, 3).write(layer.tobytes())
+        self._dust_frame = (np.asarray(dust.origin, float).reshape(3), float(dust.cell_size), dims, len(layers), w)
+        del lt
+        return True
+
+    def _light_dir(self):
+        ld = np.asarray(self.params.light_dir, float)
+        return ld / np.linalg.norm(ld)
+
+    def _dust_light(self):
+        origin, h, dims, _, _ = self._dust_frame
+        cs = self.cs_light
+        self._dust_tex["density"].use(0)
+        cs["u_density"].value = 0
+        self._dust_tex["light"].bind_to_image(0, read=False, write=True)
+        cs["u_dims"].value = dims
+        cs["u_light_dir"].value = tuple(self._light_dir())
+        cs["u_sigma_cell"].value = self.params.dust_extinction * h
+        cs["u_steps"].value = int(self.params.dust_light_steps)
+        cs.run(*[-(-d // 4) for d in dims])
+        self.ctx.memory_barrier()
+
+    def _dust_march(self, vp, eye):
+        origin, h, dims, n_layers, w = self._dust_frame
+        pr, p, mgl, ctx = self.params, self.prog_dust, self._mgl, self.ctx
+        self.fbo_dust.use()
+        ctx.disable(mgl.DEPTH_TEST)
+        ctx.enable(mgl.BLEND)
+        ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+        units = {"u_density": (self._dust_tex["density"], 0), "u_light_tr": (self._dust_tex["light"], 1),
+                 "u_noise": (self._noise(), 2), "u_depth": (self.depth_tex, 3)}
+        for i in range(2):
+            t = self._dust_tex.get(f"detail{min(i, n_layers - 1)}") if n_layers else self._noise()
+            units[f"u_detail{i}"] = (t, 4 + i)
+        for name, (tex, unit) in units.items():
+            tex.use(unit)
+            if name in p:
+                p[name].value = unit
+        vals = {"u_detail_layers": n_layers if pr.detail_strength > 0 else 0,
+                "u_detail_w0": float(w[0]) if n_layers else 1.0,
+                "u_detail_w1": float(w[1]) if n_layers > 1 else 0.0,
+                "u_detail_strength": pr.detail_strength, "u_noise_period": pr.noise_period_cells,
+                "u_eye": tuple(eye), "u_grid_lo": tuple(origin),
+                "u_grid_hi": tuple(origin + h * np.asarray(dims, float)), "u_step": h * pr.dust_step_cells,
+                "u_max_steps": int(np.ceil(np.linalg.norm(dims) / pr.dust_step_cells)) + 2,
+                "u_sigma": pr.dust_extinction, "u_albedo": pr.dust_albedo,
+                "u_light_dir": tuple(self._light_dir()), "u_light_color": pr.light_color,
+                "u_ambient": pr.dust_ambient, "u_g": pr.dust_g}
+        for k, v in vals.items():
+            if k in p:
+                p[k].value = v
+        p["u_inv_vp"].write(np.linalg.inv(vp).T.astype("f4").tobytes())
+        self.fullscreen_vao.render(mgl.TRIANGLES, vertices=3)
+        ctx.disable(mgl.BLEND)
+        self.fbo.use()
+
+    def release(self):
+        self._release_geometry()
+        for t in self._dust_tex.values():
+            t.release()
+        self._dust_tex = {}
+        for obj in (self.prog_mesh, self.prog_debris, self.prog_floor, self.prog_dust, self.prog_feedback,
+                    self.cs_light, self.fbo, self.fbo_dust, self.color_tex, self.depth_tex, self._noise_tex):
+            if obj is not None:
+                obj.release()
+        if self._own_ctx:
+            self.ctx.release()

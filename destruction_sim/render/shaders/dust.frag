@@ -1,0 +1,87 @@
+#version 450
+// Volumetric dust: ray march of the density grid from the eye, stopped at the opaque depth,
+// single scattering of a directional light with self-shadowing (u_light_tr from dust_light.comp),
+// a sky ambient term, and the advected-texture detail (Neyret-style, ref. [21] of the paper):
+// a tiling noise sampled at the advected coordinates modulates the density.
+// Output (L, T): premultiplied in-scattered radiance and view transmittance, blended ONE, SRC_ALPHA.
+uniform sampler3D u_density;
+uniform sampler3D u_light_tr;
+uniform sampler3D u_detail0;
+uniform sampler3D u_detail1;
+uniform sampler3D u_noise;
+uniform int u_detail_layers;      // 0, 1 or 2
+uniform float u_detail_w0;
+uniform float u_detail_w1;
+uniform float u_detail_strength;
+uniform float u_noise_period;     // cells per noise tile
+uniform sampler2D u_depth;
+uniform mat4 u_inv_vp;
+uniform vec3 u_eye;
+uniform vec3 u_grid_lo;
+uniform vec3 u_grid_hi;
+uniform float u_step;             // m
+uniform int u_max_steps;
+uniform float u_sigma;            // extinction per unit density, 1/m per (kg/m^3)
+uniform vec3 u_albedo;
+uniform vec3 u_light_dir;
+uniform vec3 u_light_color;
+uniform vec3 u_ambient;
+uniform float u_g;                // Henyey-Greenstein asymmetry
+in vec2 v_ndc;
+out vec4 f_color;
+
+float hash12(vec2 p) {
+    vec3 p3 = fract(vec3(p.xyx) * 0.1031);
+    p3 += dot(p3, p3.yzx + 33.33);
+    return fract((p3.x + p3.y) * p3.z);
+}
+
+void main() {
+    vec4 a = u_inv_vp * vec4(v_ndc, -1.0, 1.0);
+    vec4 b = u_inv_vp * vec4(v_ndc, 1.0, 1.0);
+    vec3 dir = normalize(b.xyz / b.w - a.xyz / a.w);
+    // slab test against the grid box
+    vec3 inv = 1.0 / dir;
+    vec3 t0 = (u_grid_lo - u_eye) * inv, t1 = (u_grid_hi - u_eye) * inv;
+    vec3 tmin = min(t0, t1), tmax = max(t0, t1);
+    float tn = max(max(max(tmin.x, tmin.y), tmin.z), 0.0);
+    float tf = min(min(tmax.x, tmax.y), tmax.z);
+    float d = texelFetch(u_depth, ivec2(gl_FragCoord.xy), 0).r;
+    if (d < 1.0) {
+        vec4 w = u_inv_vp * vec4(v_ndc, d * 2.0 - 1.0, 1.0);
+        tf = min(tf, dot(w.xyz / w.w - u_eye, dir));
+    }
+    if (tf <= tn) discard;
+    vec3 size = u_grid_hi - u_grid_lo;
+    vec3 dims = vec3(textureSize(u_density, 0));
+    float cosang = dot(dir, u_light_dir);
+    float g2 = u_g * u_g;
+    float phase = (1.0 - g2) / (12.566371 * pow(1.0 + g2 - 2.0 * u_g * cosang, 1.5));
+    vec3 L = vec3(0.0);
+    float T = 1.0;
+    float t = tn + u_step * hash12(gl_FragCoord.xy);
+    for (int i = 0; i < u_max_steps && t < tf; ++i) {
+        vec3 p = u_eye + dir * t;
+        vec3 uvw = (p - u_grid_lo) / size;
+        float rho = texture(u_density, uvw).r;
+        if (rho > 0.0) {
+            if (u_detail_layers > 0) {
+                float n = u_detail_w0 * texture(u_noise, texture(u_detail0, uvw).xyz / u_noise_period).r;
+                if (u_detail_layers > 1)
+                    n += u_detail_w1 * texture(u_noise, texture(u_detail1, uvw).xyz / u_noise_period).r;
+                n /= max(u_detail_w0 + (u_detail_layers > 1 ? u_detail_w1 : 0.0), 1e-6);
+                rho *= max(1.0 + u_detail_strength * (2.0 * n - 1.0), 0.0);
+            }
+            float dt = min(u_step, tf - t);
+            float ext = u_sigma * rho;
+            float a_step = 1.0 - exp(-ext * dt);
+            float tl = texture(u_light_tr, uvw).r;
+            vec3 S = u_albedo * (u_light_color * tl * phase * 12.566371 + u_ambient);
+            L += T * S * a_step;
+            T *= 1.0 - a_step;
+            if (T < 0.003) { T = 0.0; break; }
+        }
+        t += u_step;
+    }
+    f_color = vec4(L, T);
+}
