@@ -19,7 +19,8 @@ Contract
   read from the deserialized message. READY acks start once every listed topic (or, when
   recording everything, the frame source) is subscribed and matched.
 * SIGINT/SIGTERM set a flag; the spin loop stops between callbacks (never inside a
-  write), the bag is finalized (summary + metadata.yaml) and the per-topic counts are
+  write), takes what DDS already delivered (until quiet, at most ``drain_s``), the bag
+  is finalized (summary + metadata.yaml) and the per-topic counts are
   printed as one JSON line on stdout (and written to ``stats_file``). :func:`main`
   returns 0, 2 for a bad parameter or unusable output directory, 1 on a write failure
   (what was flushed stays readable).
@@ -117,6 +118,8 @@ class BagRecorder(Node):
                                   "topic whose messages are frames (fields frame, header)")
         self.flush_on_ack = declare(self, "flush_on_ack", True, "write the open chunk to the "
                                     "OS before acknowledging a frame")
+        self.drain_s = declare(self, "drain_s", 2.0, "on stop, keep taking messages DDS has "
+                               "already delivered for at most this long", lo=0.0, hi=600.0)
         self.stats_file = declare(self, "stats_file", "", "also write the final per-topic "
                                   "counts as JSON to this file ('' = no)")
         msg_dirs = _strings(self, "msg_dirs", [], "extra directories searched for .msg files")
@@ -277,6 +280,17 @@ class BagRecorder(Node):
                 self.get_logger().error(f"flush failed, stopping: {exc}")
 
     # ------------------------------------------------------------------ end
+    def drain(self, executor) -> None:
+        """After a stop request: take what DDS already delivered (until quiet or drain_s)."""
+        if self.failed is not None or self.drain_s <= 0:
+            return
+        deadline = time.monotonic() + self.drain_s
+        quiet = 0
+        while time.monotonic() < deadline and quiet < 3:
+            before = self.writer.message_count
+            executor.spin_once(timeout_sec=0.02)
+            quiet = quiet + 1 if self.writer.message_count == before else 0
+
     def counts(self) -> dict[str, int]:
         return dict(self.writer.counts)
 
@@ -318,6 +332,7 @@ def main(args: list[str] | None = None) -> int:
         ex.add_node(node)
         while stop["sig"] is None and not node.stop_requested:
             ex.spin_once(timeout_sec=0.05)
+        node.drain(ex)
         ex.remove_node(node)
         if node.failed is not None:
             rc = 1

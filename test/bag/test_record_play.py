@@ -142,8 +142,7 @@ def test_record_then_play(tmp_path):
         -p "topics:=[/chatter,/pose,/static]" -p stats_file:=rec_stats.json > rec.out 2> rec.err &
     REC=$!
     $PY pub.py 300 > pub.out
-    sleep 0.5
-    kill -INT $REC
+    kill -INT $REC        # at once: what DDS acknowledged must still reach the bag
     wait $REC
     $PY sub.py sub1 '{json.dumps(want)}' 40 > sub1.out &
     SUB=$!
@@ -311,3 +310,54 @@ def test_recorder_refuses_unwritable_output(tmp_path):
     assert "cannot create the bag" in (tmp_path / "rec.err").read_text()
     err2 = (tmp_path / "rec2.err").read_text()
     assert "chunk_size" in err2 and "5" in err2
+
+
+BURST = textwrap.dedent("""
+    import json, os, sys, time, rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+    rclpy.init()
+    n = rclpy.create_node("burst")
+    pub = n.create_publisher(Image, "/img", QoSProfile(
+        depth=1, history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+    t0 = time.time()
+    while pub.get_subscription_count() < 1 and time.time() - t0 < 30:
+        time.sleep(0.02)
+    size, count = int(sys.argv[1]), int(sys.argv[2])
+    noise = os.urandom(size)                     # incompressible: the recorder works hardest
+    raws = []
+    for i in range(count):
+        img = Image(height=1, width=size, step=size, encoding="mono8")
+        img.header.frame_id = str(i)
+        img.data = noise[i:] + noise[:i]
+        raws.append(serialize_message(img))
+    for raw in raws:
+        pub.publish(raw)                         # raw bytes, as fast as DDS takes them
+    ok = pub.wait_for_all_acked(Duration(seconds=30))
+    print(json.dumps({"sent": count, "acked": ok}), flush=True)
+""")
+
+
+def test_recorder_stop_keeps_what_dds_delivered(tmp_path):
+    """SIGINT right after the publisher's messages were acknowledged: none is missing."""
+    (tmp_path / "burst.py").write_text(BURST)
+    script = """
+    $PY -m destruction_sim.nodes.bag_recorder --ros-args -p output:=bag \\
+        -p "topics:=[/img]" -p drain_s:=10.0 > rec.out 2> rec.err &
+    REC=$!
+    $PY burst.py 3000000 40 > burst.out
+    kill -INT $REC
+    wait $REC
+    """
+    run_netns(textwrap.dedent(script), domain=115, cwd=tmp_path)
+    sent = _json_lines(tmp_path / "burst.out")[-1]
+    assert sent == {"sent": 40, "acked": True}
+    rec = _json_lines(tmp_path / "rec.out")[-1]
+    assert rec["finalized"] and rec["counts"] == {"/img": 40}
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    frames = [deserialize_message(m.data, Image).header.frame_id
+              for m in BagReader(tmp_path / "bag").messages()]
+    assert frames == [str(i) for i in range(40)]
