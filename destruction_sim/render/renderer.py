@@ -223,6 +223,22 @@ def eq8_positions(elems, rel, weights, positions, orientations, active=None, own
     return (w[..., None] * p).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0)[:, None]
 
 
+def triangulate_faces(g):
+    """Fan triangulation of every (convex, CCW) cell face.  Returns (tris (T,3) uint32 global
+    vertex ids, face of each triangle (T,), per-element triangle offsets (N+1,))."""
+    fo = np.asarray(g.face_vertex_offsets, dtype=np.int64)
+    fvi = np.asarray(g.face_vertex_indices, dtype=np.int64)
+    face_len = np.diff(fo)
+    tri_count = np.maximum(face_len - 2, 0)
+    t_face = np.repeat(np.arange(len(face_len)), tri_count)
+    t_k = np.arange(len(t_face)) - np.repeat(np.cumsum(tri_count) - tri_count, tri_count)
+    base = fo[t_face]
+    tris = np.stack([fvi[base], fvi[base + t_k + 1], fvi[base + t_k + 2]], axis=1).astype(np.uint32)
+    cfo = np.asarray(g.cell_face_offsets, dtype=np.int64)
+    tri_off = np.concatenate([[0], np.cumsum(tri_count)])[cfo]
+    return tris, t_face, tri_off
+
+
 # ----------------------------------------------------------------------------- renderer
 
 class Renderer:
@@ -333,13 +349,7 @@ class Renderer:
                       "springs_without_face": int(n_springs - len(np.unique(sp_of_idx[m])))}
 
         # triangles (fans of the CCW polygons), grouped by element (faces are ordered by element)
-        tri_count = np.maximum(face_len - 2, 0)
-        t_face = np.repeat(np.arange(len(face_len)), tri_count)
-        t_k = np.arange(len(t_face)) - np.repeat(np.cumsum(tri_count) - tri_count, tri_count)
-        base = fo[t_face]
-        tris = np.stack([fvi[base], fvi[base + t_k + 1], fvi[base + t_k + 2]], axis=1).astype(np.uint32)
-        cfo = np.asarray(g.cell_face_offsets, dtype=np.int64)
-        tri_off = np.concatenate([[0], np.cumsum(tri_count)])[cfo]          # (N+1) per element
+        tris, t_face, tri_off = triangulate_faces(g)
         self._elem_index_first = (3 * tri_off[:-1]).astype(np.uint32)
         self._elem_index_count = (3 * np.diff(tri_off)).astype(np.uint32)
         self.n_triangles = len(tris)

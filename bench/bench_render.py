@@ -1,0 +1,129 @@
+"""Frame-time benchmark of the renderer (the paper's Table 1a resolutions) on whatever GL the
+EGL context gives (Mesa llvmpipe on the CPU here).
+
+Usage: python bench/bench_render.py [--frames N] [--sizes 320x180,640x360,...] [--debris D]
+                                    [--dust N] [--no-detail] [--json out.json]
+
+Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
+r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
+weight texture do real work); debris: D pieces of random source elements (default 2000);
+dust: an N^3 grid (default 64) with a plume in front of the wall and a detail field.
+Prints per configuration and resolution the median frame time, fps and each pass's share.
+Times are wall-clock with glFinish after every pass (RenderParams.sync_timings).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+from scipy.spatial import Delaunay
+from scipy.spatial.transform import Rotation
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from destruction_sim.core.cells import compute_cells  # noqa: E402
+from destruction_sim.render.camera import Camera  # noqa: E402
+from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer, RenderParams  # noqa: E402
+
+PASSES = ("upload", "meshes", "debris", "dust_light", "dust", "readback")
+
+
+def box_mesh(lo, hi):
+    v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])], float)
+    t = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    return v, t
+
+
+def wall_scene(n=2048, size=(1.0, 0.08, 1.0), seed=0):
+    rng = np.random.default_rng(seed)
+    hi = np.asarray(size, float)
+    c = rng.uniform(0.005, hi - 0.005, (n, 3))
+    s = Delaunay(c).simplices
+    e = np.unique(np.sort(np.concatenate([s[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), axis=1), axis=0)
+    v, t = box_mesh((0, 0, 0), hi)
+    return compute_cells(c, v, t, e), e
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=5)
+    ap.add_argument("--sizes", default="320x180,640x360,960x540,1280x720")
+    ap.add_argument("--elements", type=int, default=2048)
+    ap.add_argument("--debris", type=int, default=2000)
+    ap.add_argument("--dust", type=int, default=64)
+    ap.add_argument("--no-detail", action="store_true")
+    ap.add_argument("--json")
+    a = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    g, springs = wall_scene(a.elements)
+    t_cells = time.perf_counter() - t0
+    n = g.n_elements
+    rng = np.random.default_rng(1)
+    pos = g.centres + rng.normal(0, 0.001, (n, 3))
+    quat = Rotation.from_rotvec(rng.normal(0, 0.02, (n, 3))).as_quat()
+    intact = rng.random(len(springs)) > 0.25
+    nd = a.debris
+    debris = DebrisFrame(positions=rng.uniform([0.0, -0.4, 0.01], [1.0, 0.0, 0.3], (nd, 3)),
+                         orientations=Rotation.random(nd, random_state=2).as_quat(),
+                         sizes=rng.uniform(0.004, 0.02, nd), source_elements=rng.integers(0, n, nd))
+    m = a.dust
+    h = 1.6 / m
+    origin = np.array([-0.3, -0.9, 0.0])
+    cc = origin + (np.arange(m) + 0.5)[:, None] * h
+    x, y, z = np.meshgrid(cc[:, 0], cc[:, 1], cc[:, 2], indexing="ij")
+    rho = (0.004 * np.exp(-(((x - 0.5) / 0.35) ** 2 + ((y + 0.25) / 0.25) ** 2 + ((z - 0.25) / 0.3) ** 2))
+           ).astype(np.float32)
+    rho[rho < 1e-5] = 0
+    detail = None if a.no_detail else (np.indices((m, m, m)).astype(np.float32) + rng.normal(0, 0.3, (3, m, m, m)).astype(np.float32))
+    dust = DustFrame(rho, origin=origin, cell_size=h, detail=detail)
+    radii = np.full(n, 0.017)
+
+    sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
+    configs = [("meshes", {}), ("+debris", {"debris": debris}), ("+dust", {"debris": debris, "dust": dust})]
+    rows = []
+    renderer_name = None
+    for w, hgt in sizes:
+        r = Renderer(w, hgt, params=RenderParams())
+        renderer_name = r.gl_renderer
+        t1 = time.perf_counter()
+        r.set_geometry(g, springs, radii=radii)
+        t_set = time.perf_counter() - t1
+        r.camera = Camera.frame_bounds((0, -0.4, 0), (1.0, 0.08, 1.0), aspect=w / hgt, elevation_deg=15.0)
+        t1 = time.perf_counter()
+        nt = r.update_springs(intact)
+        t_upd = time.perf_counter() - t1
+        for name, kw in configs:
+            r.render(pos, quat, **kw)   # warm-up (shader JIT in llvmpipe)
+            times = []
+            for _ in range(a.frames):
+                r.render(pos, quat, **kw)
+                times.append(dict(r.last_timings))
+            tot = np.median([t["total"] for t in times])
+            share = {p: float(np.median([t[p] for t in times])) for p in PASSES}
+            rows.append({"size": f"{w}x{hgt}", "config": name, "ms": float(tot), "fps": 1e3 / tot,
+                         "passes_ms": share})
+        r.release()
+
+    print(f"GL: {renderer_name}; elements {n}, vertices {g.vertex_positions.shape[0]}, faces {len(g.face_normals)}, "
+          f"springs {len(springs)} (25% broken: {nt} weight texels written in {t_upd * 1e3:.1f} ms), debris {nd}, "
+          f"dust {m}^3{'' if detail is not None else ' (no detail)'}; cells {t_cells:.1f} s, "
+          f"set_geometry {t_set * 1e3:.0f} ms; median of {a.frames} frames")
+    hdr = f"{'size':>9} {'config':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
+    print(hdr)
+    print("-" * len(hdr))
+    for row in rows:
+        sh = " ".join(f"{100 * row['passes_ms'][p] / row['ms']:9.1f}%" for p in PASSES)
+        print(f"{row['size']:>9} {row['config']:>8} {row['ms']:8.1f} {row['fps']:6.1f} | {sh}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"renderer": renderer_name, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
