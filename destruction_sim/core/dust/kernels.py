@@ -52,6 +52,28 @@ def _vel_at(u, v, w, x, y, z):
             _trilinear(w, x - 0.5, y - 0.5, z))
 
 
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _cell_weights(x, y, z, nx, ny, nz):
+    """Clamped trilinear base index and fractions for cell-centred arrays (index coords)."""
+    x = _clampf(x, 0.0, nx - 1.0)
+    y = _clampf(y, 0.0, ny - 1.0)
+    z = _clampf(z, 0.0, nz - 1.0)
+    i0 = min(int(x), nx - 2)
+    j0 = min(int(y), ny - 2)
+    k0 = min(int(z), nz - 2)
+    return i0, j0, k0, x - i0, y - j0, z - k0
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _lerp3(f, i0, j0, k0, fx, fy, fz):
+    gx = 1.0 - fx
+    c00 = f[k0, j0, i0] * gx + f[k0, j0, i0 + 1] * fx
+    c10 = f[k0, j0 + 1, i0] * gx + f[k0, j0 + 1, i0 + 1] * fx
+    c01 = f[k0 + 1, j0, i0] * gx + f[k0 + 1, j0, i0 + 1] * fx
+    c11 = f[k0 + 1, j0 + 1, i0] * gx + f[k0 + 1, j0 + 1, i0 + 1] * fx
+    return (c00 * (1.0 - fy) + c10 * fy) * (1.0 - fz) + (c01 * (1.0 - fy) + c11 * fy) * fz
+
+
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def _advect_u(u, v, w, u_out, s):
     nz, ny, nxp = u.shape
@@ -64,7 +86,8 @@ def _advect_u(u, v, w, u_out, s):
                 vx = u[k, j, i]
                 vy = 0.25 * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
                 vz = 0.25 * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
-                u_out[k, j, i] = _trilinear(u, i - s * vx, j - s * vy, k - s * vz)
+                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx + 1, ny, nz)
+                u_out[k, j, i] = _lerp3(u, a0, b0, c0, fx, fy, fz)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -79,7 +102,8 @@ def _advect_v(u, v, w, v_out, s):
                 vy = v[k, j, i]
                 vx = 0.25 * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
                 vz = 0.25 * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
-                v_out[k, j, i] = _trilinear(v, i - s * vx, j - s * vy, k - s * vz)
+                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny + 1, nz)
+                v_out[k, j, i] = _lerp3(v, a0, b0, c0, fx, fy, fz)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -95,7 +119,8 @@ def _advect_w(u, v, w, w_out, s):
                 vz = w[k, j, i]
                 vx = 0.25 * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
                 vy = 0.25 * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
-                w_out[k, j, i] = _trilinear(w, i - s * vx, j - s * vy, k - s * vz)
+                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny, nz + 1)
+                w_out[k, j, i] = _lerp3(w, a0, b0, c0, fx, fy, fz)
 
 
 def advect_velocity(u, v, w, u_out, v_out, w_out, s):
@@ -111,92 +136,82 @@ def advect_velocity(u, v, w, u_out, v_out, w_out, s):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def advect_scalars(u, v, w, q, q_out, s, w_extra, zero_outside):
-    """Semi-Lagrangian advection of a stack of cell-centred fields q (m, nz, ny, nx).
-
-    Backtrace: RK2 midpoint (the Euler backtrace of Crane et al. is not volume
-    preserving: in a rotation its departure map has Jacobian 1 + (omega dt)^2 and
-    the total mass decays by that factor every step; RK2 makes it O(dt^3)).  An
-    extra vertical velocity w_extra (m/s) is added for every field.  The trilinear
-    weights are computed once per cell and applied to all m fields.
-    zero_outside: fields with a True entry read 0 outside the grid (inflow of
-    clean air through open boundaries) instead of the clamped boundary value.
-    """
-    m, nz, ny, nx = q.shape
+def cell_velocity(u, v, w, uc, vc, wc):
+    """Cell-centred velocity (mean of the two faces per axis)."""
+    nz, ny, nx = uc.shape
     for k in prange(nz):
         for j in range(ny):
             for i in range(nx):
-                vx = 0.5 * (u[k, j, i] + u[k, j, i + 1])
-                vy = 0.5 * (v[k, j, i] + v[k, j + 1, i])
-                vz = 0.5 * (w[k, j, i] + w[k + 1, j, i]) + w_extra
-                # RK2 (midpoint) backtrace in cell units (cell centre (i, j, k) at (i+.5, j+.5, k+.5))
-                mx = i + 0.5 - 0.5 * s * vx
-                my = j + 0.5 - 0.5 * s * vy
-                mz = k + 0.5 - 0.5 * s * vz
-                vx, vy, vz = _vel_at(u, v, w, mx, my, mz)
-                vz += w_extra
-                x = i - s * vx
-                y = j - s * vy
-                z = k - s * vz
-                outside = x < -0.5 or y < -0.5 or z < -0.5 or x > nx - 0.5 or y > ny - 0.5 or z > nz - 0.5
-                x = _clampf(x, 0.0, nx - 1.0)
-                y = _clampf(y, 0.0, ny - 1.0)
-                z = _clampf(z, 0.0, nz - 1.0)
-                i0 = min(int(x), nx - 2)
-                j0 = min(int(y), ny - 2)
-                k0 = min(int(z), nz - 2)
-                fx = x - i0
-                fy = y - j0
-                fz = z - k0
-                gx = 1 - fx
-                gy = 1 - fy
-                gz = 1 - fz
-                w000 = gx * gy * gz
-                w100 = fx * gy * gz
-                w010 = gx * fy * gz
-                w110 = fx * fy * gz
-                w001 = gx * gy * fz
-                w101 = fx * gy * fz
-                w011 = gx * fy * fz
-                w111 = fx * fy * fz
-                for f in range(m):
-                    if outside and zero_outside[f]:
-                        q_out[f, k, j, i] = 0.0
-                    else:
-                        q_out[f, k, j, i] = (w000 * q[f, k0, j0, i0] + w100 * q[f, k0, j0, i0 + 1]
-                                             + w010 * q[f, k0, j0 + 1, i0] + w110 * q[f, k0, j0 + 1, i0 + 1]
-                                             + w001 * q[f, k0 + 1, j0, i0] + w101 * q[f, k0 + 1, j0, i0 + 1]
-                                             + w011 * q[f, k0 + 1, j0 + 1, i0] + w111 * q[f, k0 + 1, j0 + 1, i0 + 1])
+                uc[k, j, i] = 0.5 * (u[k, j, i] + u[k, j, i + 1])
+                vc[k, j, i] = 0.5 * (v[k, j, i] + v[k, j + 1, i])
+                wc[k, j, i] = 0.5 * (w[k, j, i] + w[k + 1, j, i])
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def maccormack_correct(q, q_fwd, q_back, u, v, w, s, out):
-    """MacCormack (Selle et al. 2008): out = fwd + (q - back) / 2, clamped to the
-    min/max of the 8 values the forward step interpolated from (keeps it stable)."""
-    m, nz, ny, nx = q.shape
+def departure_points(uc, vc, wc, s, w_extra, px, py, pz):
+    """Semi-Lagrangian departure points of the cell centres, in cell-index coordinates.
+
+    uc, vc, wc: cell-centred velocity (``cell_velocity``), m/s; s = dt / h; an
+    extra vertical velocity w_extra (m/s) is added.  Backtrace: RK2 midpoint.
+    The Euler backtrace of Crane et al. is not volume preserving: in a rotation
+    its departure map has Jacobian 1 + (omega dt)^2, and the advected mass decays
+    by that factor every step; RK2 leaves an O((omega dt)^4) error.
+    Split from the sampling so both loops vectorise (one fused loop with a
+    per-field inner loop ran 3-5x slower).
+    """
+    nz, ny, nx = uc.shape
     for k in prange(nz):
         for j in range(ny):
             for i in range(nx):
-                vx = 0.5 * (u[k, j, i] + u[k, j, i + 1])
-                vy = 0.5 * (v[k, j, i] + v[k, j + 1, i])
-                vz = 0.5 * (w[k, j, i] + w[k + 1, j, i])
-                x = _clampf(i - s * vx, 0.0, nx - 1.0)
-                y = _clampf(j - s * vy, 0.0, ny - 1.0)
-                z = _clampf(k - s * vz, 0.0, nz - 1.0)
-                i0 = min(int(x), nx - 2)
-                j0 = min(int(y), ny - 2)
-                k0 = min(int(z), nz - 2)
-                for f in range(m):
-                    lo = 1e30
-                    hi = -1e30
-                    for dk in range(2):
-                        for dj in range(2):
-                            for di in range(2):
-                                val = q[f, k0 + dk, j0 + dj, i0 + di]
-                                lo = min(lo, val)
-                                hi = max(hi, val)
-                    r = q_fwd[f, k, j, i] + 0.5 * (q[f, k, j, i] - q_back[f, k, j, i])
-                    out[f, k, j, i] = _clampf(r, lo, hi)
+                mx = i - 0.5 * s * uc[k, j, i]
+                my = j - 0.5 * s * vc[k, j, i]
+                mz = k - 0.5 * s * (wc[k, j, i] + w_extra)
+                i0, j0, k0, fx, fy, fz = _cell_weights(mx, my, mz, nx, ny, nz)
+                px[k, j, i] = i - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
+                py[k, j, i] = j - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
+                pz[k, j, i] = k - s * (_lerp3(wc, i0, j0, k0, fx, fy, fz) + w_extra)
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def sample_at(q, px, py, pz, out, zero_outside):
+    """out = q trilinearly sampled at the departure points (clamped to the grid).
+
+    zero_outside: points outside the grid read 0 (clean air flowing in through
+    open boundaries) instead of the nearest boundary value."""
+    nz, ny, nx = q.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                x = px[k, j, i]
+                y = py[k, j, i]
+                z = pz[k, j, i]
+                a0, b0, c0, gx, gy, gz = _cell_weights(x, y, z, nx, ny, nz)
+                val = _lerp3(q, a0, b0, c0, gx, gy, gz)
+                if zero_outside:
+                    inside = (x >= -0.5) & (y >= -0.5) & (z >= -0.5) & (x <= nx - 0.5) & (y <= ny - 0.5) & (z <= nz - 0.5)
+                    val = val if inside else 0.0
+                out[k, j, i] = val
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def maccormack_correct(q, q_fwd, q_back, px, py, pz, out):
+    """MacCormack (Selle et al. 2008): out = fwd + (q - back) / 2, clamped to the
+    min/max of the 8 values the forward step interpolated from (keeps it stable)."""
+    nz, ny, nx = q.shape
+    for k in prange(nz):
+        for j in range(ny):
+            for i in range(nx):
+                i0, j0, k0, fx, fy, fz = _cell_weights(px[k, j, i], py[k, j, i], pz[k, j, i], nx, ny, nz)
+                lo = q[k0, j0, i0]
+                hi = lo
+                for dk in range(2):
+                    for dj in range(2):
+                        for di in range(2):
+                            val = q[k0 + dk, j0 + dj, i0 + di]
+                            lo = min(lo, val)
+                            hi = max(hi, val)
+                r = q_fwd[k, j, i] + 0.5 * (q[k, j, i] - q_back[k, j, i])
+                out[k, j, i] = _clampf(r, lo, hi)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")

@@ -11,10 +11,17 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   -> settling -> dissipation -> detail field.
 * Advection: semi-Lagrangian, one Euler backtrace, trilinear (Crane et al.);
   ``advection='maccormack'`` uses MacCormack with min/max clamping for the cell
-  fields (density, detail).  Semi-Lagrangian advection is not conservative; with
-  ``conserve_mass`` (default) the total dust mass after advection is reset to
-  the mass before it minus the upwind outflow through open faces (closed box:
-  exactly the mass before).  Sources, settling onto the floor, dissipation and
+  fields (density, detail).  Cell fields use an RK2 (midpoint) backtrace.
+  Semi-Lagrangian advection is not conservative: trilinear interpolation error
+  ~ h^2 f(1-f) q''/8 does not integrate to zero when the fractional offset f
+  varies over a blob (shear, jets), so under-resolved dust loses or gains mass:
+  measured without correction, 24^3 closed box, 30 one-cell sources at 2 m/s,
+  200 steps of 1/60 s: -50 % (no buoyancy), -19 %..-34 % (buoyancy -8);
+  a smooth blob (sigma = 2 cells) in a box vortex: -11 % per revolution; a
+  uniform translation: exact.  With ``conserve_mass`` (default) the total dust
+  mass after advection is therefore reset to the mass before it minus the
+  upwind outflow through open faces (closed box: exactly the mass before).
+  A flux-form (conservative) scheme would fix the cause; not done yet.  Sources, settling onto the floor, dissipation and
   outflow are accounted for separately (``mass_added``, ``mass_deposited``,
   ``mass_dissipated``, ``mass_outflow``).
 * Pressure: direct spectral Poisson solver.  The MAC Laplacian on a box is
@@ -128,6 +135,7 @@ class DustSim:
         self._u2, self._v2, self._w2 = np.zeros_like(self.u), np.zeros_like(self.v), np.zeros_like(self.w)
         self._div = np.zeros((nz, ny, nx), f32)
         self._scratch = [np.zeros((nz, ny, nx), f32) for _ in range(7)]
+        self._mc_scratch = [np.zeros((nz, ny, nx), f32) for _ in range(3)] if self.params.advection == "maccormack" else None
         self.deposited = np.zeros((ny, nx), np.float64)   # kg/m^3-cells landed per floor column
         opn = self.params.boundary == "open"
         self._open = opn
@@ -284,13 +292,19 @@ class DustSim:
         out_flow = 0.0
         if self._open:
             out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
-        K.advect_scalars(self.u, self.v, self.w, self._fields, self._fields_out, s, np.float32(0.0), self._zero_outside)
+        uc, vc, wc, px, py, pz = self._scratch[:6]
+        K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
+        K.departure_points(uc, vc, wc, s, np.float32(0.0), px, py, pz)
+        for f in range(len(self._fields)):
+            K.sample_at(self._fields[f], px, py, pz, self._fields_out[f], bool(self._zero_outside[f]))
         if p.advection == "maccormack":
-            back = np.empty_like(self._fields)
-            K.advect_scalars(self.u, self.v, self.w, self._fields_out, back, -s, np.float32(0.0), self._zero_outside)
-            corrected = np.empty_like(self._fields)
-            K.maccormack_correct(self._fields, self._fields_out, back, self.u, self.v, self.w, s, corrected)
-            self._fields_out = corrected
+            bx, by, bz = self._mc_scratch
+            K.departure_points(uc, vc, wc, -s, np.float32(0.0), bx, by, bz)
+            back = self._scratch[6]
+            for f in range(len(self._fields)):
+                K.sample_at(self._fields_out[f], bx, by, bz, back, bool(self._zero_outside[f]))
+                fwd = self._fields_out[f].copy()
+                K.maccormack_correct(self._fields[f], fwd, back, px, py, pz, self._fields_out[f])
         self._fields, self._fields_out = self._fields_out, self._fields
         rho = self._fields[0]
         out_flow = min(out_flow, m_before)
