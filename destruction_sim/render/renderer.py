@@ -82,7 +82,10 @@ class RenderParams:
     dust_ambient: tuple = (0.30, 0.32, 0.36)
     dust_g: float = 0.3                 # Henyey-Greenstein asymmetry (forward scattering)
     dust_step_cells: float = 1.0        # view-march step, in cells
-    dust_light_steps: int = 256         # cap on light-march steps (cells) per grid cell
+    dust_light_steps: int = 256         # cap on light-march steps per light cell
+    dust_light_downsample: int = 2      # density cells per light-transmittance cell (1 or 2)
+    dust_resolution_scale: int = 2      # screen pixels per dust ray along x and y (1 or 2); the
+                                        # ray stops at the nearest opaque depth of its footprint
     detail_strength: float = 0.6        # 0: detail field ignored
     noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
     noise_size: int = 32
@@ -710,12 +713,22 @@ class Renderer:
         if not np.any(rho > 0):
             return False
         self._tex3d("density", dims, 1).write(rho.tobytes())
-        lt = self._tex3d("light", dims, 1)
+        down = max(1, int(self.params.dust_light_downsample))
+        self._tex3d("light", tuple(-(-d // down) for d in dims), 1)
         layers, w = dust.detail_layers()
         for i, layer in enumerate(layers):
             self._tex3d(f"detail{i}", dims, 3).write(layer.tobytes())
-        self._dust_frame = (np.asarray(dust.origin, float).reshape(3), float(dust.cell_size), dims, len(layers), w)
-        del lt
+        # occupied box (x y z index ranges, widened by one cell for the linear filter)
+        occ = rho > 0
+        rng_ = []
+        for ax in (2, 1, 0):   # rho is (z, y, x)
+            other = tuple(a for a in (0, 1, 2) if a != ax)
+            nz = np.nonzero(occ.any(axis=other))[0]
+            rng_.append((max(int(nz[0]) - 1, 0), min(int(nz[-1]) + 2, rho.shape[ax])))
+        origin = np.asarray(dust.origin, float).reshape(3)
+        h = float(dust.cell_size)
+        box = (origin + h * np.array([r[0] for r in rng_]), origin + h * np.array([r[1] for r in rng_]))
+        self._dust_frame = (origin, h, dims, len(layers), w, box)
         return True
 
     def _light_dir(self):
@@ -723,25 +736,43 @@ class Renderer:
         return ld / np.linalg.norm(ld)
 
     def _dust_light(self):
-        origin, h, dims, _, _ = self._dust_frame
+        origin, h, dims, _, _, _ = self._dust_frame
         cs = self.cs_light
+        lt = self._dust_tex["light"]
+        down = max(1, int(self.params.dust_light_downsample))
         self._dust_tex["density"].use(0)
         cs["u_density"].value = 0
         self._dust_tex["light"].bind_to_image(0, read=False, write=True)
-        cs["u_dims"].value = dims
+        cs["u_dims"].value = lt.size
+        cs["u_down"].value = down
         cs["u_light_dir"].value = tuple(self._light_dir())
         cs["u_sigma_cell"].value = self.params.dust_extinction * h
         cs["u_steps"].value = int(self.params.dust_light_steps)
-        cs.run(*[-(-d // 4) for d in dims])
+        cs.run(*[-(-d // 4) for d in lt.size])
         self.ctx.memory_barrier()
 
     def _dust_march(self, vp, eye):
-        origin, h, dims, n_layers, w = self._dust_frame
+        origin, h, dims, n_layers, w, box = self._dust_frame
         pr, p, mgl, ctx = self.params, self.prog_dust, self._mgl, self.ctx
-        self.fbo_dust.use()
+        sc = max(1, int(pr.dust_resolution_scale))
         ctx.disable(mgl.DEPTH_TEST)
-        ctx.enable(mgl.BLEND)
-        ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+        if sc == 1:
+            self.fbo_dust.use()
+            ctx.enable(mgl.BLEND)
+            ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+        else:
+            lo_size = (-(-self.width // sc), -(-self.height // sc))
+            if getattr(self, "_dust_lo", None) is None or self._dust_lo.size != lo_size:
+                self._dust_lo = ctx.texture(lo_size, 4, dtype="f2")
+                self._dust_lo.filter = (mgl.NEAREST, mgl.NEAREST)
+                self._fbo_lo = ctx.framebuffer(color_attachments=[self._dust_lo])
+                self._prog_comp = ctx.program(vertex_shader=_shader("fullscreen.vert"),
+                                              fragment_shader=_shader("composite.frag"))
+                self._comp_vao = ctx.vertex_array(self._prog_comp, [])
+            self._fbo_lo.use()
+            ctx.viewport = (0, 0) + lo_size
+            ctx.disable(mgl.BLEND)
+            self._fbo_lo.clear(0.0, 0.0, 0.0, 1.0)
         units = {"u_density": (self._dust_tex["density"], 0), "u_light_tr": (self._dust_tex["light"], 1),
                  "u_noise": (self._noise(), 2), "u_depth": (self.depth_tex, 3)}
         for i in range(2):
@@ -755,7 +786,8 @@ class Renderer:
                 "u_detail_w0": float(w[0]) if n_layers else 1.0,
                 "u_detail_w1": float(w[1]) if n_layers > 1 else 0.0,
                 "u_detail_strength": pr.detail_strength, "u_noise_period": pr.noise_period_cells,
-                "u_eye": tuple(eye), "u_grid_lo": tuple(origin),
+                "u_eye": tuple(eye), "u_grid_lo": tuple(origin), "u_depth_scale": sc,
+                "u_box_lo": tuple(box[0]), "u_box_hi": tuple(box[1]),
                 "u_grid_hi": tuple(origin + h * np.asarray(dims, float)), "u_step": h * pr.dust_step_cells,
                 "u_max_steps": int(np.ceil(np.linalg.norm(dims) / pr.dust_step_cells)) + 2,
                 "u_sigma": pr.dust_extinction, "u_albedo": pr.dust_albedo,
@@ -766,6 +798,15 @@ class Renderer:
                 p[k].value = v
         p["u_inv_vp"].write(np.linalg.inv(vp).T.astype("f4").tobytes())
         self.fullscreen_vao.render(mgl.TRIANGLES, vertices=3)
+        if sc != 1:
+            self.fbo_dust.use()
+            ctx.viewport = (0, 0, self.width, self.height)
+            ctx.enable(mgl.BLEND)
+            ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+            self._dust_lo.use(0)
+            self._prog_comp["u_lo"].value = 0
+            self._prog_comp["u_scale"].value = sc
+            self._comp_vao.render(mgl.TRIANGLES, vertices=3)
         ctx.disable(mgl.BLEND)
         self.fbo.use()
 

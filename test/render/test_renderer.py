@@ -283,19 +283,22 @@ def test_dust_is_composited_against_the_opaque_depth(flat, scene):
 
 def test_dust_self_shadowing_darkens_away_from_the_light(ctx, scene):
     g, sp = scene
-    r = Renderer(64, 36, params=RenderParams(light_dir=(0.0, 0.0, 1.0), floor=False), ctx=ctx)
-    r.set_geometry(g, sp)
     d = dust_block((-1, -1, -1), (2, 2, 2), value=0.002, n=16)
-    r.render(*rest(g), dust=d)
-    tr = np.frombuffer(r._dust_tex["light"].read(), np.float32).reshape(16, 16, 16)  # [k, j, i]
-    col = tr[:, 8, 8]
-    assert np.all(np.diff(col) > 0)               # more light higher up (light from +z)
     h = 0.6 / 16
-    # uniform density: optical depth from cell k to the top = (15.5 - k) cells
-    expect = np.exp(-1000 * 0.002 * h * (15.5 - np.arange(16)))
-    assert np.abs(col - expect).max() < 2e-3
+    for down in (1, 2):
+        r = Renderer(64, 36, params=RenderParams(light_dir=(0.0, 0.0, 1.0), floor=False,
+                                                 dust_light_downsample=down), ctx=ctx)
+        r.set_geometry(g, sp)
+        r.render(*rest(g), dust=d)
+        m = 16 // down
+        tr = np.frombuffer(r._dust_tex["light"].read(), np.float32).reshape(m, m, m)  # [k, j, i]
+        col = tr[:, m // 2, m // 2]
+        assert np.all(np.diff(col) > 0)               # more light higher up (light from +z)
+        # uniform density: optical depth from light cell k's centre to the top of the grid
+        expect = np.exp(-1000 * 0.002 * h * (16 - down * (np.arange(m) + 0.5)))
+        assert np.abs(col - expect).max() < 2e-3
+        r.release_geometry()
 
-    r.release_geometry()
 
 
 def test_dust_detail_field_changes_the_image(flat, scene):

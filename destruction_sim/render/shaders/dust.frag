@@ -19,6 +19,9 @@ uniform mat4 u_inv_vp;
 uniform vec3 u_eye;
 uniform vec3 u_grid_lo;
 uniform vec3 u_grid_hi;
+uniform vec3 u_box_lo;            // occupied part of the grid (rays are clipped to it)
+uniform vec3 u_box_hi;
+uniform int u_depth_scale;        // full-res pixels per dust pixel (1 or 2): nearest of the footprint
 uniform float u_step;             // m
 uniform int u_max_steps;
 uniform float u_sigma;            // extinction per unit density, 1/m per (kg/m^3)
@@ -42,11 +45,16 @@ void main() {
     vec3 dir = normalize(b.xyz / b.w - a.xyz / a.w);
     // slab test against the grid box
     vec3 inv = 1.0 / dir;
-    vec3 t0 = (u_grid_lo - u_eye) * inv, t1 = (u_grid_hi - u_eye) * inv;
+    vec3 t0 = (u_box_lo - u_eye) * inv, t1 = (u_box_hi - u_eye) * inv;
     vec3 tmin = min(t0, t1), tmax = max(t0, t1);
     float tn = max(max(max(tmin.x, tmin.y), tmin.z), 0.0);
     float tf = min(min(tmax.x, tmax.y), tmax.z);
-    float d = texelFetch(u_depth, ivec2(gl_FragCoord.xy), 0).r;
+    ivec2 base = ivec2(gl_FragCoord.xy) * u_depth_scale;
+    ivec2 dmax = textureSize(u_depth, 0) - 1;
+    float d = 1.0;
+    for (int j = 0; j < u_depth_scale; ++j)
+        for (int i = 0; i < u_depth_scale; ++i)
+            d = min(d, texelFetch(u_depth, min(base + ivec2(i, j), dmax), 0).r);
     if (d < 1.0) {
         vec4 w = u_inv_vp * vec4(v_ndc, d * 2.0 - 1.0, 1.0);
         tf = min(tf, dot(w.xyz / w.w - u_eye, dir));

@@ -8,19 +8,24 @@ uniform sampler3D u_density;
 uniform ivec3 u_dims;
 uniform vec3 u_light_dir;      // towards the light, unit, grid axes = world axes
 uniform float u_sigma_cell;    // extinction per unit density over one cell length
-uniform int u_steps;           // max steps (cells)
+uniform int u_steps;           // max steps (light cells)
+uniform int u_down;            // density cells per light cell (1 or 2)
 
 void main() {
     ivec3 c = ivec3(gl_GlobalInvocationID);
     if (any(greaterThanEqual(c, u_dims))) return;
-    vec3 inv = 1.0 / vec3(u_dims);
-    vec3 p = (vec3(c) + 0.5);              // in cells
+    // u_dims: light grid; positions in density cells, steps of u_down cells
+    vec3 fine = vec3(textureSize(u_density, 0));
+    vec3 inv = 1.0 / fine;
+    float st = float(u_down);
+    vec3 p = (vec3(c) + 0.5) * st;
     float tau = 0.0;
     // start half a cell out so the cell's own density counts half
     for (int i = 0; i < u_steps; ++i) {
-        p += u_light_dir * (i == 0 ? 0.5 : 1.0);
-        if (any(lessThan(p, vec3(0.0))) || any(greaterThan(p, vec3(u_dims)))) break;
-        tau += texture(u_density, p * inv).r * (i == 0 ? 0.5 : 1.0);
+        float h = (i == 0 ? 0.5 : 1.0) * st;
+        p += u_light_dir * h;
+        if (any(lessThan(p, vec3(0.0))) || any(greaterThan(p, fine))) break;
+        tau += texture(u_density, p * inv).r * h;
     }
     imageStore(u_out, c, vec4(exp(-u_sigma_cell * tau)));
 }
