@@ -1,4 +1,5 @@
-"""Step-time benchmark of the dust grid (32^3, 64^3, 128^3) and debris (1e4, 1e6 particles).
+"""Step-time benchmark of the dust grid (32^3, 64^3, 128^3) and debris (1e4, 1e6 particles),
+plus the one-off Voronoi cell computation for the paper's 2048-element wall.
 
 Usage: python bench/bench_debris_dust.py [--steps N] [--no-detail] [--json out.json]
 Prints median / min step times after a warm-up (numba compile excluded), the
@@ -60,6 +61,23 @@ def bench_debris(n, steps):
             "sleeping": sim.sleeping_count}
 
 
+def bench_cells(n=2048):
+    from destruction_sim.core.cells import compute_cells
+
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 0.08])
+    v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+    t = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    c = np.random.default_rng(0).uniform(lo + 0.01, hi - 0.01, (n, 3))
+    out = {}
+    for convex in (True, False):
+        t0 = time.perf_counter()
+        g = compute_cells(c, v, t, convex=convex)
+        out["convex" if convex else "manifold"] = {"seconds": time.perf_counter() - t0,
+                                                    "volume_error": abs(g.cell_volumes.sum() - 0.08) / 0.08}
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=20)
@@ -83,6 +101,10 @@ def main():
         r = bench_debris(n, args.steps)
         out["debris"].append(r)
         print(f"debris {n}: median {r['median_ms']:.3f} ms (min {r['min_ms']:.3f})")
+    r = bench_cells()
+    out["cells_2048"] = r
+    for k, x in r.items():
+        print(f"cells 2048 wall ({k} path): {x['seconds']:.2f} s, volume error {x['volume_error']:.1e}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

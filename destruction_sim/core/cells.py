@@ -148,25 +148,27 @@ def _mesh_volume(v, t):
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-def _surface_planes(v, t, tol):
-    """Unique planes (n, d) with n.x <= d inside, from the triangles of a convex mesh."""
+def _plane_keys(n, d, tol):
+    """Integer keys that coincide for (numerically) equal planes."""
+    return np.hstack([np.rint(n / 1e-9), np.rint(d / max(tol, 1e-300))[:, None]]).astype(np.int64)
+
+
+def _triangle_planes(v, t):
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
     n = np.cross(b - a, c - a)
     ln = np.linalg.norm(n, axis=1)
-    keep = ln > 0
-    n = n[keep] / ln[keep, None]
-    d = np.einsum("ij,ij->i", n, a[keep])
-    planes_n, planes_d = [], []
-    for ni, di in zip(n, d):
-        dup = False
-        for pn, pd in zip(planes_n, planes_d):
-            if np.dot(pn, ni) > 1 - 1e-12 and abs(pd - di) <= tol:
-                dup = True
-                break
-        if not dup:
-            planes_n.append(ni)
-            planes_d.append(di)
-    return np.asarray(planes_n), np.asarray(planes_d)
+    n = n / np.maximum(ln, 1e-300)[:, None]
+    d = np.einsum("ij,ij->i", n, a)
+    return n, d, ln > 0
+
+
+def _surface_planes(v, t, tol):
+    """Unique planes (n, d) with n.x <= d inside, from the triangles of a convex mesh."""
+    n, d, ok = _triangle_planes(v, t)
+    n, d = n[ok], d[ok]
+    _, first = np.unique(_plane_keys(n, d, tol), axis=0, return_index=True)
+    first = np.sort(first)
+    return n[first], d[first]
 
 
 def _delaunay_neighbours(centres):
@@ -340,22 +342,9 @@ def _components(tris):
 
 def _surface_groups(v, t, tol):
     """Group id per surface triangle: coplanar (same plane within tol) triangles share an id."""
-    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
-    d = np.einsum("ij,ij->i", n, a)
-    gid = np.full(len(t), -1, dtype=np.int64)
-    gn, gd = [], []
-    for k in range(len(t)):
-        for g, (pn, pd) in enumerate(zip(gn, gd)):
-            if np.dot(pn, n[k]) > 1 - 1e-12 and abs(pd - d[k]) <= tol:
-                gid[k] = g
-                break
-        else:
-            gid[k] = len(gn)
-            gn.append(n[k])
-            gd.append(d[k])
-    return gid, np.asarray(gn)
+    n, d, _ok = _triangle_planes(v, t)
+    _, first, gid = np.unique(_plane_keys(n, d, tol), axis=0, return_index=True, return_inverse=True)
+    return gid.reshape(-1).astype(np.int64), n[first]
 
 
 def _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol):
@@ -472,6 +461,8 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
         if surf_manifold.status() != m3.Error.NoError:
             raise ValueError(f"surface mesh is not a closed manifold: {surf_manifold.status()}")
 
+    box_n = np.vstack([np.eye(3), -np.eye(3)])
+    box_d = np.concatenate([hi + 0.01 * diag, -(lo - 0.01 * diag)])
     nbr, noff = _delaunay_neighbours(c)
     spring_of = {}
     if springs is not None:
@@ -485,9 +476,19 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
         dl = np.linalg.norm(dvec, axis=1)
         nb = dvec / dl[:, None]
         mid = 0.5 * (c[js] + c[i])
-        A = np.vstack([nb, pn])
-        b = np.concatenate([-np.einsum("ij,ij->i", nb, mid), -pd])
-        labels = np.concatenate([js, np.full(len(pn), -1 if convex else -2)])
+        bb = -np.einsum("ij,ij->i", nb, mid)
+        if convex and len(pn) > 12:
+            # many surface planes (a tessellated sphere): only those that cut the
+            # cell clipped to the bounding box can be faces; the others are redundant
+            bv, _ = _convex_cell(c[i], np.vstack([nb, box_n]), np.concatenate([bb, -box_d]),
+                                 np.zeros(len(nb) + 6, dtype=np.int64), tol, area_tol)
+            cut = np.nonzero((bv @ pn.T - pd).max(axis=0) > -tol)[0]
+            cn, cd = pn[cut], pd[cut]
+        else:
+            cn, cd = pn, pd
+        A = np.vstack([nb, cn])
+        b = np.concatenate([bb, -cd])
+        labels = np.concatenate([js, np.full(len(cn), -1 if convex else -2)])
         verts, faces = _convex_cell(c[i], A, b, labels, tol, area_tol)
         if not convex:
             verts, faces = _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol)

@@ -178,3 +178,21 @@ def test_outside_centre_rejected():
     v, t = box_mesh((0, 0, 0), (1, 1, 1))
     with pytest.raises(ValueError):
         compute_cells(np.array([[0.5, 0.5, 0.5], [0.2, 0.2, 0.2], [1.5, 0.5, 0.5], [0.7, 0.3, 0.6], [0.1, 0.8, 0.3]]), v, t)
+
+
+def test_tessellated_sphere_many_planes():
+    m3 = pytest.importorskip("manifold3d")
+    m = m3.Manifold.sphere(0.3, 48).to_mesh64()
+    v = np.asarray(m.vert_properties)[:, :3].copy()
+    t = np.asarray(m.tri_verts).astype(np.int64)
+    vol = mesh_volume(v, t)
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-0.28, 0.28, (3000, 3))
+    c = p[np.linalg.norm(p, axis=1) < 0.27][:200]
+    g = compute_cells(c, v, t)
+    assert g.convex
+    assert len(t) > 1000
+    assert g.cell_volumes.sum() == pytest.approx(vol, rel=1e-6)
+    check_common(g, c, convex=True)
+    # surface faces lie on the sphere's facets: their vertices are at radius <= 0.3
+    assert np.linalg.norm(g.world_vertices(), axis=1).max() <= 0.3 + 1e-9
