@@ -217,6 +217,20 @@ def test_update_springs_writes_only_the_texels_of_the_broken_faces(flat, scene):
         lost = {int(ve[v, k]) for k in range(4) if w0[v, k] and not w1[v, k]}
         assert lost <= others and lost
     assert flat.update_springs(intact) == 0            # nothing changed: nothing written
+    # on the GPU itself: poison every texel, change the springs back, and see exactly the texels
+    # of the restored faces rewritten while the rest keep the poison
+    tex = flat._weight_tex
+    tex.write(np.full(tex.width * tex.height * 4, 77, np.uint8).tobytes())
+    assert flat.update_springs(np.ones(len(sp), bool)) == len(expect)
+    raw = np.frombuffer(tex.read(), np.uint8).reshape(-1, 4)[:len(w0)]
+    rewritten = np.nonzero(np.all(raw != 77, axis=1))[0]
+    assert np.array_equal(rewritten, expect)
+    assert np.all(raw[np.setdiff1d(np.arange(len(w0)), expect)] == 77)
+    assert np.all(raw[expect] == w0[expect] * 255)
+    full = np.zeros((tex.width * tex.height, 4), np.uint8)
+    full[:len(w0)] = w0 * 255
+    tex.write(full.tobytes())
+    flat.update_springs(intact)
     assert flat.update_springs(np.ones(len(sp), bool)) == len(expect)
     assert np.all(flat.read_weight_texture() == w0)
 
