@@ -7,7 +7,8 @@ Contract
   and ``T0`` the start of the pass; messages come in file order, one whose time already
   passed goes out at once. ``loop`` starts another pass after the last message.
 * ``topics`` limits playback (empty: all), ``remap`` entries ``from:=to`` rename topics
-  (``--ros-args -r`` remaps apply too).
+  (quote them for the YAML parser: ``-p 'remap:=["/a:=/b"]'``; ``--ros-args -r /a:=/b``
+  applies too).
 * Publishers use the recorded QoS: when every recorded publisher offered the same
   reliability/durability those are used (else rosbag2's default: reliable, volatile),
   history keep_last(``qos_depth``). Transient_local topics are re-latched: their

@@ -361,3 +361,59 @@ def test_recorder_stop_keeps_what_dds_delivered(tmp_path):
     frames = [deserialize_message(m.data, Image).header.frame_id
               for m in BagReader(tmp_path / "bag").messages()]
     assert frames == [str(i) for i in range(40)]
+
+
+def test_player_filter_remap_offset(tmp_path):
+    """topics filter, remap, start_offset; latched data from before the offset re-published."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    from destruction_sim.bag import rosbag2 as r2
+    latched = [r2.qos_dict(history="unknown", depth=0, durability="transient_local")]
+    with BagWriter(tmp_path / "bag") as w:
+        w.add_topic("/raw_chatter", "std_msgs/msg/String")
+        w.add_topic("/static", "std_msgs/msg/String", offered_qos_profiles=latched)
+        w.add_topic("/other", "std_msgs/msg/String")
+        w.write("/static", serialize_message(String(data="static geometry")), 1_000_000_000)
+        for i in range(100):
+            t = 1_000_000_000 + i * 10_000_000
+            w.write("/raw_chatter", serialize_message(String(data=f"msg {i}")), t)
+            w.write("/other", serialize_message(String(data="no")), t)
+    (tmp_path / "sub.py").write_text(SUBSCRIBER)
+    want = {"/chatter": 50, "/static": 1}
+    script = f"""
+    $PY sub.py sub '{json.dumps(want)}' 40 > sub.out &
+    SUB=$!
+    $PY -m destruction_sim.nodes.bag_player --ros-args -p bag:=bag -p rate:=5.0 \\
+        -p start_offset:=0.5 -p "topics:=[/raw_chatter,/static]" \\
+        -p 'remap:=["/raw_chatter:=/chatter"]' -p wait_for_subscribers_s:=30.0 > play.out 2> play.err
+    wait $SUB
+    """
+    run_netns(textwrap.dedent(script), domain=116, cwd=tmp_path)
+    play = _json_lines(tmp_path / "play.out")[-1]
+    assert play["published"] == {"/raw_chatter": 50, "/static": 1} and play["problems"] == []
+    sub = _json_lines(tmp_path / "sub.out")[-1]
+    assert [d for d, _ in sub["/chatter"]] == [f"msg {i}" for i in range(50, 100)]
+    assert sub["/static"] == ["static geometry"]
+    assert sub["/clock"][0] >= 1_500_000_000
+
+
+def test_recorder_all_topics(tmp_path):
+    """Recording everything discovered: excludes /rosout, /parameter_events and hidden topics."""
+    (tmp_path / "pub.py").write_text(PUBLISHER + textwrap.dedent("""
+        hidden = n.create_publisher(String, "/_hidden/x", 10)
+        hidden.publish(String(data="h"))
+    """))
+    script = """
+    $PY -m destruction_sim.nodes.bag_recorder --ros-args -p output:=bag > rec.out 2> rec.err &
+    REC=$!
+    $PY pub.py 50 > pub.out
+    kill -INT $REC
+    wait $REC
+    """
+    run_netns(textwrap.dedent(script), domain=117, cwd=tmp_path)
+    rec = _json_lines(tmp_path / "rec.out")[-1]
+    assert rec["counts"] == {"/chatter": 50, "/pose": 17, "/static": 1}
+    info = BagReader(tmp_path / "bag").info()
+    assert {t.name: t.type for t in info.topics} == {
+        "/chatter": "std_msgs/msg/String", "/pose": "geometry_msgs/msg/PoseStamped",
+        "/static": "std_msgs/msg/String"}
