@@ -111,6 +111,10 @@ class BagInfo:
     def counts(self) -> dict:
         return {t.name: t.message_count for t in self.topics}
 
+    def format(self) -> str:
+        """``ros2 bag info``-style text (:func:`format_info`)."""
+        return format_info(self)
+
 
 # ---------------------------------------------------------------------------- parsing
 class _Bad(Exception):

@@ -6,8 +6,8 @@ Contract
   ``T0 + (t_k - t_start) / rate``, where ``t_start`` = first log time + ``start_offset``
   and ``T0`` the start of the pass; messages come in file order, one whose time already
   passed goes out at once. ``loop`` starts another pass after the last message.
-* ``topics`` limits playback (empty: all), ``remap`` entries ``from:=to`` rename topics
-  (quote them for the YAML parser: ``-p 'remap:=["/a:=/b"]'``; ``--ros-args -r /a:=/b``
+* ``topics`` limits playback (empty: all), ``remaps`` entries ``from:=to`` rename topics
+  (quote them for the YAML parser: ``-p 'remaps:=["/a:=/b"]'``; ``--ros-args -r /a:=/b``
   applies too).
 * Publishers use the recorded QoS: when every recorded publisher offered the same
   reliability/durability those are used (else rosbag2's default: reliable, volatile),
@@ -85,7 +85,7 @@ class BagPlayer(Node):
         self.start_offset = declare(self, "start_offset", 0.0, "seconds of bag time to skip "
                                     "at the start", lo=0.0, hi=1e9)
         self.topic_filter = _strings(self, "topics", [], "topics to play; empty = all")
-        remaps = _strings(self, "remap", [], "topic renames, each 'from:=to'")
+        remaps = _strings(self, "remaps", [], "topic renames, each 'from:=to'")
         self.publish_clock = declare(self, "publish_clock", True, "publish /clock from the "
                                      "bag's times when the bag has no /clock")
         self.clock_hz = declare(self, "clock_hz", 100.0, "/clock rate while waiting",
@@ -105,7 +105,7 @@ class BagPlayer(Node):
         self.remap = {}
         for r in remaps:
             if ":=" not in r:
-                raise ParameterError(f"parameter 'remap' entry {r!r} is not 'from:=to'")
+                raise ParameterError(f"parameter 'remaps' entry {r!r} is not 'from:=to'")
             a, b = r.split(":=", 1)
             self.remap[a] = b
         self.reader = BagReader(self.bag)          # BagNotFoundError if absent

@@ -385,7 +385,7 @@ def test_player_filter_remap_offset(tmp_path):
     SUB=$!
     $PY -m destruction_sim.nodes.bag_player --ros-args -p bag:=bag -p rate:=5.0 \\
         -p start_offset:=0.5 -p "topics:=[/raw_chatter,/static]" \\
-        -p 'remap:=["/raw_chatter:=/chatter"]' -p wait_for_subscribers_s:=30.0 > play.out 2> play.err
+        -p 'remaps:=["/raw_chatter:=/chatter"]' -p wait_for_subscribers_s:=30.0 > play.out 2> play.err
     wait $SUB
     """
     run_netns(textwrap.dedent(script), domain=116, cwd=tmp_path)
