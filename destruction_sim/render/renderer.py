@@ -91,6 +91,7 @@ class RenderParams:
     noise_size: int = 32
     noise_seed: int = 7
     sync_timings: bool = True           # ctx.finish() after every pass (true per-pass times)
+    cull_hidden_faces: bool = True      # skip interior faces sealed on both sides (see Renderer)
 
 
 @dataclass
@@ -314,7 +315,7 @@ class Renderer:
 
         # canonical relative coordinates: every copy of a geometric vertex takes, for each of
         # its sharing elements, the offset stored with one representative copy
-        rel = self._canonical_relative(g, ve, rel, owners)
+        rel, self._cluster = self._canonical_relative(g, ve, rel, owners)
         # sort slots by element id (NO_ELEMENT = max sorts last)
         order = np.argsort(ve, axis=1, kind="stable")
         ve_s = np.take_along_axis(ve, order, axis=1)
@@ -357,6 +358,14 @@ class Renderer:
         self._elem_index_count = (3 * np.diff(tri_off)).astype(np.uint32)
         self.n_triangles = len(tris)
         interior = (np.asarray(g.face_neighbors) >= 0)[t_face].astype(np.uint8) * 255
+        self._tris, self._tri_face, self._tri_interior = tris, t_face, interior
+        fo_ = np.asarray(g.face_vertex_offsets, dtype=np.int64)
+        self._face_vertex_indices = np.asarray(g.face_vertex_indices, dtype=np.int64)
+        self._face_starts = fo_[:-1]
+        self._face_nonempty = np.diff(fo_) > 0
+        self._face_owner = np.repeat(np.arange(n), np.diff(np.asarray(g.cell_face_offsets, dtype=np.int64)))
+        self._face_neighbor = np.asarray(g.face_neighbors, dtype=np.int64)
+        self._cull_key = None
 
         # colours
         if element_colors is None:
@@ -383,8 +392,10 @@ class Renderer:
         self._ibo = ctx.buffer(tris.tobytes())
         fmt = "4u4 i4 3f4 3f4 3f4 3f4 3f4"
         names = ["in_elems", "in_owner_slot", "in_rel0", "in_rel1", "in_rel2", "in_rel3", "in_color"]
-        self._mesh_vao = ctx.vertex_array(self.prog_mesh, [(self._vbo, fmt, *names)], index_buffer=self._ibo,
+        self._mesh_ibo = ctx.buffer(tris.tobytes())
+        self._mesh_vao = ctx.vertex_array(self.prog_mesh, [(self._vbo, fmt, *names)], index_buffer=self._mesh_ibo,
                                           index_element_size=4)
+        self.n_drawn_triangles = len(tris)
         self._fb_vao = ctx.vertex_array(self.prog_feedback, [(self._vbo, "4u4 i4 3f4 3f4 3f4 3f4 12x", *names[:6])])
         self._debris_vbo = ctx.buffer(g.vertex_positions.astype(np.float32).tobytes())
         self._debris_inst = None
@@ -428,7 +439,7 @@ class Renderer:
         diag = float(np.linalg.norm(wv.max(axis=0) - wv.min(axis=0))) or 1.0
         pairs = cKDTree(wv).query_pairs(1e-7 * diag, output_type="ndarray")
         if len(pairs) == 0:
-            return rel
+            return rel, np.arange(nv)
         same = np.all(np.sort(ve[pairs[:, 0]], axis=1) == np.sort(ve[pairs[:, 1]], axis=1), axis=1)
         pairs = pairs[same]
         adj = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(nv, nv))
@@ -444,7 +455,7 @@ class Renderer:
         rr = rel[r]
         canon = np.take_along_axis(rr, src[..., None], axis=1)
         out[has] = canon[has]
-        return out
+        return out, lab
 
     def release_geometry(self):
         """Free the geometry's GPU objects (the renderer needs set_geometry again)."""
@@ -452,7 +463,7 @@ class Renderer:
         self.geometry = None
 
     def _release_geometry(self):
-        for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_debris_vbo", "_debris_inst",
+        for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_mesh_ibo", "_debris_vbo", "_debris_inst",
                      "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex"):
             obj = getattr(self, name, None)
             if obj is not None:
@@ -500,6 +511,44 @@ class Renderer:
                                                              int(b - a), 1))
         self.last_weight_texels = verts
         return int(len(verts))
+
+    def _update_culling(self, active, naive=False):
+        """Drop interior faces that cannot be seen: both cells active and every copy of every
+        vertex of the face fully connected (all slots weight 1 and active), so all copies of
+        those vertices coincide bit for bit (see module doc) and the face is sealed inside the
+        solid.  91% of a wall's triangles are interior; at rest they are all culled."""
+        act = np.ones(self._n, bool) if active is None else np.asarray(active, bool).reshape(self._n)
+        cull = bool(self.params.cull_hidden_faces) and not naive   # rigid cells do not seal
+        key = (self._intact.tobytes(), act.tobytes(), cull)
+        if key == self._cull_key:
+            return
+        self._cull_key = key
+        if not cull:
+            keep_face = np.ones(len(self._face_owner), bool)
+        else:
+            ve = self._vertex_elements
+            used = ve != NO_ELEMENT
+            e_act = act[np.where(used, ve, 0).astype(np.int64)] | ~used
+            fully = np.all(((self._weights == 1) | ~used) & e_act, axis=1)
+            cl = np.ones(self._cluster.max() + 1, bool)
+            np.logical_and.at(cl, self._cluster, fully)
+            vfull = cl[self._cluster]
+            fv = vfull[self._face_vertex_indices].astype(np.uint8)
+            face_full = np.zeros(len(self._face_owner), bool)
+            ne = self._face_nonempty
+            face_full[ne] = np.minimum.reduceat(fv, self._face_starts[ne]).astype(bool)
+            nb = self._face_neighbor
+            sealed = (nb >= 0) & face_full & act[self._face_owner] & act[np.maximum(nb, 0)]
+            keep_face = ~sealed
+        keep = keep_face[self._tri_face]
+        tris = self._tris[keep]
+        self._mesh_ibo.orphan(max(tris.nbytes, 12))
+        if len(tris):
+            self._mesh_ibo.write(tris.tobytes())
+        tk = np.zeros(self._tri_kind_tex.width * self._tri_kind_tex.height, np.uint8)
+        tk[:len(tris)] = self._tri_interior[keep]
+        self._tri_kind_tex.write(tk.tobytes())
+        self.n_drawn_triangles = int(len(tris))
 
     def read_weight_texture(self) -> np.ndarray:
         """(V,4) uint8 read back from the GPU (for tests)."""
@@ -614,7 +663,9 @@ class Renderer:
         p["u_tri_kind"].value = 2
         p["u_tri_kind_width"].value = TRI_KIND_WIDTH
         p["u_use_tri_kind"].value = 1
-        self._mesh_vao.render(mgl.TRIANGLES)
+        self._update_culling(active, naive)
+        if self.n_drawn_triangles:
+            self._mesh_vao.render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
         lap("meshes")
 
         if n_debris:

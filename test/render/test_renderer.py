@@ -92,6 +92,30 @@ def test_eq8_is_crack_free_where_rigid_drawing_cracks(flat, scene):
     assert holes_naive.sum() > 50, f"rigid drawing should crack, found {holes_naive.sum()} holes"
 
 
+def test_culling_sealed_interior_faces_opens_no_hole(flat, scene):
+    g, sp = scene
+    p, q = perturbed(g, seed=9)
+    intact = np.ones(len(sp), bool)
+    intact[::5] = False
+    act = np.ones(g.n_elements, bool)
+    act[[4, 20]] = False
+    imgs, drawn = [], []
+    for cull in (True, False):
+        flat.params.cull_hidden_faces = cull
+        imgs.append(flat.render(p, q, active=act, springs_intact=intact))
+        drawn.append(flat.n_drawn_triangles)
+    flat.params.cull_hidden_faces = True
+    flat.update_springs(np.ones(len(sp), bool))
+    flat.render(*rest(g))
+    at_rest = flat.n_drawn_triangles
+    assert drawn[0] < drawn[1] == flat.n_triangles
+    assert at_rest < 0.5 * flat.n_triangles
+    # no hole opens, and at most a few pixels differ (measured: 2 of 57600 here, a face seen
+    # edge-on at a crack rim where a culled face and its neighbour's copy z-fight differently)
+    assert not np.any(is_bg(imgs[0]) & ~is_bg(imgs[1]))
+    assert (np.abs(imgs[0].astype(int) - imgs[1]).sum(axis=2) > 0).mean() < 5e-4
+
+
 def test_eq8_copies_of_shared_vertices_coincide_bitwise(flat, scene):
     g, _ = scene
     p, q = perturbed(g, seed=5)
