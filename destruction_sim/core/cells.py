@@ -351,14 +351,21 @@ def _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol):
     """Intersect a convex cell with the surface solid; returns (vertices, faces) like _convex_cell."""
     import manifold3d as m3
 
-    tv, fid = [], []
-    for fi, (ids, _n, _lab) in enumerate(faces):
-        for k in range(1, len(ids) - 1):
-            tv.append((ids[0], ids[k], ids[k + 1]))
-            fid.append(fi)
+    # Triangulate the convex cell by its convex hull (always a closed, consistently
+    # oriented mesh, even where tiny faces were dropped or near-coincident vertices
+    # merged) and give every triangle the id of the cell face whose plane holds it.
+    hull = ConvexHull(verts)
+    tv = hull.simplices.copy()
+    a, b, cc = verts[tv[:, 0]], verts[tv[:, 1]], verts[tv[:, 2]]
+    flip = np.einsum("ij,ij->i", _cross(b - a, cc - a), hull.equations[:, :3]) < 0
+    tv[flip] = tv[flip][:, ::-1]
+    fn = np.array([f[1] for f in faces])
+    fd = np.array([np.dot(f[1], verts[f[0][0]]) for f in faces])
+    dev = np.abs(verts[tv] @ fn.T - fd)            # (T, 3, F)
+    fid = np.argmin(dev.max(axis=1), axis=1)
     mesh = m3.Mesh64(vert_properties=np.ascontiguousarray(verts, dtype=np.float64),
-                     tri_verts=np.asarray(tv, dtype=np.uint64),
-                     face_id=np.asarray(fid, dtype=np.uint64))
+                     tri_verts=np.ascontiguousarray(tv, dtype=np.uint64),
+                     face_id=fid.astype(np.uint64))
     cell = m3.Manifold(mesh)
     if cell.status() != m3.Error.NoError:
         raise RuntimeError(f"convex cell is not a manifold: {cell.status()}")

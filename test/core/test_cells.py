@@ -152,11 +152,14 @@ def test_l_shape_non_convex_volumes_sum():
 
 
 def test_convex_flag_matches_clipping_paths():
-    rng = np.random.default_rng(5)
-    v, t = box_mesh((-0.2, 0, 0), (0.3, 0.4, 0.25))
-    c = rng.uniform((-0.19, 0.01, 0.01), (0.29, 0.39, 0.24), (80, 3))
+    # a thin slab like the paper's wall: many near-degenerate tiny faces, which the
+    # manifold path must survive (it once built a non-manifold cell mesh from them)
+    rng = np.random.default_rng(0)
+    v, t = box_mesh((-0.2, 0, 0), (0.3, 0.4, 0.04))
+    c = rng.uniform((-0.19, 0.01, 0.005), (0.29, 0.39, 0.035), (400, 3))
     a = compute_cells(c, v, t, convex=True)
     b = compute_cells(c, v, t, convex=False)
+    assert b.cell_volumes.sum() == pytest.approx(0.5 * 0.4 * 0.04, rel=1e-9)
     np.testing.assert_allclose(a.cell_volumes, b.cell_volumes, rtol=1e-9)
     np.testing.assert_array_equal(a.face_counts, b.face_counts)
 
@@ -196,3 +199,18 @@ def test_tessellated_sphere_many_planes():
     check_common(g, c, convex=True)
     # surface faces lie on the sphere's facets: their vertices are at radius <= 0.3
     assert np.linalg.norm(g.world_vertices(), axis=1).max() <= 0.3 + 1e-9
+
+
+def test_manifold_path_survives_dropped_tiny_faces():
+    """Regression: part of the paper's wall (2048 random centres in 1 x 1 x 0.08) where one
+    convex cell had a sub-tolerance face; building its mesh from the kept polygons left a
+    hole and manifold3d refused it (NotManifold).  The hull-based cell mesh is closed."""
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 0.08])
+    v, t = box_mesh(lo, hi)
+    c = np.random.default_rng(0).uniform(lo + 0.01, hi - 0.01, (2048, 3))
+    d = np.linalg.norm(c - c[961], axis=1)
+    sub = c[np.argsort(d)[:63]]
+    a = compute_cells(sub, v, t, convex=True)
+    b = compute_cells(sub, v, t, convex=False)
+    assert b.cell_volumes.sum() == pytest.approx(0.08, rel=1e-9)
+    np.testing.assert_allclose(a.cell_volumes, b.cell_volumes, rtol=1e-7)
