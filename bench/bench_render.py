@@ -85,7 +85,11 @@ def main(argv=None):
     radii = np.full(n, 0.017)
 
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
-    configs = [("meshes", {}), ("+debris", {"debris": debris}), ("+dust", {"debris": debris, "dust": dust})]
+    all_intact = np.ones(len(springs), bool)
+    configs = [("intact", {"springs_intact": all_intact}), ("meshes", {"springs_intact": intact}),
+               ("+debris", {"debris": debris, "springs_intact": intact}),
+               ("+dust", {"debris": debris, "dust": dust, "springs_intact": intact})]
+    drawn = {}
     rows = []
     renderer_name = None
     for w, hgt in sizes:
@@ -97,6 +101,7 @@ def main(argv=None):
         r.camera = Camera.frame_bounds((0, -0.4, 0), (1.0, 0.08, 1.0), aspect=w / hgt, elevation_deg=15.0)
         t1 = time.perf_counter()
         nt = r.update_springs(intact)
+        r.update_springs(np.ones(len(springs), bool))
         t_upd = time.perf_counter() - t1
         for name, kw in configs:
             r.render(pos, quat, **kw)   # warm-up (shader JIT in llvmpipe)
@@ -104,6 +109,7 @@ def main(argv=None):
             for _ in range(a.frames):
                 r.render(pos, quat, **kw)
                 times.append(dict(r.last_timings))
+            drawn[name] = r.n_drawn_triangles
             tot = np.median([t["total"] for t in times])
             share = {p: float(np.median([t[p] for t in times])) for p in PASSES}
             rows.append({"size": f"{w}x{hgt}", "config": name, "ms": float(tot), "fps": 1e3 / tot,
@@ -114,6 +120,8 @@ def main(argv=None):
           f"springs {len(springs)} (25% broken: {nt} weight texels written in {t_upd * 1e3:.1f} ms), debris {nd}, "
           f"dust {m}^3{'' if detail is not None else ' (no detail)'}; cells {t_cells:.1f} s, "
           f"set_geometry {t_set * 1e3:.0f} ms; median of {a.frames} frames")
+    print(f"triangles {r.n_triangles}; drawn after culling sealed faces: "
+          + ", ".join(f"{k} {v}" for k, v in drawn.items()) + "  ('intact' = all springs intact, the others 25% broken)")
     hdr = f"{'size':>9} {'config':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
     print(hdr)
     print("-" * len(hdr))
