@@ -18,9 +18,10 @@ Contract
 * ``/clock`` (rosgraph_msgs/Clock): when the bag has no /clock topic and
   ``publish_clock`` is true, the player publishes the bag time before each message and at
   ``clock_hz`` while it waits; it never goes backwards within a pass (a loop restarts it).
-* Types are imported as ``pkg.msg.Type``. A topic whose type is unknown here (or whose
-  schema is missing or unusable in the bag) is reported by name and skipped while the
-  rest plays; truncated or damaged files play up to what is readable, and each problem
+* Types are imported as ``pkg.msg.Type``. A topic whose type is unknown here, whose
+  schema is missing or unusable in the bag, or (``check_type_hash``) whose recorded
+  RIHS01 hash differs from the installed type's, is reported by name and skipped while
+  the rest plays; truncated or damaged files play up to what is readable, and each problem
   the reader finds is reported (BagError text: file, offset, topic).
 * At the end the player waits up to ``ack_timeout_s`` for reliable subscribers to
   acknowledge, prints a JSON line ``{"published": {topic: n}, "skipped": {...},
@@ -45,7 +46,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from destruction_sim.bag.reader import BagReader
-from destruction_sim.bag.rosbag2 import BagError
+from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
 from destruction_sim.nodes.bag_recorder import _strings, import_type
 from destruction_sim.nodes.common import ParameterError, declare
 
@@ -98,6 +99,8 @@ class BagPlayer(Node):
                                    lo=0.0, hi=3600.0)
         self.exit_at_end = declare(self, "exit_at_end", True, "exit after the last message "
                                    "(false: keep serving latched data until stopped)")
+        self.check_type_hash = declare(self, "check_type_hash", True, "skip a topic whose "
+                                       "recorded RIHS01 type hash differs from the installed type")
         self.ack_timeout_s = declare(self, "ack_timeout_s", 5.0, "at the end, wait this long "
                                      "for reliable subscribers to acknowledge", lo=0.0, hi=600.0)
         if not self.bag:
@@ -151,6 +154,13 @@ class BagPlayer(Node):
                 self.skipped[t.name] = f"type {t.type} unknown here ({exc})"
                 self._report(f"topic {t.name}: {self.skipped[t.name]}; skipped")
                 continue
+            if self.check_type_hash and t.type_hash.startswith("RIHS"):
+                here = type_hash_from_share(t.type)
+                if here.startswith("RIHS") and here != t.type_hash:
+                    self.skipped[t.name] = (f"type {t.type} differs here (bag {t.type_hash}, "
+                                            f"installed {here}): the bytes would not decode")
+                    self._report(f"topic {t.name}: {self.skipped[t.name]}; skipped")
+                    continue
             qos = playback_qos(t.offered_qos_profiles, t.message_count, self.qos_depth)
             out = self.remap.get(t.name, t.name)
             try:

@@ -186,16 +186,19 @@ def test_record_then_play(tmp_path):
 
 
 def _damaged_bag(bag: Path) -> tuple[Path, int]:
-    """/chatter over 1 s, /mystery of a type nobody has, /clock absent; then truncated."""
+    """/chatter over 1 s, /mystery of a type nobody has, /changed recorded with another
+    type hash, no /clock; then truncated."""
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
     with BagWriter(bag, chunk_size=600, compression="none") as w:
         w.add_topic("/chatter", "std_msgs/msg/String")
         w.add_topic("/mystery", "nonexistent_pkg/msg/Thing", schema_text="int32 x\n")
+        w.add_topic("/changed", "std_msgs/msg/String", type_hash="RIHS01_" + "ab" * 32)
         for i in range(100):
             t = 5_000_000_000 + i * 10_000_000
             w.write("/chatter", serialize_message(String(data=f"msg {i}")), t)
             w.write("/mystery", b"\x00\x01\x00\x00\x07\x00\x00\x00", t)
+            w.write("/changed", serialize_message(String(data="old layout")), t)
     mcap = next(bag.glob("*.mcap"))
     data = mcap.read_bytes()
     mcap.write_bytes(data[:int(len(data) * 0.5)])
@@ -205,7 +208,7 @@ def _damaged_bag(bag: Path) -> tuple[Path, int]:
 
 
 def test_play_damaged_bag(tmp_path):
-    """Truncated bag with an unknown type: named and skipped, the rest plays at rate 2."""
+    """Truncated bag, an unknown type, a changed type: named and skipped, the rest plays."""
     bag, readable = _damaged_bag(tmp_path / "damaged")
     assert 10 < readable < 100
     (tmp_path / "sub.py").write_text(SUBSCRIBER)
@@ -219,8 +222,9 @@ def test_play_damaged_bag(tmp_path):
     """
     run_netns(textwrap.dedent(script), domain=112, cwd=tmp_path)
     play = _json_lines(tmp_path / "play.out")[-1]
-    assert set(play["skipped"]) == {"/mystery"}
+    assert set(play["skipped"]) == {"/mystery", "/changed"}
     assert "nonexistent_pkg/msg/Thing" in play["skipped"]["/mystery"]
+    assert "RIHS01_abab" in play["skipped"]["/changed"]              # recorded hash differs
     assert any("BagTruncatedError" in p for p in play["problems"])
     assert any("MetadataError" in p for p in play["problems"])        # no metadata.yaml
     assert play["published"] == {"/chatter": readable}
