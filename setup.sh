@@ -77,12 +77,19 @@ fi
 # ---------------------------------------------------------------- 4. colcon build
 STEP="colcon build"
 mkdir -p log
-BUILD_HASH="$(hash_of msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/msg/* msg_defs/srv/* package.xml setup.py setup.cfg resource/destruction_sim config/*.yaml)$REQ_HASH"
+BUILD_HASH="$(hash_of tools/vendor/tf2_msgs/msg/TFMessage.msg tools/vendor/tf2_msgs/CMakeLists.txt msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/msg/* msg_defs/srv/* package.xml setup.py setup.cfg resource/destruction_sim config/*.yaml)$REQ_HASH"
 if [ "$(cat install/.ds_build 2>/dev/null)" != "$BUILD_HASH" ] || [ ! -d install/destruction_sim_msgs ] || [ ! -d install/destruction_sim ]; then
   say "colcon build (destruction_sim_msgs, destruction_sim) into install/"
   export PATH="$VENV/bin:$PATH" CMAKE_PREFIX_PATH="$VENV" AMENT_PREFIX_PATH="$VENV" _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
   export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
-  "$VENV/bin/colcon" --log-base log build --paths msg_defs . --build-base build --install-base install \
+  # tf2_msgs (for /tf_static) has no PyPI wheel: build a TFMessage-only copy where it is missing
+  PATHS=(msg_defs .)
+  if ! "$VENV/bin/python" -c 'import tf2_msgs' 2>/dev/null; then
+    rm -rf build/vendor_src && mkdir -p build/vendor_src && cp -r tools/vendor/tf2_msgs build/vendor_src/
+    rm -f build/vendor_src/tf2_msgs/COLCON_IGNORE
+    PATHS=(build/vendor_src/tf2_msgs "${PATHS[@]}")
+  fi
+  "$VENV/bin/colcon" --log-base log build --paths "${PATHS[@]}" --build-base build --install-base install \
       --symlink-install --event-handlers console_cohesion- status- summary+ \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       > log/colcon-build.txt 2>&1 || { tail -40 log/colcon-build.txt >&2; fail "colcon build failed (full log: log/colcon-build.txt)" "read the CMake/setuptools error above"; }
