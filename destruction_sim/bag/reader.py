@@ -17,10 +17,12 @@ How a file is read:
    skipped: the chunks after it still play.
 2. Linear: otherwise (no footer: writer killed or copy cut short; summary damaged or
    absent) the file is scanned record by record from the start, without seeking. A
-   damaged chunk whose framing is intact is reported and skipped; the scan stops at the
-   first record whose framing cannot be trusted (truncated, length past the end, unknown
-   opcode) and reports that offset. A top-level Message record in a chunked file is
-   treated as damage, since writers put messages in chunks.
+   damaged chunk, or a record with an unknown opcode, whose length still leads to a
+   plausible next record is reported and skipped; the scan stops at the first record
+   whose framing cannot be trusted (truncated, length past the end) and reports that
+   offset. A top-level Message record in a chunked file is treated as damage, since
+   writers put messages in chunks (a flipped Message Index opcode would otherwise be
+   read as a message).
 
 Problems never raise by default: every message that can be read is yielded, and each
 problem is appended to :attr:`BagReader.problems` (and logged) as a

@@ -15,16 +15,18 @@ repeated schemas and channels, Statistics, chunk and metadata indexes, summary o
 Inputs are the serialized CDR bytes and integer-nanosecond timestamps (``log_time``:
 receive time, ``publish_time``: send time, defaulting to ``log_time``).
 
-Crash safety (the flush policy). Records reach the file only as whole chunks. A chunk is
-closed and written with a single unbuffered ``write`` to the OS when it exceeds
-``chunk_size`` bytes (default 768 KiB, rosbag2's MCAP default), when ``flush_interval_s``
-(default 0.5 s of wall time) has passed since the last flush (checked on every write and
-by :meth:`maybe_flush`, which a recorder calls from a timer), and on :meth:`flush`. A
-process killed with SIGKILL therefore loses at most the open chunk: at most
-``chunk_size`` bytes or ``flush_interval_s`` of data, whichever is less; everything in
-earlier chunks is readable by :class:`~destruction_sim.bag.reader.BagReader` (a linear
-scan of the unfinished file). ``fsync=True`` also survives power loss at a cost per chunk.
-A clean :meth:`close` writes the summary, the footer and metadata.yaml.
+Crash safety (the flush policy). Records reach the file only as whole chunks, each
+handed to the OS with one unbuffered ``write`` as soon as it is closed. A chunk is closed
+when it exceeds ``chunk_size`` bytes (default 768 KiB, rosbag2's MCAP default), on
+:meth:`flush`, and by :meth:`maybe_flush` (also run on every write) once it is older than
+``flush_interval_s`` (default 0.5 s of wall time). The recorder node calls
+:meth:`maybe_flush` every ``flush_interval_s / 2``, so there a received message is in the
+OS after at most ``1.5 * flush_interval_s`` (0.75 s by default) or when its chunk fills,
+whichever comes first; with ``ack`` it also flushes before acknowledging each frame. A
+process killed with SIGKILL loses only the open chunk; everything in earlier chunks is
+readable by :class:`~destruction_sim.bag.reader.BagReader` (a linear scan of the
+unfinished file). ``fsync=True`` also survives power loss, at the cost of an fsync per
+chunk. A clean :meth:`close` writes the summary, the footer and metadata.yaml.
 
 Topic names are stored as data only; no file name is ever derived from one.
 All errors are :class:`~destruction_sim.bag.rosbag2.BagWriteError` (or

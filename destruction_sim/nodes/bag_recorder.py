@@ -141,7 +141,7 @@ class BagRecorder(Node):
         self._t0 = time.monotonic()
         self.create_timer(self.discovery_period, self._discover)
         if flush_s > 0:
-            self.create_timer(min(flush_s, 1.0) / 2, self._flush_tick)
+            self.create_timer(max(flush_s / 2, 0.005), self._flush_tick)
         self._discover()
         self.get_logger().info(f"recording into {self.writer.bag_dir} "
                                f"({'all topics' if not self.topic_list else self.topic_list})")
