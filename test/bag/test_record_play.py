@@ -421,3 +421,43 @@ def test_recorder_all_topics(tmp_path):
     assert {t.name: t.type for t in info.topics} == {
         "/chatter": "std_msgs/msg/String", "/pose": "geometry_msgs/msg/PoseStamped",
         "/static": "std_msgs/msg/String"}
+
+
+FEW = textwrap.dedent("""
+    import sys, time, rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+    from std_msgs.msg import String
+    rclpy.init()
+    n = rclpy.create_node("few")
+    pub = n.create_publisher(String, "/chatter", QoSProfile(
+        history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+    t0 = time.time()
+    while pub.get_subscription_count() < 1 and time.time() - t0 < 30:
+        time.sleep(0.02)
+    for i in range(5):
+        pub.publish(String(data=f"msg {i}"))
+    pub.wait_for_all_acked(Duration(seconds=10))
+""")
+
+
+def test_recorder_timed_flush_bounds_loss(tmp_path):
+    """Without acks, a quiet recorder still puts received data on disk within ~1.5 x interval."""
+    (tmp_path / "few.py").write_text(FEW)
+    script = """
+    $PY -m destruction_sim.nodes.bag_recorder --ros-args -p output:=bag \\
+        -p "topics:=[/chatter]" -p flush_interval_s:=0.2 -p chunk_size:=1048576 \\
+        > rec.out 2> rec.err &
+    REC=$!
+    $PY few.py
+    sleep 0.6
+    kill -KILL $REC
+    wait $REC || true
+    """
+    run_netns(textwrap.dedent(script), domain=118, cwd=tmp_path)
+    r = BagReader(tmp_path / "bag")
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+    assert [deserialize_message(m.data, String).data for m in r.messages()] == \
+        [f"msg {i}" for i in range(5)]
+    assert any(isinstance(p, BagTruncatedError) for p in r.problems)   # killed, not finalized
