@@ -13,6 +13,9 @@ PACKAGE = "destruction_sim"
 # One console script per node (ros2/examples style) plus the dsim command.
 NODES = {
     "edem_node": "destruction_sim.nodes.edem_node:main",
+    "debris_node": "destruction_sim.nodes.debris_node:main",
+    "dust_node": "destruction_sim.nodes.dust_node:main",
+    "render_node": "destruction_sim.nodes.render_node:main",
     "bag_recorder": "destruction_sim.nodes.bag_recorder:main",
     "bag_player": "destruction_sim.nodes.bag_player:main",
 }

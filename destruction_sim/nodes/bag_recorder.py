@@ -48,7 +48,7 @@ from rclpy.signals import SignalHandlerOptions
 from destruction_sim.bag import rosbag2 as r2
 from destruction_sim.bag.rosbag2 import BagError, BagWriteError
 from destruction_sim.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
-from destruction_sim.nodes.common import ParameterError, declare
+from destruction_sim.nodes.common import ParameterError, declare, steady_clock
 
 __all__ = ["BagRecorder", "main", "import_type", "request_qos"]
 
@@ -139,9 +139,9 @@ class BagRecorder(Node):
         self._ack_cls = None
         self._warned: set[str] = set()
         self._t0 = time.monotonic()
-        self.create_timer(self.discovery_period, self._discover)
+        self.create_timer(self.discovery_period, self._discover, clock=steady_clock())
         if flush_s > 0:
-            self.create_timer(max(flush_s / 2, 0.005), self._flush_tick)
+            self.create_timer(max(flush_s / 2, 0.005), self._flush_tick, clock=steady_clock())
         self._discover()
         self.get_logger().info(f"recording into {self.writer.bag_dir} "
                                f"({'all topics' if not self.topic_list else self.topic_list})")

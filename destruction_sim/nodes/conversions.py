@@ -123,3 +123,41 @@ def check_count(msg: Any, layout: dict[str, int], count_field: str = "count") ->
             raise ConversionError(
                 f"{type(msg).__name__}.{field} has {got} values, expected {per} x {count_field}={n} = {n * per}")
     return n
+
+
+def geometry_from_msg(msg):
+    """``ElementGeometry`` message -> ``core.cells.CellGeometry`` (float64 copies) plus
+    ``(spring_elements (S,2) int64, radii (N,), masses (N,), object_ids (N,))``."""
+    from destruction_sim.core.cells import CellGeometry
+    n = int(msg.element_count)
+    check = {"object_ids": 1, "radii": 1, "masses": 1, "initial_positions": 3, "cell_volumes": 1}
+    check_count(msg, check, "element_count")
+    if len(msg.cell_vertex_offsets) != n + 1 or len(msg.cell_face_offsets) != n + 1:
+        raise ConversionError("ElementGeometry: cell offsets must have element_count + 1 entries")
+    nv = len(msg.vertex_positions) // 3
+    nf = len(msg.face_normals) // 3
+    for f, per, cnt in (("vertex_elements", 4, nv), ("vertex_relative", 12, nv),
+                        ("face_neighbors", 1, nf), ("face_springs", 1, nf)):
+        if len(getattr(msg, f)) != per * cnt:
+            raise ConversionError(f"ElementGeometry.{f} has {len(getattr(msg, f))} values, expected {per * cnt}")
+    if len(msg.face_vertex_offsets) != nf + 1:
+        raise ConversionError("ElementGeometry.face_vertex_offsets must have face count + 1 entries")
+    f64 = lambda f, shape=None: np.array(get(msg, f, shape), dtype=np.float64)  # noqa: E731
+    g = CellGeometry(
+        centres=f64("initial_positions", (-1, 3)),
+        cell_vertex_offsets=np.array(get(msg, "cell_vertex_offsets")),
+        vertex_positions=f64("vertex_positions", (-1, 3)),
+        cell_face_offsets=np.array(get(msg, "cell_face_offsets")),
+        face_vertex_offsets=np.array(get(msg, "face_vertex_offsets")),
+        face_vertex_indices=np.array(get(msg, "face_vertex_indices")),
+        face_normals=f64("face_normals", (-1, 3)),
+        face_neighbors=np.array(get(msg, "face_neighbors")),
+        face_springs=np.array(get(msg, "face_springs")),
+        vertex_elements=np.array(get(msg, "vertex_elements", (-1, 4))),
+        vertex_relative=f64("vertex_relative", (-1, 4, 3)),
+        cell_volumes=f64("cell_volumes"),
+        face_areas=np.zeros(nf),
+        vertex_share_count=np.zeros(nv, np.int32),
+    )
+    springs = np.array(get(msg, "spring_elements", (-1, 2)), dtype=np.int64)
+    return g, springs, f64("radii"), f64("masses"), np.array(get(msg, "object_ids"))

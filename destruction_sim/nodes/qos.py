@@ -13,6 +13,9 @@ chooses the QoS:
   both modes: an event is never dropped.
 * ``latched`` static data (element geometry, /tf_static): reliable, transient_local,
   keep_last(1): late joiners (a restarted node, a recorder, RViz) still get it.
+* ``input``  commands from other software (the impactor pose): subscribed best_effort
+  keep_last(1), which matches reliable and best-effort publishers alike; only the
+  newest pose matters.
 * ``clock``  /clock: best_effort keep_last(1) in realtime (as ROS does), reliable in
   offline so the recorder keeps every tick.
 """
@@ -51,7 +54,7 @@ TOPICS: dict[str, Topic] = {
     "/edem/element_fractures": Topic("destruction_sim_msgs/msg/ElementFractures", "event",
                                      "per frame with fractures", "edem_node",
                                      "elements that left EDEM by Bond's law (eqs. 3-4)"),
-    "/edem/impactor_pose": Topic("geometry_msgs/msg/PoseStamped", "state", "any", "user",
+    "/edem/impactor_pose": Topic("geometry_msgs/msg/PoseStamped", "input", "any", "user",
                                  "drives the kinematic impactor (subscribed by edem_node)"),
     "/debris/states": Topic("destruction_sim_msgs/msg/DebrisStates", "state", "per frame",
                             "debris_node", "live fine-debris particles"),
@@ -79,6 +82,10 @@ def qos_for(kind: str, mode: str = "offline") -> QoSProfile:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    if kind == "input":
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE)
     if kind in ("state", "clock"):
         if mode == "offline":
             return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH_OFFLINE,
@@ -104,7 +111,8 @@ def markdown_table() -> str:
     names = {"state": "reliable keep_last(8) / best_effort keep_last(1)",
              "event": "reliable keep_all",
              "latched": "reliable transient_local keep_last(1)",
-             "clock": "reliable keep_last(8) / best_effort keep_last(1)"}
+             "clock": "reliable keep_last(8) / best_effort keep_last(1)",
+             "input": "subscribed best_effort keep_last(1)"}
     for name, t in TOPICS.items():
         rows.append(f"| `{name}` | `{t.type}` | {names[t.kind]} | {t.rate} | {t.publisher} | {t.doc} |")
     return "\n".join(rows)

@@ -1,0 +1,354 @@
+"""dsim: run scenes through the node graph, replay and inspect bags.
+
+    dsim run [SCENE|FILE.yaml] [--out DIR] [--mode offline|realtime] [--frames N | --duration S]
+             [--no-render] [--domain-id D]
+    dsim play BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--remap FROM:=TO ...]
+    dsim info BAG
+    dsim scenes
+
+``dsim run`` with no scene runs ``wall_ball``. It starts one process per node (the
+recorder first), waits until the graph is connected, prints progress, stops cleanly and
+writes into the output directory the bag (``bag/``: metadata.yaml + .mcap),
+``summary.json`` and the node logs (``logs/``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .launcher import Launcher, describe_exit
+
+DEFAULT_SCENE = "wall_ball"
+GRAPH_NODES = ("edem_node", "debris_node", "dust_node", "render_node", "bag_recorder")
+FRAME_RATE_DEFAULT = 60.0
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+# ----------------------------------------------------------------------------- scenes
+def config_dirs() -> list[Path]:
+    dirs = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory("destruction_sim")) / "config")
+    except Exception:  # noqa: BLE001
+        pass
+    dirs.append(Path(__file__).resolve().parents[2] / "config")
+    return [d for d in dirs if d.is_dir()]
+
+
+def resolve_scene(scene: str) -> Path:
+    p = Path(scene)
+    if p.suffix in (".yaml", ".yml") or "/" in scene:
+        if not p.is_file():
+            raise CliError(f"scene file {scene} does not exist")
+        return p.resolve()
+    for d in config_dirs():
+        f = d / f"{scene}.yaml"
+        if f.is_file():
+            return f.resolve()
+    known = sorted({f.stem for d in config_dirs() for f in d.glob("*.yaml")})
+    raise CliError(f"unknown scene '{scene}' (built-in scenes: {', '.join(known) or 'none'}; "
+                   "or give a path to a params YAML file)")
+
+
+def cmd_scenes(args) -> int:
+    from destruction_sim.core import scene as scene_mod
+    for name, desc in scene_mod.list_scenes():
+        print(f"{name:22s} {desc}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- info / play
+def cmd_info(args) -> int:
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.bag import reader as reader_mod
+    try:
+        info = BagReader(args.bag).info()
+    except reader_mod.BagError as e:
+        raise CliError(str(e)) from None
+    print(info.format() if hasattr(info, "format") else info)
+    return 0
+
+
+def cmd_play(args) -> int:
+    launcher = Launcher(Path(args.log_dir or "/tmp/dsim-play"), quiet=True)
+    ros_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"rate:={args.rate}",
+                "-p", f"loop:={str(args.loop).lower()}", "-p", f"start_offset:={args.start_offset}"]
+    if args.topics:
+        ros_args += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
+    if args.remap:
+        ros_args += ["-p", "remaps:=[" + ",".join(f"'{r}'" for r in args.remap) + "]"]
+    p = launcher.add("bag_player", "bag_player", ros_args)
+    p.popen.stdout = None
+    try:
+        while p.returncode is None:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        launcher.stop_all()
+    sys.stdout.write(launcher.log_tail("bag_player", 40) + "\n")
+    return 0 if p.returncode in (0, None) else 1
+
+
+# ----------------------------------------------------------------------------- run
+def check_out_dir(out: Path) -> None:
+    """Refuse an unusable output directory before anything starts (nothing half-written)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".dsim-write-test"
+        probe.write_bytes(b"x" * 4096)
+        probe.unlink()
+    except OSError as e:
+        raise CliError(f"output directory {out} is not writable: {e.strerror}") from None
+    free = shutil.disk_usage(out).free
+    if free < 200 * 2**20:
+        raise CliError(f"output directory {out} has only {free / 2**20:.0f} MiB free (need >= 200 MiB)")
+    if (out / "bag").exists():
+        raise CliError(f"{out / 'bag'} already exists: choose another --out (nothing is overwritten)")
+
+
+def recorded_topics(nodes: list[str]) -> list[str]:
+    """Every table topic published by one of ``nodes`` (acks are control traffic: not recorded)."""
+    from destruction_sim.nodes.qos import TOPICS
+    return [t for t, spec in TOPICS.items() if spec.publisher in nodes]
+
+
+def cmd_run(args) -> int:
+    scene_file = resolve_scene(args.scene)
+    # Validate the scene before starting any process: a typo is reported here, in one line.
+    from destruction_sim.core import scene as scene_mod
+    try:
+        cfg = scene_mod.load_scene_file(scene_file)
+    except (ValueError, KeyError, OSError) as e:
+        raise CliError(f"{scene_file}: {e}") from None
+    frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
+    if args.duration is not None:
+        frames = max(1, int(round(args.duration * frame_rate)))
+    else:
+        frames = args.frames if args.frames is not None else int(getattr(cfg, "default_frames", 120))
+    out = Path(args.out or f"runs/{scene_file.stem}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    check_out_dir(out)
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(args.domain_id)
+    remote = None
+    if args.multi_host:
+        bad = [n for n in args.multi_host if n not in GRAPH_NODES]
+        if bad:
+            raise CliError(f"--multi-host {', '.join(bad)}: not a node of the graph ({', '.join(GRAPH_NODES)})")
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+        print("dsim: multi-host mode: discovery opened to the subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET); "
+              f"{', '.join(args.multi_host)} run in their own network namespace", flush=True)
+        from .launcher import RemoteNamespace
+        try:
+            remote = RemoteNamespace.create(str(os.getpid()))
+        except RuntimeError as e:
+            raise CliError(str(e)) from None
+    launcher = Launcher(out, env, multi_host=bool(args.multi_host))
+    reports = out / "reports"
+    reports.mkdir(exist_ok=True)
+    mode = args.mode
+    pfile = ["--params-file", str(scene_file)]
+    nodes = ["debris_node", "dust_node"] + ([] if args.no_render else ["render_node"])
+    nodes = [n for n in nodes if n not in args.skip_node]
+    consumers = ["/bag_recorder"] + [f"/{n}" for n in nodes] + [f"/{n}" for n in args.extra_consumers]
+
+    def where(name):
+        return remote.name if (remote and name in args.multi_host) else None
+
+    print(f"dsim: scene {scene_file.stem} ({scene_file}), mode {mode}, {frames} frames "
+          f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
+    t_start = time.monotonic()
+    topics = recorded_topics(["edem_node"] + nodes)
+    common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
+    launcher.add("bag_recorder", "bag_recorder", pfile + [
+        "-p", f"output:={out / 'bag'}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
+        "-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]",
+        "-p", "use_sim_time:=true", "-p", f"ack:={str(mode == 'offline').lower()}"], netns=where("bag_recorder"))
+    for n in nodes:
+        extra = ["-p", f"report_file:={reports / (n + '.json')}"]
+        if n == "render_node":
+            extra += ["-p", f"video:={out / 'run.mp4'}", "-p", f"contact_sheet:={out / 'contact_sheet.png'}",
+                      "-p", f"with_debris:={str('debris_node' in nodes).lower()}",
+                      "-p", f"with_dust:={str('dust_node' in nodes).lower()}"]
+        launcher.add(n, n, pfile + common + extra, netns=where(n))
+    edem = launcher.add("edem_node", "edem_node", pfile + [
+        "-p", f"mode:={mode}", "-p", f"frames:={frames}",
+        "-p", "consumers:=[" + ",".join(f"'{c}'" for c in consumers) + "]",
+        "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true"],
+        stdout_pipe=True, netns=where("edem_node"))
+    os.set_blocking(edem.popen.stdout.fileno(), False)
+
+    interrupted = {"sig": None}
+
+    def on_sig(signum, _f):
+        interrupted["sig"] = signum
+
+    old_int = signal.signal(signal.SIGINT, on_sig)
+    old_term = signal.signal(signal.SIGTERM, on_sig)
+    failure = None
+    last = {}
+    buf = b""
+    t_first = None
+    last_print = 0.0
+    try:
+        while True:
+            chunk = None
+            try:
+                chunk = edem.popen.stdout.read()
+            except (BlockingIOError, ValueError):
+                pass
+            if chunk:
+                buf += chunk
+                *lines, buf = buf.split(b"\n")
+                for ln in lines:
+                    s = ln.decode(errors="replace")
+                    if s.startswith("PROGRESS "):
+                        last = json.loads(s[9:])
+                        if t_first is None and last.get("frame", -1) >= 0:
+                            t_first = time.monotonic() - t_start
+                    else:
+                        with open(launcher.nodes["edem_node"].log_path, "a") as f:
+                            f.write(s + "\n")
+            now = time.monotonic()
+            if last and now - last_print > 1.0:
+                last_print = now
+                print(f"  frame {last['frame'] + 1}/{frames}  sim {last['sim_time']:.3f} s  "
+                      f"rtf {last.get('rtf', 0):.3f}  springs broken {last.get('springs_broken', 0)}  "
+                      f"fractured {last.get('elements_fractured', 0)}", flush=True)
+            dead = launcher.poll()
+            for p in dead:
+                if p.name == "edem_node" and p.returncode == 0:
+                    continue
+                failure = f"node {p.name} died ({describe_exit(p.returncode)})"
+            if failure or interrupted["sig"]:
+                break
+            if edem.exited and edem.returncode == 0:
+                break
+            time.sleep(0.05)
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        codes = launcher.stop_all(keep_last=("bag_recorder",))
+        if remote is not None:
+            remote.close()
+    wall = time.monotonic() - t_start
+    if failure:
+        name = failure.split()[1]
+        print(f"dsim: {failure}; last lines of its log ({launcher.nodes[name].log_path}):", file=sys.stderr)
+        print(launcher.log_tail(name), file=sys.stderr)
+    summary = build_summary(out, scene_file.stem, mode, frames, wall, t_first, codes, failure,
+                            interrupted["sig"])
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"dsim: {summary['frames']} frames, {summary['sim_time_s']:.3f} s simulated in {wall:.1f} s; "
+          f"springs broken {summary['springs_broken']}, elements fractured {summary['elements_fractured']}; "
+          f"bag {out / 'bag'}, summary {out / 'summary.json'}")
+    if failure:
+        return 1
+    if interrupted["sig"]:
+        return 130
+    return 0
+
+
+def _read_json(p: Path) -> dict:
+    try:
+        return json.loads(p.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: float, t_first,
+                  codes: dict, failure, sig) -> dict:
+    edem = _read_json(out / "reports" / "edem_node.json")
+    rec = _read_json(out / "reports" / "bag_recorder.json")
+    debris = _read_json(out / "reports" / "debris_node.json")
+    dust = _read_json(out / "reports" / "dust_node.json")
+    render = _read_json(out / "reports" / "render_node.json")
+    return {
+        "scene": scene,
+        "mode": mode,
+        "frames_requested": frames_asked,
+        "frames": edem.get("frames", 0),
+        "elements": edem.get("elements", 0),
+        "pore_springs_initial": edem.get("pore_springs_initial", 0),
+        "springs_broken": edem.get("springs_broken", 0),
+        "elements_fractured": edem.get("elements_fractured", 0),
+        "debris_spawned": debris.get("debris_spawned", 0),
+        "dust_mass_injected": dust.get("dust_mass_injected", debris.get("dust_mass_emitted", 0.0)),
+        "sim_time_s": edem.get("sim_time_s", 0.0),
+        "wall_time_s": round(wall, 3),
+        "time_to_first_frame_s": None if t_first is None else round(t_first, 3),
+        "realtime_factor": edem.get("realtime_factor"),
+        "published": {"edem_node": edem.get("published", {}), "debris_node": debris.get("published", {}),
+                      "dust_node": dust.get("published", {}), "render_node": render.get("published", {})},
+        "video": render.get("video") or None,
+        "render_ms_median": render.get("render_ms_median"),
+        "messages_recorded": rec.get("counts", {}),
+        "bag_finalized": rec.get("finalized", False),
+        "exit": {n: describe_exit(c) for n, c in codes.items()},
+        "failure": failure,
+        "interrupted_by": None if not sig else signal.Signals(sig).name,
+    }
+
+
+# ----------------------------------------------------------------------------- main
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="dsim", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a scene through the node graph and record it")
+    r.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="built-in scene name or params YAML file")
+    r.add_argument("--out", help="output directory (default runs/<scene>-<time>)")
+    r.add_argument("--mode", choices=("offline", "realtime"), default="offline")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--frames", type=int, help="frames to simulate (1/frame_rate s each)")
+    g.add_argument("--duration", type=float, help="simulated seconds")
+    r.add_argument("--no-render", action="store_true", help="do not start the render node")
+    r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
+    r.add_argument("--multi-host", action="append", default=[], metavar="NODE",
+                   help="run NODE in its own network namespace joined by a veth pair (a second host on "
+                        "this machine; needs root); opens discovery to the subnet")
+    r.add_argument("--skip-node", action="append", default=[], metavar="NODE",
+                   help="do not start NODE (debris_node, dust_node or render_node)")
+    r.add_argument("--extra-consumer", dest="extra_consumers", action="append", default=[],
+                   help=argparse.SUPPRESS)
+    r.set_defaults(func=cmd_run)
+    p = sub.add_parser("play", help="replay a bag into the graph")
+    p.add_argument("bag")
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--start-offset", type=float, default=0.0)
+    p.add_argument("--topics", nargs="*")
+    p.add_argument("--remap", nargs="*", help="FROM:=TO topic remaps")
+    p.add_argument("--log-dir")
+    p.set_defaults(func=cmd_play)
+    i = sub.add_parser("info", help="topics, types, counts and duration of a bag")
+    i.add_argument("bag")
+    i.set_defaults(func=cmd_info)
+    s = sub.add_parser("scenes", help="the built-in scenes and what they show")
+    s.set_defaults(func=cmd_scenes)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    args = parser().parse_args(argv)
+    if args.cmd == "run" and args.frames is not None and args.frames < 1:
+        print("dsim: --frames must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        return args.func(args)
+    except CliError as e:
+        print(f"dsim: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

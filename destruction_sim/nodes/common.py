@@ -1,0 +1,301 @@
+"""What every destruction_sim node shares: parameters with ranges, lockstep acks, main().
+
+Contract
+--------
+* ``declare(node, name, default, description, lo=None, hi=None, choices=None)`` declares a
+  parameter up front with its description and range. A value given on the command line
+  or in a params file outside the range (or not one of ``choices``) raises
+  ``ParameterError`` naming the parameter, the value and the range; ``run_node`` turns it
+  into one line on stderr and exit status 2.
+* ``overrides(node, prefix)`` returns the parameter overrides the node was started with
+  (``--params-file``, ``-p``) under ``prefix`` as a flat ``{dotted.name: value}`` dict:
+  the EDEM node hands the scene part of it to ``core.scene``.
+* ``FrameAcker`` publishes ``FrameAck(node, frame)`` on /pipeline/ack after a consumer has
+  published its own outputs for a frame (offline lockstep).
+* ``Lockstep`` (producer side) tracks the acks of the consumers it waits for and answers
+  ``may_publish(k)``: frame k may go out once every consumer has acked k - window.
+* ``run_node(factory)`` is each console script's ``main()``: discovery pinned to
+  loopback unless the caller set it on purpose, clean shutdown on SIGINT/SIGTERM, clear
+  exit status on errors.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import traceback
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from destruction_sim_msgs.msg import FrameAck
+
+from .qos import qos_for
+
+__all__ = ["ParameterError", "declare", "overrides", "FrameAcker", "Lockstep", "FrameGate",
+           "run_node", "ACK_TOPIC", "stamp_seconds", "write_report"]
+
+ACK_TOPIC = "/pipeline/ack"
+
+
+class ParameterError(ValueError):
+    """A node parameter is missing, of the wrong type or out of its range."""
+
+
+def declare(node: Node, name: str, default: Any, description: str, lo: float | None = None,
+            hi: float | None = None, choices: Iterable[str] | None = None) -> Any:
+    """Declare ``name`` with a descriptor and return its (validated) value."""
+    desc = ParameterDescriptor(description=description)
+    if lo is not None or hi is not None:
+        if isinstance(default, bool):
+            raise TypeError("a range on a bool parameter")
+        if isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        else:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    if choices is not None:
+        choices = list(choices)
+        desc.additional_constraints = "one of: " + ", ".join(choices)
+    # Validate the override ourselves first: rclpy's own range refusal at declare time
+    # does not say which range was violated.
+    ov = node._parameter_overrides.get(name)  # noqa: SLF001 (the one place we read it)
+    if ov is not None:
+        _check(name, ov.value, default, lo, hi, choices)
+    try:
+        value = node.declare_parameter(name, default, desc).value
+    except Exception as e:  # rclpy raises several types here (type mismatch, range)
+        raise ParameterError(f"parameter '{name}': {e}") from None
+    _check(name, value, default, lo, hi, choices)
+    return value
+
+
+def _check(name, value, default, lo, hi, choices):
+    if isinstance(default, bool) and not isinstance(value, bool):
+        raise ParameterError(f"parameter '{name}' must be a bool, got {value!r}")
+    if isinstance(default, (int, float)) and not isinstance(default, bool):
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ParameterError(f"parameter '{name}' must be a number, got {value!r}")
+        if value != value:
+            raise ParameterError(f"parameter '{name}' is NaN")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise ParameterError(f"parameter '{name}' = {value} is outside its range [{lo}, {hi}]")
+    if choices is not None and value not in choices:
+        raise ParameterError(f"parameter '{name}' = {value!r} is not one of {', '.join(choices)}")
+
+
+def overrides(node: Node, prefix: str = "", exclude: Iterable[str] = ()) -> dict[str, Any]:
+    """The node's start-up parameter overrides under ``prefix`` (dotted names, prefix removed)."""
+    out = {}
+    skip = set(exclude)
+    for name, p in node._parameter_overrides.items():  # noqa: SLF001
+        if name in skip or name in ("use_sim_time",) or not name.startswith(prefix):
+            continue
+        if p.type_ == Parameter.Type.NOT_SET:
+            continue
+        v = p.value
+        out[name[len(prefix):]] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+    return out
+
+
+class FrameAcker:
+    """Consumer side of the offline lockstep.
+
+    ``ready()`` says the node's subscriptions and publishers exist (it is sent until the
+    producer's first frame arrives, since the producer may not have been discovered
+    yet); ``ack(k)`` says frame k is processed and its outputs published.
+    """
+
+    def __init__(self, node: Node, enabled: bool = True):
+        self.node = node
+        self.enabled = enabled
+        self.pub = node.create_publisher(FrameAck, ACK_TOPIC, qos_for("event"))
+        self.name = node.get_fully_qualified_name()
+        self.got_first_frame = False
+        self._timer = node.create_timer(0.2, self._hello, clock=steady_clock()) if enabled else None
+
+    def _hello(self) -> None:
+        if self.got_first_frame:
+            self.node.destroy_timer(self._timer)
+            return
+        self.pub.publish(FrameAck(kind=FrameAck.KIND_READY, node=self.name, frame=0))
+
+    def ack(self, frame: int, stamp=None) -> None:
+        self.got_first_frame = True
+        if not self.enabled:
+            return
+        msg = FrameAck(kind=FrameAck.KIND_FRAME, node=self.name, frame=int(frame))
+        if stamp is not None:
+            msg.header.stamp = stamp
+        self.pub.publish(msg)
+
+
+class Lockstep:
+    """Producer side: frame k may be published once every consumer acked k - window.
+
+    ``consumers`` are fully qualified node names (``/debris_node``). An empty list, or
+    ``enabled=False`` (realtime mode), disables waiting. ``all_ready()`` is true once every
+    consumer has said READY (or acked a frame): only then does frame 0 go out, so a
+    volatile topic loses nothing to a consumer that was still starting.
+    """
+
+    def __init__(self, node: Node, consumers: Iterable[str], window: int, enabled: bool = True):
+        self.consumers = [c if c.startswith("/") else "/" + c for c in consumers if c]
+        self.window = int(window)
+        self.enabled = enabled and bool(self.consumers)
+        self.ready: set[str] = set()
+        self.acked = {c: -1 for c in self.consumers}
+        self.sub = node.create_subscription(FrameAck, ACK_TOPIC, self._on_ack, qos_for("event"))
+
+    def _on_ack(self, msg: FrameAck) -> None:
+        if msg.node not in self.acked:
+            return
+        self.ready.add(msg.node)
+        if msg.kind == FrameAck.KIND_FRAME and msg.frame > self.acked[msg.node]:
+            self.acked[msg.node] = msg.frame
+
+    def all_ready(self) -> bool:
+        return (not self.enabled) or len(self.ready) == len(self.consumers)
+
+    def missing(self) -> list[str]:
+        return [c for c in self.consumers if c not in self.ready]
+
+    def may_publish(self, frame: int) -> bool:
+        if not self.enabled:
+            return True
+        return self.all_ready() and min(self.acked.values()) >= frame - self.window
+
+    def slowest(self) -> tuple[str, int]:
+        name = min(self.acked, key=self.acked.get)
+        return name, self.acked[name]
+
+
+class FrameGate:
+    """Consumer side: process frame k once its marker and every event it announces are in.
+
+    The marker of frame k (``ElementStates`` / ``DebrisStates``) says how many event
+    records of each event topic belong to frame k (``expected``); event messages carry
+    ``frame``. DDS orders messages per topic, not across topics, so events of frame k may
+    arrive after its marker, or before it: both are buffered here, and ``on_frame(k,
+    marker, events)`` runs, in frame order, once the frame is complete. ``events`` maps
+    each event topic to the list of messages of frames <= k not yet handed on (a marker
+    lost in realtime mode hands its events on with the next one).
+    """
+
+    def __init__(self, on_frame: Callable, topics: Iterable[str]):
+        self.on_frame = on_frame
+        self.topics = list(topics)
+        self.events: dict[str, list] = {t: [] for t in self.topics}
+        self.markers: list = []          # (frame, msg, expected) waiting for events
+        self.done_frame = -1
+
+    def event(self, topic: str, msg) -> None:
+        self.events[topic].append(msg)
+        self._drain()
+
+    def marker(self, frame: int, msg, expected: dict[str, int]) -> None:
+        if frame <= self.done_frame:
+            return                      # duplicate or old (e.g. replayed) frame
+        self.markers.append((frame, msg, expected))
+        self._drain()
+
+    def _have(self, topic: str, frame: int, count: int) -> bool:
+        got = sum(int(m.count) for m in self.events[topic] if m.frame == frame)
+        return got >= count
+
+    def _drain(self) -> None:
+        while self.markers:
+            frame, msg, expected = self.markers[0]
+            if not all(self._have(t, frame, c) for t, c in expected.items() if c):
+                return
+            self.markers.pop(0)
+            ready = {t: [m for m in self.events[t] if m.frame <= frame] for t in self.topics}
+            for t in self.topics:
+                self.events[t] = [m for m in self.events[t] if m.frame > frame]
+            self.done_frame = frame
+            self.on_frame(frame, msg, ready)
+
+    def pending(self) -> int:
+        return len(self.markers)
+
+
+def steady_clock():
+    """A wall (steady) clock for a node's housekeeping timers.
+
+    Under ``use_sim_time`` a node's own clock stands still until the first /clock, and
+    /clock only starts once every consumer is READY: housekeeping timers (READY hellos,
+    discovery, flushing) must run on steady time or the graph never starts.
+    """
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def pin_discovery_to_loopback() -> None:
+    """Default discovery to this machine; a caller that set the range keeps it."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def run_node(factory: Callable[[], Node], spin: Callable[[Node], None] | None = None,
+             args: list[str] | None = None) -> int:
+    """Shared ``main()``: init, build the node, spin (or ``spin(node)``), shut down cleanly."""
+    pin_discovery_to_loopback()
+    rclpy.init(args=args if args is not None else sys.argv)
+    stop = {"signal": None}
+
+    def on_signal(signum, _frame):
+        stop["signal"] = signum
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    node = None
+    rc = 0
+    try:
+        node = factory()
+        if spin is not None:
+            spin(node)
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rc = 0                      # SIGINT / SIGTERM: a clean stop
+    except ParameterError as e:
+        print(f"{sys.argv[0].rsplit('/', 1)[-1]}: {e}", file=sys.stderr)
+        rc = 2
+    except (ValueError, FileNotFoundError) as e:
+        print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {e}", file=sys.stderr)
+        rc = 2
+    except Exception:  # noqa: BLE001 - report and exit non-zero
+        traceback.print_exc()
+        rc = 1
+    finally:
+        if node is not None:
+            closer = getattr(node, "close", None)
+            if closer is not None:
+                try:
+                    closer()
+                except Exception:  # noqa: BLE001
+                    traceback.print_exc()
+                    rc = rc or 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+def write_report(path: str, report: dict) -> None:
+    """Write a node's JSON report (``report_file`` parameter) atomically."""
+    if not path:
+        return
+    import json
+    p = os.fspath(path)
+    tmp = p + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(report, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, p)

@@ -1,0 +1,487 @@
+"""edem_node: owns the EDEM core and is the graph's clock.
+
+Thin: parameters -> ``core.scene`` -> ``EdemSim``; each frame ``advance_frame()`` and the
+results become messages (``conversions``). Publishes (see ``qos.TOPICS``): /clock,
+/edem/element_states, /edem/element_geometry (latched, once and after each spawn),
+/edem/spring_breaks and /edem/element_fractures (reliable keep_all, frames with events),
+/tf_static. Serves /edem/spawn_impactor; subscribes /edem/impactor_pose
+(geometry_msgs/PoseStamped in frame ``world``) to drive a kinematic impactor.
+
+Modes
+-----
+``offline``: lockstep. Frame k goes out only when every node in ``consumers`` has acked
+k - ``lockstep_window`` (``FrameAck`` on /pipeline/ack), and frame 0 only when every
+consumer said READY; nothing is dropped however slow a consumer is. After the last frame
+the node waits for the final acks, writes ``report_file`` and exits 0.
+``realtime``: frames are paced to the wall clock (frame k at t0 + k / frame_rate); a
+consumer that falls behind drops state frames (best effort), never events.
+
+Scene: the node's parameters other than those declared below are the scene (ROS params
+file keyed ``edem_node``, e.g. ``config/wall_ball.yaml``); or ``scene`` names a built-in
+scene / file, whose values the node's own overrides then amend.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, TransformStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from tf2_msgs.msg import TFMessage
+
+from destruction_sim_msgs.msg import (ElementFractures, ElementGeometry, ElementStates,
+                                      SpringBreaks)
+from destruction_sim_msgs.srv import SpawnImpactor
+
+from . import conversions as cv
+from .common import Lockstep, ParameterError, declare, overrides, run_node, write_report
+from .qos import MODES, qos_for
+
+NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "startup_timeout_s",
+               "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
+               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "use_sim_time")
+
+
+def stamp_of(t: float):
+    from builtin_interfaces.msg import Time
+    sec = int(math.floor(t))
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
+class EdemNode(Node):
+    def __init__(self):
+        super().__init__("edem_node")
+        self.mode = declare(self, "mode", "offline", "offline (lockstep, nothing lost) or realtime (paced)",
+                            choices=MODES)
+        self.frames = declare(self, "frames", 0, "frames to simulate (1/frame_rate s each); 0 = until stopped",
+                              0, 10_000_000)
+        self.consumers = [c for c in declare(self, "consumers", [""], "nodes whose acks gate the next frame "
+                                             "(offline mode), fully qualified names") if c]
+        self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer",
+                              1, 64)
+        self.startup_timeout = declare(self, "startup_timeout_s", 60.0,
+                                       "how long to wait for consumers to say READY", 0.1, 3600.0)
+        self.ack_timeout = declare(self, "ack_timeout_s", 120.0,
+                                   "how long to wait for a consumer's ack before giving up", 0.1, 3600.0)
+        self.report_file = declare(self, "report_file", "", "write a JSON report here at exit (empty: none)")
+        self.progress = declare(self, "progress", False, "print one PROGRESS JSON line per frame on stdout")
+        self.impactor_name = declare(self, "impactor", "", "object driven by /edem/impactor_pose "
+                                     "(empty: the first kinematic object, spawned on the first pose if none)")
+        self.impactor_radius = declare(self, "impactor_radius", 0.05,
+                                       "m, radius of the kinematic ball spawned by the first pose", 1e-4, 10.0)
+        self.impactor_mass = declare(self, "impactor_mass", 5.0, "kg, its mass", 1e-6, 1e6)
+        self.spawn_rate = declare(self, "spawn_rate_limit_hz", 5.0,
+                                  "spawn requests accepted per second at most", 0.01, 1000.0)
+        self.max_speed = declare(self, "max_impactor_speed", 500.0,
+                                 "m/s, fastest impactor a request may ask for", 0.0, 1e5)
+        scene_ref = declare(self, "scene", "", "built-in scene name or params file; empty: this node's "
+                            "own scene parameters")
+
+        from destruction_sim.core import scene as scene_mod
+        flat = overrides(self, exclude=NODE_PARAMS)
+        if scene_ref:
+            path = _resolve_scene(scene_ref)
+            base = scene_mod.load_scene_params(path) if hasattr(scene_mod, "load_scene_params") else None
+            if base is not None:
+                base.update(flat)
+                cfg = scene_mod.scene_from_params(base)
+            else:
+                cfg = scene_mod.load_scene_file(path)
+        else:
+            if not flat:
+                raise ParameterError("no scene: give --params-file config/<scene>.yaml or -p scene:=<name>")
+            cfg = scene_mod.scene_from_params(flat)
+        t0 = time.monotonic()
+        self.sim = scene_mod.build(cfg)
+        self.frame_rate = float(self.sim.frame_rate)
+        self.get_logger().info(f"scene built in {time.monotonic() - t0:.2f} s: {self.sim.state.n_elements} elements, "
+                               f"{len(self.sim.springs)} pore springs, {self.sim.substeps_per_frame} substeps/frame")
+        self.counts = {t: 0 for t in ("/clock", "/edem/element_states", "/edem/element_geometry",
+                                      "/edem/spring_breaks", "/edem/element_fractures", "/tf_static")}
+        self.rejected = {"spawn": 0, "pose": 0}
+        self.accepted = {"spawn": 0, "pose": 0}
+
+        m = self.mode
+        self.pub_clock = self.create_publisher(Clock, "/clock", qos_for("clock", m))
+        self.pub_states = self.create_publisher(ElementStates, "/edem/element_states", qos_for("state", m))
+        self.pub_geom = self.create_publisher(ElementGeometry, "/edem/element_geometry", qos_for("latched"))
+        self.pub_breaks = self.create_publisher(SpringBreaks, "/edem/spring_breaks", qos_for("event"))
+        self.pub_frac = self.create_publisher(ElementFractures, "/edem/element_fractures", qos_for("event"))
+        self.pub_tf = self.create_publisher(TFMessage, "/tf_static", qos_for("latched"))
+        self.srv = self.create_service(SpawnImpactor, "/edem/spawn_impactor", self._on_spawn)
+        self.sub_pose = self.create_subscription(PoseStamped, "/edem/impactor_pose", self._on_pose,
+                                                 qos_for("input"))
+        self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"))
+        self._spawn_times: list[float] = []
+        self._pose_target = None
+        self._last_pose = None
+
+        self._publish_tf_static()
+        self.geometry = None
+        self._publish_geometry()
+        self.frame = 0              # next frame to publish
+        self.done = False
+        self.t_wall0 = None
+        self.t_ready = None
+        self.t_start = time.monotonic()
+
+    # ------------------------------------------------------------------ static data
+    def _publish_tf_static(self) -> None:
+        t = TransformStamped()
+        t.header.frame_id = "world"
+        t.child_frame_id = "destruction_sim"
+        t.transform.rotation.w = 1.0
+        self.pub_tf.publish(TFMessage(transforms=[t]))
+        self.counts["/tf_static"] += 1
+
+    def _publish_geometry(self) -> None:
+        from destruction_sim.core.geometry import scene_geometry
+        t0 = time.monotonic()
+        g = scene_geometry(self.sim)
+        self.geometry = g
+        sim = self.sim
+        msg = element_geometry_msg(g, sim.object_id, sim.element_radius, sim.element_mass,
+                                   sim.initial_positions, list(sim.object_names),
+                                   [str(getattr(mt, "name", mt)) for mt in sim.object_materials],
+                                   sim.springs, sim.state.rest_len, stamp_of(sim.sim_time))
+        self.pub_geom.publish(msg)
+        self.counts["/edem/element_geometry"] += 1
+        self.get_logger().info(f"element geometry: {len(g.face_normals)} faces, "
+                               f"{len(g.vertex_positions)} vertices ({time.monotonic() - t0:.2f} s)")
+
+    # ------------------------------------------------------------------ inputs
+    def _reject(self, kind: str, reason: str):
+        self.rejected[kind] += 1
+        self.get_logger().warning(f"{kind} rejected: {reason}", throttle_duration_sec=1.0)
+        return reason
+
+    def _on_spawn(self, req: SpawnImpactor.Request, resp: SpawnImpactor.Response):
+        now = time.monotonic()
+        self._spawn_times = [t for t in self._spawn_times if now - t < 1.0]
+        reason = None
+        if len(self._spawn_times) >= max(1, int(self.spawn_rate)):
+            reason = f"rate limited: at most {self.spawn_rate} spawn requests per second"
+        else:
+            reason = validate_spawn(req, self.max_speed)
+        if reason is None:
+            p, q = req.pose.position, req.pose.orientation
+            v, w = req.linear_velocity, req.angular_velocity
+            try:
+                if req.shape == SpawnImpactor.Request.SHAPE_SPHERE:
+                    oid = self.sim.spawn_rigid_sphere((p.x, p.y, p.z), req.radius, mass=req.mass,
+                                                      velocity=(v.x, v.y, v.z), angular_velocity=(w.x, w.y, w.z),
+                                                      kinematic=req.kinematic, name=req.name or None)
+                else:
+                    h = req.half_extents
+                    oid = self.sim.spawn_rigid_box((p.x, p.y, p.z), (h.x, h.y, h.z),
+                                                   orientation=_unit_quat(q), mass=req.mass,
+                                                   velocity=(v.x, v.y, v.z), angular_velocity=(w.x, w.y, w.z),
+                                                   kinematic=req.kinematic, name=req.name or None)
+            except (ValueError, TypeError) as e:
+                reason = str(e)
+        if reason is not None:
+            resp.accepted, resp.reason = False, self._reject("spawn", reason)
+            return resp
+        self._spawn_times.append(now)
+        self.accepted["spawn"] += 1
+        self._publish_geometry()
+        resp.accepted, resp.reason, resp.object_id = True, "", int(oid)
+        self.get_logger().info(f"spawned object {oid} ({self.sim.object_names[oid]})")
+        return resp
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id not in ("world", ""):
+            self._reject("pose", f"PoseStamped in frame '{msg.header.frame_id}', expected 'world'")
+            return
+        p, q = msg.pose.position, msg.pose.orientation
+        vals = [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+        if not all(math.isfinite(x) for x in vals):
+            self._reject("pose", "non-finite pose")
+            return
+        if max(abs(p.x), abs(p.y), abs(p.z)) > 1e4:
+            self._reject("pose", f"position {p.x, p.y, p.z} is more than 10 km from the origin")
+            return
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        pos = np.array([p.x, p.y, p.z])
+        vel = np.zeros(3)
+        if self._last_pose is not None and t > self._last_pose[0]:
+            vel = (pos - self._last_pose[1]) / (t - self._last_pose[0])
+            sp = float(np.linalg.norm(vel))
+            if sp > self.max_speed:
+                vel *= self.max_speed / sp
+        self._last_pose = (t, pos)
+        self._pose_target = (pos, _unit_quat(q), vel)
+        self.accepted["pose"] += 1
+
+    def _apply_pose(self) -> None:
+        if self._pose_target is None:
+            return
+        pos, quat, vel = self._pose_target
+        oid = self._impactor_id()
+        if oid is None:
+            oid = self.sim.spawn_rigid_sphere(tuple(pos), self.impactor_radius, mass=self.impactor_mass,
+                                              kinematic=True, name=self.impactor_name or "impactor")
+            self._publish_geometry()
+        self.sim.set_kinematic_pose(oid, pos, quat, vel, (0.0, 0.0, 0.0))
+
+    def _impactor_id(self):
+        names = list(self.sim.object_names)
+        if self.impactor_name:
+            return names.index(self.impactor_name) if self.impactor_name in names else None
+        kin = self.sim.state.kinematic
+        for i, ob in enumerate(self.sim.objects):
+            if kin[ob.first]:
+                return i
+        return None
+
+    # ------------------------------------------------------------------ frames
+    def tick(self) -> float:
+        """Do what can be done now; return how long the caller may wait for input."""
+        if self.done:
+            return 0.0
+        now = time.monotonic()
+        if self.frame == 0 and not self.lockstep.all_ready():
+            if now - self.t_start > self.startup_timeout:
+                raise RuntimeError(f"consumers not ready after {self.startup_timeout} s: "
+                                   f"{', '.join(self.lockstep.missing())}")
+            return 0.05
+        if self.t_ready is None:
+            self.t_ready = now
+        if self.lockstep.enabled and now - self.t_ready < 0.5:
+            return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
+        last = self.frames if self.frames > 0 else None
+        if last is not None and self.frame > last:
+            return self._finish(now)
+        if not self.lockstep.may_publish(self.frame):
+            name, k = self.lockstep.slowest()
+            if self.lockstep.enabled and now - self._last_progress_t > self.ack_timeout:
+                raise RuntimeError(f"no ack from {name} for {self.ack_timeout} s (it acked frame {k})")
+            return 0.01
+        if self.mode == "realtime":
+            if self.t_wall0 is None:
+                self.t_wall0 = now
+            due = self.t_wall0 + self.frame / self.frame_rate
+            if now < due:
+                return min(0.01, due - now)
+        if self.t_wall0 is None:
+            self.t_wall0 = now
+        self._publish_frame()
+        return 0.0
+
+    _last_progress_t = time.monotonic()
+
+    def _publish_frame(self) -> None:
+        k = self.frame
+        if k == 0:
+            ev = None
+        else:
+            self._apply_pose()
+            ev = self.sim.advance_frame()
+        stamp = stamp_of(self.sim.sim_time)
+        nb = nf = 0
+        if ev is not None:
+            nb, nf = len(ev.spring_breaks), len(ev.element_fractures)
+            if nb:
+                self.pub_breaks.publish(spring_breaks_msg(ev.spring_breaks, k, stamp))
+                self.counts["/edem/spring_breaks"] += 1
+            if nf:
+                self.pub_frac.publish(fractures_msg(ev.element_fractures, self.geometry, k, stamp))
+                self.counts["/edem/element_fractures"] += 1
+        self.pub_clock.publish(Clock(clock=stamp))
+        self.counts["/clock"] += 1
+        self.pub_states.publish(states_msg(self.sim, k, stamp, nb, nf))
+        self.counts["/edem/element_states"] += 1
+        self.frame += 1
+        self._last_progress_t = time.monotonic()
+        if self.progress:
+            print("PROGRESS " + json.dumps(self._status()), flush=True)
+
+    def _status(self) -> dict:
+        wall = (time.monotonic() - self.t_wall0) if self.t_wall0 else 0.0
+        st = self.sim.sim_time
+        return {"frame": self.frame - 1, "sim_time": st, "wall": wall,
+                "rtf": (st / wall) if wall > 0 else 0.0,
+                "springs_broken": int(self.sim.springs_broken),
+                "elements_fractured": int(self.sim.elements_fractured)}
+
+    def _finish(self, now: float) -> float:
+        last = self.frame - 1
+        if self.lockstep.enabled and min(self.lockstep.acked.values()) < last:
+            if now - self._last_progress_t > self.ack_timeout:
+                name, k = self.lockstep.slowest()
+                raise RuntimeError(f"final ack missing from {name} (acked {k} of {last})")
+            return 0.01
+        self.done = True
+        return 0.0
+
+    def report(self) -> dict:
+        st = self._status()
+        return {"frames": max(0, self.frame - 1), "elements": int(self.sim.state.n_elements),
+                "pore_springs_initial": int(len(self.sim.springs)),
+                "springs_broken": st["springs_broken"], "elements_fractured": st["elements_fractured"],
+                "sim_time_s": st["sim_time"], "wall_time_s": st["wall"],
+                "realtime_factor": st["rtf"], "substeps_per_frame": int(self.sim.substeps_per_frame),
+                "published": dict(self.counts), "accepted": dict(self.accepted),
+                "rejected": dict(self.rejected), "mode": self.mode}
+
+    def close(self) -> None:
+        write_report(self.report_file, self.report())
+
+
+# ---------------------------------------------------------------------- messages
+GEOMETRY_FIELDS = ("cell_vertex_offsets", "vertex_positions", "cell_face_offsets", "face_vertex_offsets",
+                   "face_vertex_indices", "face_normals", "face_neighbors", "face_springs",
+                   "vertex_elements", "vertex_relative")
+
+
+def element_geometry_msg(g, object_ids, radii, masses, initial_positions, names, materials,
+                         springs, rest_lengths, stamp) -> ElementGeometry:
+    """CellGeometry ``g`` and per-element/spring arrays -> ElementGeometry message."""
+    msg = ElementGeometry()
+    msg.header.frame_id = "world"
+    msg.header.stamp = stamp
+    msg.element_count = len(radii)
+    cv.put(msg, "object_ids", object_ids)
+    cv.put(msg, "radii", radii)
+    cv.put(msg, "masses", masses)
+    cv.put(msg, "initial_positions", initial_positions)
+    cv.put(msg, "cell_volumes", g.cell_volumes)
+    msg.object_names = list(names)
+    msg.object_materials = list(materials)
+    for f in GEOMETRY_FIELDS:
+        cv.put(msg, f, getattr(g, f))
+    msg.spring_count = len(springs)
+    cv.put(msg, "spring_elements", springs)
+    cv.put(msg, "spring_rest_lengths", rest_lengths)
+    return msg
+
+
+def states_msg(sim, frame: int, stamp, n_breaks: int = 0, n_fractures: int = 0) -> ElementStates:
+    n = sim.state.n_elements
+    m = ElementStates(frame=int(frame), count=n, spring_breaks_in_frame=n_breaks,
+                      fractures_in_frame=n_fractures)
+    m.header.stamp = stamp
+    m.header.frame_id = "world"
+    cv.put(m, "ids", np.arange(n, dtype=np.uint32))
+    cv.put(m, "object_ids", sim.object_id)
+    cv.put(m, "positions", sim.positions)
+    cv.put(m, "orientations", sim.orientations)
+    cv.put(m, "linear_velocities", sim.velocities)
+    cv.put(m, "angular_velocities", sim.angular_velocities)
+    cv.put(m, "radii", sim.element_radius)
+    cv.put(m, "active", sim.active)
+    return m
+
+
+def spring_breaks_msg(b, frame: int, stamp) -> SpringBreaks:
+    m = SpringBreaks(frame=int(frame), count=len(b))
+    m.header.stamp = stamp
+    m.header.frame_id = "world"
+    cv.put(m, "times", b.time)
+    cv.put(m, "springs", b.spring)
+    cv.put(m, "elements_a", b.a)
+    cv.put(m, "elements_b", b.b)
+    cv.put(m, "positions", b.position)
+    cv.put(m, "stretches", b.stretch)
+    cv.put(m, "rotations", b.rotation)
+    cv.put(m, "energies", b.energy)
+    cv.put(m, "causes", b.cause)
+    return m
+
+
+def fractures_msg(f, geometry, frame: int, stamp) -> ElementFractures:
+    m = ElementFractures(frame=int(frame), count=len(f))
+    m.header.stamp = stamp
+    m.header.frame_id = "world"
+    cv.put(m, "times", f.time)
+    cv.put(m, "elements", f.element)
+    cv.put(m, "object_ids", getattr(f, "object_id", np.zeros(len(f), np.uint32)))
+    cv.put(m, "fracture_energies", f.w_i)
+    cv.put(m, "specific_energies", f.w_i_per_mass)
+    cv.put(m, "r_max", f.r_max)
+    cv.put(m, "r_dust", f.r_dust)
+    cv.put(m, "gs_modulus", f.gs_modulus)
+    cv.put(m, "masses", f.mass)
+    cv.put(m, "positions", f.position)
+    cv.put(m, "velocities", f.velocity)
+    cv.put(m, "orientations", f.orientation)
+    fc = geometry.face_counts[np.asarray(f.element, dtype=np.int64)] if geometry is not None else np.zeros(len(f))
+    cv.put(m, "face_counts", fc)
+    return m
+
+
+def validate_spawn(req, max_speed: float):
+    """Reason a spawn request is refused, or None. Nothing from outside is trusted."""
+    S = SpawnImpactor.Request
+    if req.shape not in (S.SHAPE_SPHERE, S.SHAPE_BOX):
+        return f"unknown shape {req.shape} (SHAPE_SPHERE=0, SHAPE_BOX=1)"
+    p, q = req.pose.position, req.pose.orientation
+    v, w, h = req.linear_velocity, req.angular_velocity, req.half_extents
+    named = {"mass": req.mass, "radius": req.radius, "pose.position": (p.x, p.y, p.z),
+             "pose.orientation": (q.x, q.y, q.z, q.w), "linear_velocity": (v.x, v.y, v.z),
+             "angular_velocity": (w.x, w.y, w.z), "half_extents": (h.x, h.y, h.z)}
+    for k, val in named.items():
+        vals = val if isinstance(val, tuple) else (val,)
+        if not all(math.isfinite(x) for x in vals):
+            return f"{k} is not finite: {val}"
+    if not (0.0 < req.mass <= 1e6):
+        return f"mass {req.mass} kg must be in (0, 1e6]"
+    if req.shape == S.SHAPE_SPHERE and not (1e-4 <= req.radius <= 10.0):
+        return f"radius {req.radius} m must be in [1e-4, 10]"
+    if req.shape == S.SHAPE_BOX and not all(1e-4 <= x <= 10.0 for x in (h.x, h.y, h.z)):
+        return f"half_extents {(h.x, h.y, h.z)} m must each be in [1e-4, 10]"
+    if max(abs(p.x), abs(p.y), abs(p.z)) > 1e3:
+        return f"position {(p.x, p.y, p.z)} is more than 1 km from the origin"
+    sp = math.sqrt(v.x ** 2 + v.y ** 2 + v.z ** 2)
+    if sp > max_speed:
+        return f"speed {sp:.1f} m/s exceeds max_impactor_speed {max_speed}"
+    if math.sqrt(w.x ** 2 + w.y ** 2 + w.z ** 2) > 1e4:
+        return "angular velocity above 1e4 rad/s"
+    nq = math.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2)
+    if req.shape == S.SHAPE_BOX and nq < 1e-6:
+        return "pose.orientation is a zero quaternion"
+    if len(req.name) > 64 or any(not (c.isalnum() or c in "_-") for c in req.name):
+        return "name must be at most 64 characters of [A-Za-z0-9_-]"
+    return None
+
+
+def _unit_quat(q) -> tuple:
+    n = math.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2)
+    if n < 1e-9:
+        return (0.0, 0.0, 0.0, 1.0)
+    return (q.x / n, q.y / n, q.z / n, q.w / n)
+
+
+def _resolve_scene(ref: str) -> Path:
+    from destruction_sim.cli.dsim import CliError, resolve_scene
+    try:
+        return resolve_scene(ref)
+    except CliError as e:
+        raise ParameterError(f"parameter 'scene': {e}") from None
+
+
+def spin(node: EdemNode) -> None:
+    ex = SingleThreadedExecutor(context=node.context)
+    ex.add_node(node)
+    while rclpy.ok(context=node.context) and not node.done:
+        wait = node.tick()
+        ex.spin_once(timeout_sec=wait)
+    # let the last reliable messages drain to the consumers
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.05)
+
+
+def main(args=None) -> int:
+    return run_node(EdemNode, spin, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+"""dsim's argument and input checks (no processes started)."""
+import pytest
+
+from destruction_sim.cli import dsim
+
+
+def test_unknown_scene_names_the_built_in_ones():
+    with pytest.raises(dsim.CliError, match=r"unknown scene 'wal_ball'.*wall_ball"):
+        dsim.resolve_scene("wal_ball")
+
+
+def test_missing_scene_file(tmp_path):
+    with pytest.raises(dsim.CliError, match="does not exist"):
+        dsim.resolve_scene(str(tmp_path / "nope.yaml"))
+
+
+def test_built_in_scene_resolves():
+    assert dsim.resolve_scene("wall_ball").name == "wall_ball.yaml"
+
+
+def test_output_dir_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(dsim.CliError, match="not writable"):
+        dsim.check_out_dir(f / "run")
+
+
+def test_existing_bag_is_never_overwritten(tmp_path):
+    (tmp_path / "bag").mkdir()
+    with pytest.raises(dsim.CliError, match="already exists"):
+        dsim.check_out_dir(tmp_path)
+
+
+def test_frames_must_be_positive(capsys):
+    assert dsim.main(["run", "--frames", "0"]) == 2
+    assert "--frames must be >= 1" in capsys.readouterr().err
+
+
+def test_recorded_topics_are_the_table_topics_of_the_started_nodes():
+    t = dsim.recorded_topics(["edem_node"])
+    assert "/edem/element_states" in t and "/clock" in t and "/dust/grid" not in t
+    assert "/pipeline/ack" not in t

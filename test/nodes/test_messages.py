@@ -1,0 +1,97 @@
+"""Core arrays -> our messages -> CDR -> back: what nodes send is what they meant."""
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from scipy.spatial import Delaunay
+
+from destruction_sim.core.cells import compute_cells
+from destruction_sim.nodes import conversions as cv
+from destruction_sim.nodes.edem_node import element_geometry_msg, validate_spawn
+from destruction_sim.nodes.qos import markdown_table
+from destruction_sim_msgs.msg import ElementGeometry
+from destruction_sim_msgs.srv import SpawnImpactor
+from builtin_interfaces.msg import Time
+
+
+def box_mesh(lo, hi):
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    v = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], float)
+    t = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+                  [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    return v, t
+
+
+def test_element_geometry_round_trip():
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0.05, 0.95, (40, 3)) * [1.0, 1.0, 0.2]
+    tri = Delaunay(c)
+    edges = set()
+    for s in tri.simplices:
+        for i in range(4):
+            for j in range(i + 1, 4):
+                edges.add((min(s[i], s[j]), max(s[i], s[j])))
+    springs = np.array(sorted(edges))
+    v, t = box_mesh((0, 0, 0), (1, 1, 0.2))
+    g = compute_cells(c, v, t, springs=springs, convex=True)
+    n = len(c)
+    msg = element_geometry_msg(g, np.zeros(n, int), np.full(n, 0.02), np.full(n, 0.1), c, ["wall"],
+                               ["concrete"], springs, np.linalg.norm(c[springs[:, 0]] - c[springs[:, 1]], axis=1),
+                               Time(sec=1))
+    back = deserialize_message(serialize_message(msg), ElementGeometry)
+    g2, sp2, radii, masses, oids = cv.geometry_from_msg(back)
+    np.testing.assert_array_equal(sp2, springs)
+    np.testing.assert_array_equal(g2.cell_face_offsets, g.cell_face_offsets)
+    np.testing.assert_array_equal(g2.face_springs, g.face_springs)
+    np.testing.assert_array_equal(g2.vertex_elements, g.vertex_elements)
+    np.testing.assert_allclose(g2.vertex_relative, g.vertex_relative, atol=1e-6)
+    np.testing.assert_allclose(g2.face_normals, g.face_normals, atol=1e-6)
+    assert g2.face_count(5) == g.face_count(5)
+    assert back.object_names == ["wall"] and back.spring_count == len(springs)
+
+
+def test_truncated_geometry_message_is_refused_with_the_field_named():
+    msg = ElementGeometry(element_count=3)
+    cv.put(msg, "object_ids", np.zeros(3))
+    cv.put(msg, "radii", np.zeros(2))
+    with pytest.raises(cv.ConversionError, match="radii"):
+        cv.geometry_from_msg(msg)
+
+
+def spawn(**kw):
+    r = SpawnImpactor.Request(shape=0, radius=0.1, mass=5.0)
+    r.pose.orientation.w = 1.0
+    r.pose.position.z = 0.5
+    for k, v in kw.items():
+        obj, attr = (r, k) if "." not in k else (eval("r." + k.rsplit(".", 1)[0]), k.rsplit(".", 1)[1])
+        setattr(obj, attr, v)
+    return r
+
+
+@pytest.mark.parametrize("kw, why", [
+    ({"linear_velocity.x": math.nan}, "linear_velocity is not finite"),
+    ({"mass": 0.0}, "mass 0.0 kg"),
+    ({"mass": -1.0}, "mass -1.0"),
+    ({"radius": 1e9}, "radius"),
+    ({"shape": 7}, "unknown shape 7"),
+    ({"pose.position.x": 1e7}, "more than 1 km"),
+    ({"linear_velocity.x": 1e5}, "exceeds max_impactor_speed"),
+    ({"name": "../../etc"}, "name must be"),
+])
+def test_spawn_requests_are_validated_with_a_reason(kw, why):
+    reason = validate_spawn(spawn(**kw), max_speed=500.0)
+    assert reason is not None and why in reason
+
+
+def test_a_sane_spawn_request_passes():
+    assert validate_spawn(spawn(**{"linear_velocity.y": 12.0}), max_speed=500.0) is None
+
+
+def test_readme_topic_table_is_the_code_table():
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    for line in markdown_table().splitlines():
+        assert line in readme, f"README topic table is out of date: {line}"
