@@ -1,0 +1,1188 @@
+"""Numba kernels of the EDEM core. Module-level functions over arrays and scalars only.
+
+Precision: everything is float64. The pore-spring model subtracts a rest offset of
+~3.4e-2 m from a current offset to get stretches of 1e-5..1e-3 m, then squares them
+for the fracture energy W_I (eq. 3): in float32 (6e-8 m resolution on a 1 m scene,
+~1e-8 m on a 3.4e-2 m offset) a 1e-5 m stretch keeps only ~3 significant digits and
+W_I ~6, and settled objects drift by the rounding of x += v dt at 1e-5 m moves.
+float64 costs 2x the memory traffic, which at these sizes (<= 1M elements, ~0.5 kB per
+element in all) is affordable: the benchmark meets its targets in float64.
+
+Determinism: every kernel that runs in parallel writes only its own index. Forces are
+gathered: each element sums, in a fixed order, gravity, contacts with elements of its
+own object (27 grid cells in a fixed order, elements of a cell in index order), its
+pore springs (CSR order), contacts with other objects (same loop), large bodies (index
+order) and floor polygons (index order). A spring's force is computed once per spring
+and gathered by both ends with opposite signs. Integer reductions only. So a run is
+bit-identical for any thread count.
+
+Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
+velocities in world axes (rad/s).
+
+Material table ``mat`` (n_objects, N_MAT) float64, columns below.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+# Threading layer: on the 2-core development VM, TBB made a 2-thread prange 6x *slower*
+# than one thread (200k-element loop: 230 us vs 36 us) while OpenMP gave the expected 2x
+# (19 us). Prefer OpenMP unless the user chose a layer (NUMBA_THREADING_LAYER); this is
+# process-wide and only takes effect if no parallel kernel has run yet.
+if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+# material table columns
+K_CN = 0        # normal contact spring, N/m
+ETA_CN = 1      # normal contact dashpot, N s/m
+ETA_CT = 2      # tangential contact dashpot, N s/m
+K_P = 3         # pore spring, N/m
+ETA_P = 4       # pore spring dashpot, N s/m
+BREAK_STRAIN = 5  # pore spring breaks when |dx| > BREAK_STRAIN * rest length
+BREAK_ANGLE = 6   # pore spring breaks when relative rotation > BREAK_ANGLE, rad
+C_B = 7         # Bond coefficient used in eq. (4), J kg^-1 m^0.5 (per-mass W_I)
+R_DUST = 8      # smallest debris size, m
+GS_M = 9        # Gaudin-Schuhmann distribution modulus m (1)
+COS_HALF_BREAK = 10  # cos(BREAK_ANGLE / 2): rotation test without arccos
+N_MAT = 11
+
+# large body kinds
+LARGE_SPHERE = 0
+LARGE_BOX = 1
+
+
+# ------------------------------------------------------------------ small vector helpers
+@njit(cache=True, inline="always")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(cache=True, inline="always")
+def _qrot(qx, qy, qz, qw, vx, vy, vz):
+    # v' = v + 2w (u x v) + 2 u x (u x v)
+    tx, ty, tz = _cross(qx, qy, qz, vx, vy, vz)
+    tx *= 2.0
+    ty *= 2.0
+    tz *= 2.0
+    cx, cy, cz = _cross(qx, qy, qz, tx, ty, tz)
+    return vx + qw * tx + cx, vy + qw * ty + cy, vz + qw * tz + cz
+
+
+@njit(cache=True, inline="always")
+def _qrot_inv(qx, qy, qz, qw, vx, vy, vz):
+    return _qrot(-qx, -qy, -qz, qw, vx, vy, vz)
+
+
+@njit(cache=True, inline="always")
+def _qintegrate(qx, qy, qz, qw, wx, wy, wz, dt):
+    """q' = exp(0.5 * omega * dt) (x) q, omega in world axes; normalised."""
+    th = np.sqrt(wx * wx + wy * wy + wz * wz) * dt
+    if th < 1e-12:
+        return qx, qy, qz, qw
+    h = 0.5 * th
+    s = np.sin(h) / th * dt
+    ax, ay, az, aw = wx * s, wy * s, wz * s, np.cos(h)
+    # (a) (x) (q)
+    rx = aw * qx + ax * qw + ay * qz - az * qy
+    ry = aw * qy - ax * qz + ay * qw + az * qx
+    rz = aw * qz + ax * qy - ay * qx + az * qw
+    rw = aw * qw - ax * qx - ay * qy - az * qz
+    n = 1.0 / np.sqrt(rx * rx + ry * ry + rz * rz + rw * rw)
+    return rx * n, ry * n, rz * n, rw * n
+
+
+@njit(cache=True, inline="always")
+def _mix(a, b):
+    """Pair value of two per-object constants: harmonic mean (= a when a == b)."""
+    if a + b <= 0.0:
+        return 0.0
+    return 2.0 * a * b / (a + b)
+
+
+@njit(cache=True, inline="always")
+def _contact_general(nx, ny, nz, delta, lix, liy, liz, ljx, ljy, ljz,
+                     vix, viy, viz, wix, wiy, wiz, vjx, vjy, vjz, wjx, wjy, wjz, k, en, et):
+    """Linear spring + normal dashpot + tangential dashpot (Sect. 3.1.2).
+
+    n: unit normal from body i towards body j; delta > 0: overlap (m); li / lj: lever
+    arms from the centres of i and j to the common contact point. Returns the force on i
+    and the torques on i and on j (j receives -F at the same point, so linear and angular
+    momentum are conserved exactly).
+    """
+    cx, cy, cz = _cross(wix, wiy, wiz, lix, liy, liz)
+    dx, dy, dz = _cross(wjx, wjy, wjz, ljx, ljy, ljz)
+    rvx = vjx + dx - vix - cx
+    rvy = vjy + dy - viy - cy
+    rvz = vjz + dz - viz - cz
+    vn = rvx * nx + rvy * ny + rvz * nz
+    fn = -k * delta + en * vn
+    fx = fn * nx + et * (rvx - vn * nx)
+    fy = fn * ny + et * (rvy - vn * ny)
+    fz = fn * nz + et * (rvz - vn * nz)
+    tix, tiy, tiz = _cross(lix, liy, liz, fx, fy, fz)
+    tjx, tjy, tjz = _cross(ljx, ljy, ljz, -fx, -fy, -fz)
+    return fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz
+
+
+@njit(cache=True, inline="always")
+def _contact_spheres(i, j, pos, vel, omega, radius, k, en, et):
+    """Contact of spheres i, j. Returns (hit, F on i, torque on i, torque on j)."""
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    rs = radius[i] + radius[j]
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 >= rs * rs:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    d = np.sqrt(d2)
+    if d > 0.0:
+        nx, ny, nz = dx / d, dy / d, dz / d
+    else:
+        nx, ny, nz = 0.0, 0.0, 1.0 if i < j else -1.0
+    delta = rs - d
+    li = radius[i] - 0.5 * delta
+    lj = -(radius[j] - 0.5 * delta)
+    r = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, lj * nx, lj * ny, lj * nz,
+                         vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                         vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2], k, en, et)
+    return True, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]
+
+
+@njit(cache=True, inline="always")
+def _contact_sphere_box(i, j, hx, hy, hz, pos, vel, quat, omega, radius, k, en, et):
+    """Sphere i against oriented box j (half extents h). Same returns as _contact_spheres."""
+    qx, qy, qz, qw = quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3]
+    px, py, pz = _qrot_inv(qx, qy, qz, qw, pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2])
+    r = radius[i]
+    inside = abs(px) <= hx and abs(py) <= hy and abs(pz) <= hz
+    if not inside:
+        sx = min(max(px, -hx), hx)
+        sy = min(max(py, -hy), hy)
+        sz = min(max(pz, -hz), hz)
+        ex, ey, ez = sx - px, sy - py, sz - pz
+        d2 = ex * ex + ey * ey + ez * ez
+        if d2 >= r * r:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        d = np.sqrt(d2)
+        lnx, lny, lnz = ex / d, ey / d, ez / d
+        delta = r - d
+    else:
+        gx, gy, gz = hx - abs(px), hy - abs(py), hz - abs(pz)
+        sx, sy, sz = px, py, pz
+        lnx, lny, lnz = 0.0, 0.0, 0.0
+        if gx <= gy and gx <= gz:
+            sgn = 1.0 if px >= 0 else -1.0
+            sx = sgn * hx
+            lnx = -sgn
+            delta = r + gx
+        elif gy <= gz:
+            sgn = 1.0 if py >= 0 else -1.0
+            sy = sgn * hy
+            lny = -sgn
+            delta = r + gy
+        else:
+            sgn = 1.0 if pz >= 0 else -1.0
+            sz = sgn * hz
+            lnz = -sgn
+            delta = r + gz
+    nx, ny, nz = _qrot(qx, qy, qz, qw, lnx, lny, lnz)
+    cx, cy, cz = _qrot(qx, qy, qz, qw, sx, sy, sz)  # contact point relative to box centre
+    lix = cx + pos[j, 0] - pos[i, 0]
+    liy = cy + pos[j, 1] - pos[i, 1]
+    liz = cz + pos[j, 2] - pos[i, 2]
+    res = _contact_general(nx, ny, nz, delta, lix, liy, liz, cx, cy, cz,
+                           vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                           vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2], k, en, et)
+    return True, res[0], res[1], res[2], res[3], res[4], res[5], res[6], res[7], res[8]
+
+
+@njit(cache=True, inline="always")
+def _in_polygon(qx, qy, qz, p, poly_n, poly_ptr, poly_verts):
+    """Is the point q (in the plane of convex polygon p) inside it?"""
+    nx, ny, nz = poly_n[p, 0], poly_n[p, 1], poly_n[p, 2]
+    a = poly_ptr[p]
+    b = poly_ptr[p + 1]
+    for e in range(a, b):
+        f = e + 1 if e + 1 < b else a
+        ex = poly_verts[f, 0] - poly_verts[e, 0]
+        ey = poly_verts[f, 1] - poly_verts[e, 1]
+        ez = poly_verts[f, 2] - poly_verts[e, 2]
+        # inward edge normal = n x e (polygon counter-clockwise seen from +n)
+        mx, my, mz = _cross(nx, ny, nz, ex, ey, ez)
+        if (qx - poly_verts[e, 0]) * mx + (qy - poly_verts[e, 1]) * my + (qz - poly_verts[e, 2]) * mz < 0.0:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _point_polygon(px, py, pz, r, p, poly_n, poly_d, poly_ptr, poly_verts):
+    """Sphere (centre p, radius r) against convex polygon p. Returns (hit, n towards the
+    polygon, overlap, contact point). The polygon is one-sided: centres more than r
+    behind its plane do not touch it."""
+    nx, ny, nz = poly_n[p, 0], poly_n[p, 1], poly_n[p, 2]
+    s = px * nx + py * ny + pz * nz - poly_d[p]
+    if s >= r or s <= -r:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    qx, qy, qz = px - s * nx, py - s * ny, pz - s * nz
+    a = poly_ptr[p]
+    b = poly_ptr[p + 1]
+    inside = _in_polygon(qx, qy, qz, p, poly_n, poly_ptr, poly_verts)
+    if inside:
+        return True, -nx, -ny, -nz, r - s, qx, qy, qz
+    if s <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    best = 1e300
+    bx, by, bz = 0.0, 0.0, 0.0
+    for e in range(a, b):
+        f = e + 1 if e + 1 < b else a
+        ax, ay, az = poly_verts[e, 0], poly_verts[e, 1], poly_verts[e, 2]
+        ex, ey, ez = poly_verts[f, 0] - ax, poly_verts[f, 1] - ay, poly_verts[f, 2] - az
+        l2 = ex * ex + ey * ey + ez * ez
+        t = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / l2 if l2 > 0 else 0.0
+        t = min(max(t, 0.0), 1.0)
+        cx, cy, cz = ax + t * ex, ay + t * ey, az + t * ez
+        d2 = (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2
+        if d2 < best:
+            best = d2
+            bx, by, bz = cx, cy, cz
+    if best >= r * r:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    d = np.sqrt(best)
+    return True, (bx - px) / d, (by - py) / d, (bz - pz) / d, r - d, bx, by, bz
+
+
+# ------------------------------------------------------------------ uniform grid
+@njit(cache=True)
+def grid_params(pos, use, h_min, max_cells):
+    """Axis-aligned grid over the elements with use[i] != 0: cell size h >= h_min
+    (enlarged only if the box would need more than max_cells cells). Returns
+    (ok, lo (3,), h, dims (3,) int64); ok False when a used position is not finite."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    n = pos.shape[0]
+    for i in range(n):
+        if use[i]:
+            for a in range(3):
+                v = pos[i, a]
+                if not np.isfinite(v):
+                    return False, lo, h_min, np.zeros(3, np.int64)
+                if v < lo[a]:
+                    lo[a] = v
+                if v > hi[a]:
+                    hi[a] = v
+    dims = np.ones(3, np.int64)
+    if not np.isfinite(lo[0]):
+        lo[:] = 0.0
+        return True, lo, h_min, dims
+    h = h_min
+    while True:
+        tot = 1
+        for a in range(3):
+            dims[a] = int((hi[a] - lo[a]) / h) + 1
+            tot *= dims[a]
+        if tot <= max_cells:
+            break
+        h *= 1.5
+    return True, lo, h, dims
+
+
+@njit(cache=True, inline="always")
+def _cell_of(x, y, z, lo, h, dims):
+    cx = int((x - lo[0]) / h)
+    cy = int((y - lo[1]) / h)
+    cz = int((z - lo[2]) / h)
+    cx = min(max(cx, 0), dims[0] - 1)
+    cy = min(max(cy, 0), dims[1] - 1)
+    cz = min(max(cz, 0), dims[2] - 1)
+    return cx, cy, cz
+
+
+@njit(cache=True)
+def grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell):
+    """Counting sort of the used elements by cell; stable (index order within a cell).
+    cell_start needs >= ncell + 1 entries, cell_elems and elem_cell >= n. Returns the
+    number of binned elements."""
+    n = pos.shape[0]
+    ncell = dims[0] * dims[1] * dims[2]
+    for c in range(ncell + 1):
+        cell_start[c] = 0
+    for i in range(n):
+        if use[i]:
+            cx, cy, cz = _cell_of(pos[i, 0], pos[i, 1], pos[i, 2], lo, h, dims)
+            c = (cz * dims[1] + cy) * dims[0] + cx
+            elem_cell[i] = c
+            cell_start[c + 1] += 1
+        else:
+            elem_cell[i] = -1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    m = cell_start[ncell]
+    # descending scatter keeps index order within a cell and needs no scratch array:
+    # afterwards cell_start[c + 1] holds the start of cell c; shift it back.
+    for i in range(n - 1, -1, -1):
+        c = elem_cell[i]
+        if c >= 0:
+            cell_start[c + 1] -= 1
+            cell_elems[cell_start[c + 1]] = i
+    for c in range(ncell):
+        cell_start[c] = cell_start[c + 1]
+    cell_start[ncell] = m
+    return m
+
+
+@njit(cache=True, parallel=True)
+def grid_pairs_count(pos, radius, use, lo, h, dims, cell_start, cell_elems, counts):
+    """Number of contact partners (distance < r_i + r_j) of each used element found by
+    the 27-cell search; the same loop the force kernel uses (for tests)."""
+    n = pos.shape[0]
+    for i in prange(n):
+        counts[i] = 0
+        if not use[i]:
+            continue
+        cx, cy, cz = _cell_of(pos[i, 0], pos[i, 1], pos[i, 2], lo, h, dims)
+        c = 0
+        for oz in range(-1, 2):
+            z = cz + oz
+            if z < 0 or z >= dims[2]:
+                continue
+            for oy in range(-1, 2):
+                y = cy + oy
+                if y < 0 or y >= dims[1]:
+                    continue
+                for ox in range(-1, 2):
+                    x = cx + ox
+                    if x < 0 or x >= dims[0]:
+                        continue
+                    cell = (z * dims[1] + y) * dims[0] + x
+                    for q in range(cell_start[cell], cell_start[cell + 1]):
+                        j = cell_elems[q]
+                        if j == i:
+                            continue
+                        dx = pos[j, 0] - pos[i, 0]
+                        dy = pos[j, 1] - pos[i, 1]
+                        dz = pos[j, 2] - pos[i, 2]
+                        rs = radius[i] + radius[j]
+                        if dx * dx + dy * dy + dz * dz < rs * rs:
+                            c += 1
+        counts[i] = c
+
+
+@njit(cache=True, parallel=True)
+def relax_displacements(pos, radius, lo, h, dims, cell_start, cell_elems, out, max_overlap, relax):
+    """Packing relaxation (Sect. 3.1.1 step 3, contact force only): each element moves by
+    ``relax`` times every overlap along the contact normal (the overdamped limit of the
+    linear contact spring, velocity = force / damping; relax = 0.5 would separate an
+    isolated pair in one step, smaller values avoid the jitter of many simultaneous
+    contacts). Writes displacements to out; max_overlap[i] = largest overlap of i (m)."""
+    n = pos.shape[0]
+    for i in prange(n):
+        cx, cy, cz = _cell_of(pos[i, 0], pos[i, 1], pos[i, 2], lo, h, dims)
+        ux = 0.0
+        uy = 0.0
+        uz = 0.0
+        mo = 0.0
+        for oz in range(-1, 2):
+            z = cz + oz
+            if z < 0 or z >= dims[2]:
+                continue
+            for oy in range(-1, 2):
+                y = cy + oy
+                if y < 0 or y >= dims[1]:
+                    continue
+                for ox in range(-1, 2):
+                    x = cx + ox
+                    if x < 0 or x >= dims[0]:
+                        continue
+                    cell = (z * dims[1] + y) * dims[0] + x
+                    for q in range(cell_start[cell], cell_start[cell + 1]):
+                        j = cell_elems[q]
+                        if j == i:
+                            continue
+                        dx = pos[i, 0] - pos[j, 0]
+                        dy = pos[i, 1] - pos[j, 1]
+                        dz = pos[i, 2] - pos[j, 2]
+                        rs = radius[i] + radius[j]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 < rs * rs:
+                            d = np.sqrt(d2)
+                            ov = rs - d
+                            if ov > mo:
+                                mo = ov
+                            if d > 1e-12 * rs:
+                                s = relax * ov / d
+                                ux += s * dx
+                                uy += s * dy
+                                uz += s * dz
+                            else:
+                                # coincident centres: separate along a fixed, index-ordered axis
+                                sg = relax * ov if i > j else -relax * ov
+                                ux += sg
+        out[i, 0] = ux
+        out[i, 1] = uy
+        out[i, 2] = uz
+        max_overlap[i] = mo
+
+
+# ------------------------------------------------------------------ candidate (Verlet) lists
+@njit(cache=True, parallel=True)
+def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+              counts, nbr_ptr, nbr_idx, nbr_spring, fill):
+    """Candidate list from the 27-cell search: for each used element i, the used j != i with
+    |x_i - x_j| < r_i + r_j + skin, in the fixed grid order (cells z, y, x; index order in a
+    cell), and the spring joining i and j (-1 if none). fill=False: only count into
+    counts; fill=True: write nbr_idx / nbr_spring at nbr_ptr."""
+    n = pos.shape[0]
+    for i in prange(n):
+        if not use[i]:
+            if not fill:
+                counts[i] = 0
+            continue
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        cx, cy, cz = _cell_of(xi, yi, zi, lo, h, dims)
+        c = 0
+        w = nbr_ptr[i] if fill else 0
+        for oz in range(-1, 2):
+            z = cz + oz
+            if z < 0 or z >= dims[2]:
+                continue
+            for oy in range(-1, 2):
+                y = cy + oy
+                if y < 0 or y >= dims[1]:
+                    continue
+                for ox in range(-1, 2):
+                    x = cx + ox
+                    if x < 0 or x >= dims[0]:
+                        continue
+                    cell = (z * dims[1] + y) * dims[0] + x
+                    for q in range(cell_start[cell], cell_start[cell + 1]):
+                        j = cell_elems[q]
+                        if j == i:
+                            continue
+                        dx = pos[j, 0] - xi
+                        dy = pos[j, 1] - yi
+                        dz = pos[j, 2] - zi
+                        rs = radius[i] + radius[j] + skin
+                        if dx * dx + dy * dy + dz * dz < rs * rs:
+                            if fill:
+                                sid = -1
+                                for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+                                    if sp_other[qq] == j:
+                                        sid = sp_idx[qq]
+                                        break
+                                nbr_idx[w] = j
+                                nbr_spring[w] = sid
+                                w += 1
+                            c += 1
+        if not fill:
+            counts[i] = c
+
+
+@njit(cache=True, parallel=True)
+def max_sq_displacement(pos, ref, use, nchunk, out):
+    """out[c] = max |pos - ref|^2 over used elements of chunk c (deterministic max)."""
+    n = pos.shape[0]
+    for c in prange(nchunk):
+        a = c * n // nchunk
+        b = (c + 1) * n // nchunk
+        m = 0.0
+        for i in range(a, b):
+            if use[i]:
+                d = (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2 + (pos[i, 2] - ref[i, 2]) ** 2
+                if d > m:
+                    m = d
+        out[c] = m
+
+
+# ------------------------------------------------------------------ pore springs
+@njit(cache=True, parallel=True)
+def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
+                force, torque, energy, stretch, angle, broke):
+    """Per intact spring s = (a, b): co-rotated stretch, break test, force.
+
+    dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
+    frame at creation and R_m the rotation of q_m = normalise(q_a + q_b) (q_b sign-aligned
+    with q_a). Force on a: F = k_p dx + eta_p D, on b: -F, both applied at the bond
+    midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
+    and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
+    -eta_p |D|^2; linear and angular momentum are conserved exactly.
+    Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
+    2 acos|q_a . q_b| > break_angle (cause 2). energy[s] = k_p/2 |dx|^2 (J) is written
+    for every spring intact at the start of the step, including those that break now.
+    Returns the number of springs that break."""
+    S = pairs.shape[0]
+    nb = 0
+    for s in prange(S):
+        broke[s] = 0
+        if not intact[s]:
+            energy[s] = 0.0
+            continue
+        a = pairs[s, 0]
+        b = pairs[s, 1]
+        o = obj[a]
+        ax, ay, az, aw = quat[a, 0], quat[a, 1], quat[a, 2], quat[a, 3]
+        bx, by, bz, bw = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
+        dot = ax * bx + ay * by + az * bz + aw * bw
+        if dot < 0.0:
+            bx, by, bz, bw = -bx, -by, -bz, -bw
+            dot = -dot
+        mx, my, mz, mw = ax + bx, ay + by, az + bz, aw + bw
+        inv = 1.0 / np.sqrt(mx * mx + my * my + mz * mz + mw * mw)
+        mx *= inv
+        my *= inv
+        mz *= inv
+        mw *= inv
+        r0x, r0y, r0z = _qrot(mx, my, mz, mw, rest[s, 0], rest[s, 1], rest[s, 2])
+        lx = pos[b, 0] - pos[a, 0]
+        ly = pos[b, 1] - pos[a, 1]
+        lz = pos[b, 2] - pos[a, 2]
+        dx = lx - r0x
+        dy = ly - r0y
+        dz = lz - r0z
+        d2 = dx * dx + dy * dy + dz * dz
+        kp = mat[o, K_P]
+        energy[s] = 0.5 * kp * d2
+        lim = mat[o, BREAK_STRAIN] * rest_len[s]
+        if d2 > lim * lim:
+            broke[s] = 1
+        elif dot < mat[o, COS_HALF_BREAK]:
+            broke[s] = 2
+        if broke[s] != 0:
+            nb += 1
+            stretch[s] = np.sqrt(d2)
+            angle[s] = 2.0 * np.arccos(min(dot, 1.0))
+            for c in range(3):
+                force[s, c] = 0.0
+                torque[s, c] = 0.0
+            continue
+        wmx = 0.5 * (omega[a, 0] + omega[b, 0])
+        wmy = 0.5 * (omega[a, 1] + omega[b, 1])
+        wmz = 0.5 * (omega[a, 2] + omega[b, 2])
+        rx, ry, rz = _cross(wmx, wmy, wmz, lx, ly, lz)
+        Dx = vel[b, 0] - vel[a, 0] - rx
+        Dy = vel[b, 1] - vel[a, 1] - ry
+        Dz = vel[b, 2] - vel[a, 2] - rz
+        ep = mat[o, ETA_P]
+        fx = kp * dx + ep * Dx
+        fy = kp * dy + ep * Dy
+        fz = kp * dz + ep * Dz
+        force[s, 0] = fx
+        force[s, 1] = fy
+        force[s, 2] = fz
+        tx, ty, tz = _cross(0.5 * lx, 0.5 * ly, 0.5 * lz, fx, fy, fz)
+        torque[s, 0] = tx
+        torque[s, 1] = ty
+        torque[s, 2] = tz
+    return nb
+
+
+@njit(cache=True, parallel=True)
+def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active, edem, w_out, frac):
+    """Eq. (3)-(4) per EDEM element: W_I = sum of energy[s] over the element's springs
+    intact at the start of the step (springs that break in this step count with their
+    energy at break). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
+    Returns the number of fracturing elements."""
+    n = mass.shape[0]
+    nf = 0
+    for i in prange(n):
+        frac[i] = 0
+        w = 0.0
+        for q in range(sp_ptr[i], sp_ptr[i + 1]):
+            s = sp_idx[q]
+            if intact[s]:
+                w += energy[s]
+        w_out[i] = w
+        if active[i] and edem[i] and w > 0.0:
+            wm = w / mass[i]
+            cb = mat[obj[i], C_B]
+            rmax = (cb / wm) ** 2
+            if rmax < radius[i]:
+                frac[i] = 1
+                nf += 1
+    return nf
+
+
+# ------------------------------------------------------------------ element forces and integration
+@njit(cache=True, parallel=True)
+def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+                 mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                 nbr_ptr, nbr_idx, nbr_spring,
+                 large_idx, large_kind, large_half,
+                 poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+                 pos_o, vel_o, quat_o, omega_o):
+    """Forces on every small (EDEM) element, then semi-implicit Euler:
+    v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
+    Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
+    pore springs, contacts with other objects (elements and large bodies), floor/wall
+    polygons (the polygon's own k_n, eta_n, eta_t from poly_mat (P, 3)). Contacts between two elements joined by an intact pore spring are skipped
+    (the pore spring, linear in tension and compression, already resists approach; the
+    contact acts once the spring is broken). Elements that are not small are copied."""
+    n = pos.shape[0]
+    B = large_idx.shape[0]
+    P = poly_d.shape[0]
+    for i in prange(n):
+        if not (active[i] and small[i]):
+            if not small[i]:
+                continue  # large bodies: written by large_pass
+            for c in range(3):
+                pos_o[i, c] = pos[i, c]
+                vel_o[i, c] = vel[i, c]
+                omega_o[i, c] = omega[i, c]
+            for c in range(4):
+                quat_o[i, c] = quat[i, c]
+            continue
+        oi = obj[i]
+        m = mass[i]
+        ri = radius[i]
+        # 1. external force
+        fx = m * gx
+        fy = m * gy
+        fz = m * gz
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        # 2./4. contacts in the object and with other objects: one grid loop, two sums
+        f1x = 0.0
+        f1y = 0.0
+        f1z = 0.0
+        t1x = 0.0
+        t1y = 0.0
+        t1z = 0.0
+        f2x = 0.0
+        f2y = 0.0
+        f2z = 0.0
+        t2x = 0.0
+        t2y = 0.0
+        t2z = 0.0
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        for q in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            j = nbr_idx[q]
+            ddx = pos[j, 0] - xi
+            ddy = pos[j, 1] - yi
+            ddz = pos[j, 2] - zi
+            rs = ri + radius[j]
+            if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
+                continue
+            sid = nbr_spring[q]
+            if sid >= 0 and intact[sid]:
+                continue
+            oj = obj[j]
+            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+            r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+            if not r[0]:
+                continue
+            if oj == oi:
+                f1x += r[1]
+                f1y += r[2]
+                f1z += r[3]
+                t1x += r[4]
+                t1y += r[5]
+                t1z += r[6]
+            else:
+                f2x += r[1]
+                f2y += r[2]
+                f2z += r[3]
+                t2x += r[4]
+                t2y += r[5]
+                t2z += r[6]
+        fx += f1x
+        fy += f1y
+        fz += f1z
+        tx += t1x
+        ty += t1y
+        tz += t1z
+        # 3. pore springs (gathered in CSR order)
+        for q in range(sp_ptr[i], sp_ptr[i + 1]):
+            s = sp_idx[q]
+            if intact[s]:
+                sg = sp_sign[q]
+                fx += sg * sp_force[s, 0]
+                fy += sg * sp_force[s, 1]
+                fz += sg * sp_force[s, 2]
+                tx += sp_torque[s, 0]
+                ty += sp_torque[s, 1]
+                tz += sp_torque[s, 2]
+        # 4. other objects: elements (summed above), then large bodies
+        fx += f2x
+        fy += f2y
+        fz += f2z
+        tx += t2x
+        ty += t2y
+        tz += t2z
+        for bb in range(B):
+            j = large_idx[bb]
+            if not active[j]:
+                continue
+            oj = obj[j]
+            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+            if large_kind[bb] == LARGE_SPHERE:
+                r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+            else:
+                r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                                        pos, vel, quat, omega, radius, k, en, et)
+            if r[0]:
+                fx += r[1]
+                fy += r[2]
+                fz += r[3]
+                tx += r[4]
+                ty += r[5]
+                tz += r[6]
+        # 5. floor and wall polygons (static)
+        for p in range(P):
+            hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[i, 0], pos[i, 1], pos[i, 2], ri, p,
+                                                                poly_n, poly_d, poly_ptr, poly_verts)
+            if hit:
+                li = ri - 0.5 * delta
+                r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
+                                      vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                                      0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                      poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
+                fx += r2[0]
+                fy += r2[1]
+                fz += r2[2]
+                tx += r2[3]
+                ty += r2[4]
+                tz += r2[5]
+        # integrate
+        fx -= lin_damp * m * vel[i, 0]
+        fy -= lin_damp * m * vel[i, 1]
+        fz -= lin_damp * m * vel[i, 2]
+        im = dt / m
+        vx = vel[i, 0] + fx * im
+        vy = vel[i, 1] + fy * im
+        vz = vel[i, 2] + fz * im
+        vel_o[i, 0] = vx
+        vel_o[i, 1] = vy
+        vel_o[i, 2] = vz
+        pos_o[i, 0] = pos[i, 0] + dt * vx
+        pos_o[i, 1] = pos[i, 1] + dt * vy
+        pos_o[i, 2] = pos[i, 2] + dt * vz
+        ii = dt / inertia[i]
+        wx = omega[i, 0] + tx * ii
+        wy = omega[i, 1] + ty * ii
+        wz = omega[i, 2] + tz * ii
+        omega_o[i, 0] = wx
+        omega_o[i, 1] = wy
+        omega_o[i, 2] = wz
+        q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
+        quat_o[i, 0] = q0
+        quat_o[i, 1] = q1
+        quat_o[i, 2] = q2
+        quat_o[i, 3] = q3
+
+
+@njit(cache=True)
+def _box_corner_floor(bb, j, hx, hy, hz, pos, vel, quat, omega, poly_n, poly_d, poly_ptr, poly_verts, poly_mat):
+    fx = fy = fz = tx = ty = tz = 0.0
+    qx, qy, qz, qw = quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3]
+    for c in range(8):
+        lx = hx if (c & 1) else -hx
+        ly = hy if (c & 2) else -hy
+        lz = hz if (c & 4) else -hz
+        ox, oy, oz = _qrot(qx, qy, qz, qw, lx, ly, lz)
+        px, py, pz = pos[j, 0] + ox, pos[j, 1] + oy, pos[j, 2] + oz
+        for p in range(poly_d.shape[0]):
+            # a corner is a sphere of radius 0: penetration depth below the plane
+            nx, ny, nz = poly_n[p, 0], poly_n[p, 1], poly_n[p, 2]
+            s = px * nx + py * ny + pz * nz - poly_d[p]
+            if s >= 0.0 or s < -(hx + hy + hz):
+                continue
+            if not _in_polygon(px - s * nx, py - s * ny, pz - s * nz, p, poly_n, poly_ptr, poly_verts):
+                continue
+            r = _contact_general(-nx, -ny, -nz, -s, ox, oy, oz, 0.0, 0.0, 0.0,
+                                 vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
+            fx += r[0]
+            fy += r[1]
+            fz += r[2]
+            tx += r[3]
+            ty += r[4]
+            tz += r[5]
+    return fx, fy, fz, tx, ty, tz
+
+
+@njit(cache=True)
+def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+               kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small,
+               large_idx, large_kind, large_half, large_inertia,
+               poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+               pos_o, vel_o, quat_o, omega_o):
+    """Large (rigid) bodies: contacts with small elements found from the grid cells
+    overlapping the body's bounding box (the same contact functions as element_pass with
+    the roles kept, so the reaction is the exact negative), with other large bodies
+    (sphere-sphere, sphere-box; box-box is not modelled) and with the polygons.
+    Kinematic bodies ignore forces and move with their set velocities.
+    Rigid boxes integrate the full inertia tensor (Euler's equations, explicit)."""
+    B = large_idx.shape[0]
+    P = poly_d.shape[0]
+    for bb in range(B):
+        j = large_idx[bb]
+        if not active[j]:
+            for c in range(3):
+                pos_o[j, c] = pos[j, c]
+                vel_o[j, c] = vel[j, c]
+                omega_o[j, c] = omega[j, c]
+            for c in range(4):
+                quat_o[j, c] = quat[j, c]
+            continue
+        if kinematic[j]:
+            for c in range(3):
+                vel_o[j, c] = vel[j, c]
+                omega_o[j, c] = omega[j, c]
+                pos_o[j, c] = pos[j, c] + dt * vel[j, c]
+            q0, q1, q2, q3 = _qintegrate(quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3],
+                                         omega[j, 0], omega[j, 1], omega[j, 2], dt)
+            quat_o[j, 0] = q0
+            quat_o[j, 1] = q1
+            quat_o[j, 2] = q2
+            quat_o[j, 3] = q3
+            continue
+        oj = obj[j]
+        m = mass[j]
+        fx = m * gx
+        fy = m * gy
+        fz = m * gz
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        # contacts with small elements
+        ext = radius[j] + rmax_small
+        ax0, ay0, az0 = _cell_of(pos[j, 0] - ext, pos[j, 1] - ext, pos[j, 2] - ext, lo, h, dims)
+        ax1, ay1, az1 = _cell_of(pos[j, 0] + ext, pos[j, 1] + ext, pos[j, 2] + ext, lo, h, dims)
+        # cells are clamped: a body entirely outside the grid box must not see edge cells
+        inside = True
+        for a in range(3):
+            if pos[j, a] + ext < lo[a] or pos[j, a] - ext > lo[a] + h * dims[a]:
+                inside = False
+        if inside:
+            for z in range(az0, az1 + 1):
+                for y in range(ay0, ay1 + 1):
+                    for x in range(ax0, ax1 + 1):
+                        cell = (z * dims[1] + y) * dims[0] + x
+                        for q in range(cell_start[cell], cell_start[cell + 1]):
+                            i = cell_elems[q]
+                            oi = obj[i]
+                            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+                            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+                            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+                            if large_kind[bb] == LARGE_SPHERE:
+                                r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+                            else:
+                                r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                                                        pos, vel, quat, omega, radius, k, en, et)
+                            if r[0]:
+                                fx -= r[1]
+                                fy -= r[2]
+                                fz -= r[3]
+                                tx += r[7]
+                                ty += r[8]
+                                tz += r[9]
+        # other large bodies
+        for cc in range(B):
+            i = large_idx[cc]
+            if cc == bb or not active[i]:
+                continue
+            oi = obj[i]
+            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+            kb = large_kind[bb]
+            kc = large_kind[cc]
+            if kb == LARGE_SPHERE and kc == LARGE_SPHERE:
+                r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+                if r[0]:
+                    fx -= r[1]
+                    fy -= r[2]
+                    fz -= r[3]
+                    tx += r[7]
+                    ty += r[8]
+                    tz += r[9]
+            elif kb == LARGE_BOX and kc == LARGE_SPHERE:
+                r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                                        pos, vel, quat, omega, radius, k, en, et)
+                if r[0]:
+                    fx -= r[1]
+                    fy -= r[2]
+                    fz -= r[3]
+                    tx += r[7]
+                    ty += r[8]
+                    tz += r[9]
+            elif kb == LARGE_SPHERE and kc == LARGE_BOX:
+                r = _contact_sphere_box(j, i, large_half[cc, 0], large_half[cc, 1], large_half[cc, 2],
+                                        pos, vel, quat, omega, radius, k, en, et)
+                if r[0]:
+                    fx += r[1]
+                    fy += r[2]
+                    fz += r[3]
+                    tx += r[4]
+                    ty += r[5]
+                    tz += r[6]
+        # polygons
+        if large_kind[bb] == LARGE_SPHERE:
+            for p in range(P):
+                hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[j, 0], pos[j, 1], pos[j, 2], radius[j], p,
+                                                                    poly_n, poly_d, poly_ptr, poly_verts)
+                if hit:
+                    li = radius[j] - 0.5 * delta
+                    r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
+                                          vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                                          0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                          poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
+                    fx += r2[0]
+                    fy += r2[1]
+                    fz += r2[2]
+                    tx += r2[3]
+                    ty += r2[4]
+                    tz += r2[5]
+        else:
+            r3 = _box_corner_floor(bb, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                                   pos, vel, quat, omega, poly_n, poly_d, poly_ptr, poly_verts, poly_mat)
+            fx += r3[0]
+            fy += r3[1]
+            fz += r3[2]
+            tx += r3[3]
+            ty += r3[4]
+            tz += r3[5]
+        fx -= lin_damp * m * vel[j, 0]
+        fy -= lin_damp * m * vel[j, 1]
+        fz -= lin_damp * m * vel[j, 2]
+        vx = vel[j, 0] + dt * fx / m
+        vy = vel[j, 1] + dt * fy / m
+        vz = vel[j, 2] + dt * fz / m
+        vel_o[j, 0] = vx
+        vel_o[j, 1] = vy
+        vel_o[j, 2] = vz
+        pos_o[j, 0] = pos[j, 0] + dt * vx
+        pos_o[j, 1] = pos[j, 1] + dt * vy
+        pos_o[j, 2] = pos[j, 2] + dt * vz
+        qx, qy, qz, qw = quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3]
+        wx, wy, wz = omega[j, 0], omega[j, 1], omega[j, 2]
+        if large_kind[bb] == LARGE_SPHERE:
+            ii = dt / inertia[j]
+            wx += tx * ii
+            wy += ty * ii
+            wz += tz * ii
+        else:
+            # body frame: w_b' = w_b + dt I^-1 (t_b - w_b x I w_b)
+            bx, by, bz = _qrot_inv(qx, qy, qz, qw, wx, wy, wz)
+            sx, sy, sz = _qrot_inv(qx, qy, qz, qw, tx, ty, tz)
+            I0, I1, I2 = large_inertia[bb, 0], large_inertia[bb, 1], large_inertia[bb, 2]
+            gx2, gy2, gz2 = _cross(bx, by, bz, I0 * bx, I1 * by, I2 * bz)
+            bx += dt * (sx - gx2) / I0
+            by += dt * (sy - gy2) / I1
+            bz += dt * (sz - gz2) / I2
+            wx, wy, wz = _qrot(qx, qy, qz, qw, bx, by, bz)
+        omega_o[j, 0] = wx
+        omega_o[j, 1] = wy
+        omega_o[j, 2] = wz
+        q0, q1, q2, q3 = _qintegrate(qx, qy, qz, qw, wx, wy, wz, dt)
+        quat_o[j, 0] = q0
+        quat_o[j, 1] = q1
+        quat_o[j, 2] = q2
+        quat_o[j, 3] = q3
+
+
+# ------------------------------------------------------------------ driver
+@njit(cache=True)
+def _grow1(a, n):
+    b = np.empty(max(n, 2 * a.shape[0]), a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit(cache=True)
+def _grow2(a, n):
+    b = np.empty((max(n, 2 * a.shape[0]), a.shape[1]), a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit(cache=True)
+def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_min, rmax_small, skin,
+                 pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
+                 radius, mass, inertia, obj, active, small, edem, kinematic, mat,
+                 pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
+                 sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 large_idx, large_kind, large_half, large_inertia,
+                 poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+                 ev_b_int, ev_b_real, ev_f_int, ev_f_real):
+    """Run up to nsteps substeps. Events are appended to growable buffers:
+    ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
+    rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
+    W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
+    Contact candidates: the uniform grid (cell >= element diameter + skin, 27-cell search)
+    builds a candidate list of pairs closer than r_i + r_j + skin; it is rebuilt at the start
+    of each call and whenever an element has moved more than skin/2 since the last build, so
+    no contact is missed. The large-body pass searches the same grid with the body's
+    radius + largest element radius + skin/2.
+    Returns (status, steps_done, nb, nf, arrays..., n_rebuilds) with status 0 ok,
+    1 non-finite state."""
+    n = pos.shape[0]
+    nb_tot = 0
+    nf_tot = 0
+    cell_start = np.zeros(65, np.int64)
+    cell_elems = np.empty(n, np.int64)
+    elem_cell = np.empty(n, np.int64)
+    use = np.empty(n, np.uint8)
+    pos_ref = np.empty((n, 3))
+    counts = np.empty(n, np.int64)
+    nbr_ptr = np.zeros(n + 1, np.int64)
+    nbr_idx = np.empty(16 * n + 16, np.int64)
+    nbr_spring = np.empty(16 * n + 16, np.int64)
+    nchunk = 64
+    chunk_max = np.zeros(nchunk)
+    max_cells = max_cells_factor * n + 64
+    lo = np.zeros(3)
+    h = h_min
+    dims = np.ones(3, np.int64)
+    status = 0
+    done = 0
+    rebuild = True
+    n_rebuilds = 0
+    half_skin2 = (0.5 * skin) ** 2
+    for st in range(nsteps):
+        t = (step0 + st) * dt
+        # pore springs: stretch, break, force; fracture energy
+        nb = spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
+                         sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
+        nf = fracture_pass(sp_ptr, sp_idx, intact, sp_energy, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
+        if nb > 0:
+            if nb_tot + nb > ev_b_int.shape[0]:
+                ev_b_int = _grow2(ev_b_int, nb_tot + nb)
+                ev_b_real = _grow2(ev_b_real, nb_tot + nb)
+            for s in range(pairs.shape[0]):
+                if sp_broke[s]:
+                    a = pairs[s, 0]
+                    b = pairs[s, 1]
+                    ev_b_int[nb_tot, 0] = s
+                    ev_b_int[nb_tot, 1] = a
+                    ev_b_int[nb_tot, 2] = b
+                    ev_b_int[nb_tot, 3] = sp_broke[s]
+                    ev_b_real[nb_tot, 0] = t
+                    for c in range(3):
+                        ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
+                    ev_b_real[nb_tot, 4] = sp_stretch[s]
+                    ev_b_real[nb_tot, 5] = sp_angle[s]
+                    ev_b_real[nb_tot, 6] = sp_energy[s]
+                    ev_b_real[nb_tot, 7] = 0.0
+                    nb_tot += 1
+        if nf > 0:
+            if nf_tot + nf > ev_f_int.shape[0]:
+                ev_f_int = _grow2(ev_f_int, nf_tot + nf)
+                ev_f_real = _grow2(ev_f_real, nf_tot + nf)
+            for i in range(n):
+                if frac_buf[i]:
+                    o = obj[i]
+                    w = w_buf[i]
+                    wm = w / mass[i]
+                    ev_f_int[nf_tot, 0] = i
+                    ev_f_real[nf_tot, 0] = t
+                    ev_f_real[nf_tot, 1] = w
+                    ev_f_real[nf_tot, 2] = wm
+                    ev_f_real[nf_tot, 3] = (mat[o, C_B] / wm) ** 2
+                    ev_f_real[nf_tot, 4] = mass[i]
+                    for c in range(3):
+                        ev_f_real[nf_tot, 5 + c] = pos[i, c]
+                        ev_f_real[nf_tot, 8 + c] = vel[i, c]
+                    for c in range(4):
+                        ev_f_real[nf_tot, 11 + c] = quat[i, c]
+                    ev_f_real[nf_tot, 15] = mat[o, R_DUST]
+                    nf_tot += 1
+        # apply: springs broken by stretch/rotation, then springs of fractured elements
+        if nb > 0:
+            for s in range(pairs.shape[0]):
+                if sp_broke[s]:
+                    intact[s] = 0
+        if nf > 0:
+            for i in range(n):
+                if frac_buf[i]:
+                    active[i] = 0
+                    for q in range(sp_ptr[i], sp_ptr[i + 1]):
+                        s = sp_idx[q]
+                        if intact[s]:
+                            intact[s] = 0
+                            if nb_tot + 1 > ev_b_int.shape[0]:
+                                ev_b_int = _grow2(ev_b_int, nb_tot + 1)
+                                ev_b_real = _grow2(ev_b_real, nb_tot + 1)
+                            a = pairs[s, 0]
+                            b = pairs[s, 1]
+                            ev_b_int[nb_tot, 0] = s
+                            ev_b_int[nb_tot, 1] = a
+                            ev_b_int[nb_tot, 2] = b
+                            ev_b_int[nb_tot, 3] = 3
+                            ev_b_real[nb_tot, 0] = t
+                            for c in range(3):
+                                ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
+                            kp = mat[obj[a], K_P]
+                            ev_b_real[nb_tot, 4] = np.sqrt(2.0 * sp_energy[s] / kp) if kp > 0 else 0.0
+                            dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
+                                     + quat[a, 3] * quat[b, 3])
+                            ev_b_real[nb_tot, 5] = 2.0 * np.arccos(min(dq, 1.0))
+                            ev_b_real[nb_tot, 6] = sp_energy[s]
+                            ev_b_real[nb_tot, 7] = 0.0
+                            nb_tot += 1
+        # candidate list over active small elements (grid, 27 cells), rebuilt when needed
+        for i in range(n):
+            use[i] = 1 if (active[i] and small[i]) else 0
+        if not rebuild:
+            max_sq_displacement(pos, pos_ref, use, nchunk, chunk_max)
+            for c in range(nchunk):
+                if not (chunk_max[c] <= half_skin2):  # also catches NaN
+                    rebuild = True
+        for bb in range(large_idx.shape[0]):
+            j = large_idx[bb]
+            for c in range(3):
+                if not np.isfinite(pos[j, c]):
+                    status = 1
+        if status != 0:
+            break
+        if rebuild:
+            ok, lo, h, dims = grid_params(pos, use, h_min, max_cells)
+            if not ok:
+                status = 1
+                break
+            ncell = dims[0] * dims[1] * dims[2]
+            if ncell + 1 > cell_start.shape[0]:
+                cell_start = np.zeros(2 * ncell + 1, np.int64)
+            grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
+            nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                      counts, nbr_ptr, nbr_idx, nbr_spring, False)
+            for i in range(n):
+                nbr_ptr[i + 1] = nbr_ptr[i] + counts[i]
+            if nbr_ptr[n] > nbr_idx.shape[0]:
+                nbr_idx = np.empty(nbr_ptr[n] + nbr_ptr[n] // 4 + 16, np.int64)
+                nbr_spring = np.empty(nbr_idx.shape[0], np.int64)
+            nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                      counts, nbr_ptr, nbr_idx, nbr_spring, True)
+            for i in range(n):
+                for c in range(3):
+                    pos_ref[i, c] = pos[i, c]
+            rebuild = False
+            n_rebuilds += 1
+        element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+                     mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                     nbr_ptr, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
+                     poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
+        large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+                   kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + 0.5 * skin,
+                   large_idx, large_kind, large_half, large_inertia,
+                   poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
+        pos, pos_o = pos_o, pos
+        vel, vel_o = vel_o, vel
+        quat, quat_o = quat_o, quat
+        omega, omega_o = omega_o, omega
+        done += 1
+    return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
+            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds)

@@ -1,0 +1,710 @@
+"""EDEM simulation (Sect. 3.1.2, 3.2, 4.1): bonded spheres with rotation, pore-spring
+breakage and the fracture energy of eqs. (3)-(4).
+
+Decisions where the paper is open (each is tested in test/core/test_edem_*.py):
+
+- Pore springs are *co-rotated*: dx_KI = (x_K - x_I) - R_m d0 with d0 the rest offset in
+  the pair's mean frame and R_m the mean (normalised quaternion sum) orientation of the
+  two elements. A rigid rotation of a bonded pair therefore stores no energy (a
+  world-frame spring would resist rigid rotation of a whole object and break springs of
+  a tumbling fragment). The force acts at the bond midpoint, so it also applies torque:
+  this is what rotates elements and feeds the orientation break criterion. A pore
+  dashpot eta_p acts on the co-rotated stretch rate (the paper has none; without it an
+  impact rings forever; set eta_p = 0 for the paper's undamped spring).
+- Springs break on stretch |dx| > break_strain * rest length (cause 1) or relative
+  rotation 2 acos|q_I . q_K| > break_angle (cause 2); tested at the start of each
+  substep on the state the forces use; broken springs give no force in that substep.
+- W_I (eq. 3) is sampled every substep from the same state, over the springs intact at
+  the start of the substep, *including* those breaking in that substep (with their
+  energy at break), so a spring snapped by an impact still loads its elements. It is
+  taken per unit mass for eq. (4): R_max = (C_B / (W_I / m))^2 with
+  C_B = 39.7 W_i J kg^-1 m^0.5 (NOTES.md). R_max < r: the element leaves EDEM
+  (active = 0), its remaining springs break with cause 3, and an element fracture event
+  is emitted (position/velocity/orientation at the start of that substep).
+- Contact between two elements joined by an intact pore spring is skipped (the spring
+  already resists compression); it acts once the spring has broken.
+- Contacts between different objects (and rigid impactors) use the harmonic mean of the
+  two materials' k_cn / eta_cn / eta_ct; polygons use the element's own values.
+- Integration order of Sect. 4.1 as the order in which forces are summed for one
+  semi-implicit Euler step: gravity, contacts inside the object, pore springs,
+  other objects, polygons; then v' = v + dt F/m, x' = x + dt v' (and the same for
+  rotation). Repeating the neighbour search after each partial move would cost 5x for no
+  gain in order of accuracy.
+- Time step: ``dt`` is checked against the stability limit of the stiffest spring
+  (pore springs, contacts, dashpots; see ``stability_limit``). dt_policy "refuse"
+  raises ValueError with the limit; "substep" divides dt and says so once (warning and
+  ``notes``). The frame period 1/frame_rate is split into an integer number of substeps.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels as K
+from .state import EdemState
+
+FPS_DEFAULT = 60.0
+CONTACT_COORD = 6.0  # 1, coordination factor for contacts inside an object (half of ~12 neighbours)
+
+
+@dataclass
+class SpringBreaks:
+    """Spring breaks of one frame (K rows)."""
+
+    spring: np.ndarray      # (K,) int64 spring id
+    a: np.ndarray           # (K,) int64 element a
+    b: np.ndarray           # (K,) int64 element b
+    time: np.ndarray        # (K,) float64 s (start of the breaking substep)
+    position: np.ndarray    # (K, 3) float64 bond midpoint, m
+    stretch: np.ndarray     # (K,) float64 |dx|, m
+    rotation: np.ndarray    # (K,) float64 relative rotation, rad
+    energy: np.ndarray      # (K,) float64 k_p/2 |dx|^2 at break, J
+    cause: np.ndarray       # (K,) uint8: 1 stretch, 2 rotation, 3 element fracture
+
+    def __len__(self):
+        return int(self.spring.shape[0])
+
+
+@dataclass
+class ElementFractures:
+    """Element fractures of one frame (L rows)."""
+
+    element: np.ndarray     # (L,) int64
+    time: np.ndarray        # (L,) float64 s
+    w_i: np.ndarray         # (L,) float64 fracture energy W_I, J
+    w_i_per_mass: np.ndarray  # (L,) float64 W_I / mass, J/kg
+    r_max: np.ndarray       # (L,) float64 R_max of eq. (4), m
+    r_dust: np.ndarray      # (L,) float64 material R_dust, m
+    gs_modulus: np.ndarray  # (L,) float64 Gaudin-Schuhmann m
+    mass: np.ndarray        # (L,) float64 kg
+    position: np.ndarray    # (L, 3) float64 m
+    velocity: np.ndarray    # (L, 3) float64 m/s
+    orientation: np.ndarray  # (L, 4) float64 quaternion x y z w
+
+    def __len__(self):
+        return int(self.element.shape[0])
+
+
+@dataclass
+class FrameEvents:
+    frame: int
+    time: float             # s, sim time at the end of the frame
+    substeps: int
+    spring_breaks: SpringBreaks
+    element_fractures: ElementFractures
+
+
+@dataclass
+class ObjectInfo:
+    name: str
+    kind: str               # "edem" | "rigid_sphere" | "rigid_box"
+    material: object        # params.MaterialParams
+    shape: object           # shapes.Shape or None (rigid impactors)
+    first: int              # element ids first .. first + count - 1
+    count: int
+    pack_stats: dict = field(default_factory=dict)
+
+
+def _finite(x, name, n=None, positive=False):
+    a = np.asarray(x, dtype=np.float64)
+    if n is not None:
+        a = a.reshape(-1)
+        if a.shape != (n,):
+            raise ValueError(f"{name}: expected {n} numbers, got {np.asarray(x).shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite (no NaN/inf), got {x!r}")
+    if positive and np.any(a <= 0):
+        raise ValueError(f"{name}: must be > 0, got {x!r}")
+    return a
+
+
+def _mat_row(m) -> np.ndarray:
+    r = np.zeros(K.N_MAT)
+    r[K.K_CN] = m.k_cn
+    r[K.ETA_CN] = m.eta_cn
+    r[K.ETA_CT] = m.eta_ct
+    r[K.K_P] = m.k_p
+    r[K.ETA_P] = m.eta_p
+    r[K.BREAK_STRAIN] = m.break_strain
+    r[K.BREAK_ANGLE] = m.break_angle
+    r[K.C_B] = m.bond_c_b
+    r[K.R_DUST] = m.r_dust
+    r[K.GS_M] = m.gs_modulus
+    r[K.COS_HALF_BREAK] = math.cos(0.5 * min(m.break_angle, math.pi))
+    return r
+
+
+def oscillator_dt_limit(k: float, c: float, inv_mu: float) -> float:
+    """Largest stable semi-implicit Euler step of a spring k (N/m) and dashpot c (N s/m) on
+    a coordinate with inverse effective mass inv_mu (1/kg):
+    dt < (2/w) (sqrt(1 + z^2) - z), w = sqrt(k inv_mu), z = c inv_mu / (2 w); a pure dashpot
+    needs dt < 2 / (c inv_mu)."""
+    if k <= 0 and c <= 0:
+        return math.inf
+    if k <= 0:
+        return 2.0 / (c * inv_mu)
+    w = math.sqrt(k * inv_mu)
+    z = c * inv_mu / (2.0 * w)
+    return (2.0 / w) * (math.sqrt(1.0 + z * z) - z)
+
+
+class EdemSim:
+    """The EDEM simulation. Build with ``scene.build(SceneConfig)`` or by hand:
+    ``EdemSim(dt=...)``, ``add_edem_object``, ``spawn_rigid_sphere`` / ``spawn_rigid_box``,
+    ``add_polygon`` / ``add_floor``; then ``advance_frame()`` or ``step()``."""
+
+    def __init__(self, dt: float = 1e-4, frame_rate: float = FPS_DEFAULT, gravity=(0.0, 0.0, -9.81),
+                 linear_damping: float = 0.0, dt_policy: str = "refuse", stability_safety: float = 0.6):
+        dt = float(_finite(dt, "dt", positive=True))
+        frame_rate = float(_finite(frame_rate, "frame_rate", positive=True))
+        if dt_policy not in ("refuse", "substep"):
+            raise ValueError(f"dt_policy must be 'refuse' or 'substep', got {dt_policy!r}")
+        if not (0 < stability_safety <= 1):
+            raise ValueError(f"stability_safety must be in (0, 1], got {stability_safety!r}")
+        self.requested_dt = dt
+        self.frame_rate = frame_rate
+        self.gravity = _finite(gravity, "gravity", 3)
+        self.linear_damping = float(_finite(linear_damping, "linear_damping"))
+        if self.linear_damping < 0:
+            raise ValueError("linear_damping must be >= 0")
+        self.dt_policy = dt_policy
+        self.stability_safety = float(stability_safety)
+        self.state = EdemState.empty()
+        self.objects: list[ObjectInfo] = []
+        self._mat = np.zeros((0, K.N_MAT))
+        self.notes: list[str] = []
+        self.substeps = 0
+        self.frames = 0
+        self.springs_broken = 0
+        self.elements_fractured = 0
+        self.max_cells_factor = 8
+        self.skin_factor = 0.2   # 1 (x largest element radius): candidate-list skin
+        self.list_rebuilds = 0
+        self._dirty = True
+        self.dt = dt
+        self.substeps_per_frame = 1
+        self._set_frame_split(dt)
+
+    # ------------------------------------------------------------ building
+    def _set_frame_split(self, dt):
+        period = 1.0 / self.frame_rate
+        n = max(1, int(round(period / dt)))
+        if period / n > dt * (1 + 1e-9):
+            n += 1
+        self.substeps_per_frame = n
+        self.dt = period / n
+
+    def _append_elements(self, pos, vel, quat, omega, radius, mass, inertia, oid, small, edem, kinematic):
+        s = self.state
+        n = len(pos)
+        s.pos = np.ascontiguousarray(np.concatenate([s.pos, pos]))
+        s.vel = np.ascontiguousarray(np.concatenate([s.vel, vel]))
+        s.quat = np.ascontiguousarray(np.concatenate([s.quat, quat]))
+        s.omega = np.ascontiguousarray(np.concatenate([s.omega, omega]))
+        s.radius = np.concatenate([s.radius, radius])
+        s.mass = np.concatenate([s.mass, mass])
+        s.inertia = np.concatenate([s.inertia, inertia])
+        s.object_id = np.concatenate([s.object_id, np.full(n, oid, np.int32)])
+        s.active = np.concatenate([s.active, np.ones(n, np.uint8)])
+        s.small = np.concatenate([s.small, np.full(n, small, np.uint8)])
+        s.edem = np.concatenate([s.edem, np.full(n, edem, np.uint8)])
+        s.kinematic = np.concatenate([s.kinematic, np.full(n, kinematic, np.uint8)])
+        self._dirty = True
+
+    def _add_object(self, info, material):
+        self.objects.append(info)
+        self._mat = np.ascontiguousarray(np.vstack([self._mat, _mat_row(material)]))
+        return len(self.objects) - 1
+
+    def add_edem_object(self, name: str, shape, pack, material, velocity=(0.0, 0.0, 0.0)) -> int:
+        """Add an object of bonded elements from a ``packing.PackResult``. Element mass =
+        density * shape.volume / N (the object's mass is right whatever the packing
+        fraction); inertia 2/5 m r^2. Returns the object id."""
+        pos = np.ascontiguousarray(pack.positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0:
+            raise ValueError(f"{name}: pack positions must be (N, 3), N > 0")
+        _finite(pos, f"{name}: pack positions")
+        r = float(_finite(pack.radius, f"{name}: radius", positive=True))
+        vel = _finite(velocity, f"{name}: velocity", 3)
+        n = len(pos)
+        m = material.density * shape.volume / n
+        first = self.state.n_elements
+        oid = len(self.objects)
+        self._append_elements(pos, np.tile(vel, (n, 1)), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3)),
+                              np.full(n, r), np.full(n, m), np.full(n, 0.4 * m * r * r), oid, 1, 1, 0)
+        sp = np.asarray(pack.springs, dtype=np.int64).reshape(-1, 2)
+        if len(sp) and (sp.min() < 0 or sp.max() >= n or np.any(sp[:, 0] == sp[:, 1])):
+            raise ValueError(f"{name}: spring indices out of range or self-springs")
+        sp = np.sort(sp, axis=1) + first
+        s = self.state
+        rest = pos[sp[:, 1] - first] - pos[sp[:, 0] - first]  # identity orientation at creation
+        s.pairs = np.ascontiguousarray(np.concatenate([s.pairs, sp]))
+        s.rest = np.ascontiguousarray(np.concatenate([s.rest, rest]))
+        s.rest_len = np.concatenate([s.rest_len, np.linalg.norm(rest, axis=1)])
+        s.intact = np.concatenate([s.intact, np.ones(len(sp), np.uint8)])
+        s.rebuild_csr()
+        return self._add_object(ObjectInfo(name, "edem", material, shape, first, n, dict(pack.stats)), material)
+
+    def _spawn_rigid(self, kind, name, center, radius, mass, density, velocity, angular_velocity, orientation,
+                     material, kinematic, half, inertia_b, volume):
+        c = _finite(center, f"{name}: center", 3)
+        v = _finite(velocity, f"{name}: velocity", 3)
+        w = _finite(angular_velocity, f"{name}: angular_velocity", 3)
+        q = _finite(orientation, f"{name}: orientation", 4)
+        nq = np.linalg.norm(q)
+        if nq < 1e-12:
+            raise ValueError(f"{name}: orientation quaternion must be non-zero")
+        q = q / nq
+        if material is None:
+            from ..params import make_material
+
+            material = make_material("steel")
+        if mass is None:
+            dens = material.density if density is None else float(_finite(density, f"{name}: density", positive=True))
+            mass = dens * volume
+        else:
+            if density is not None:
+                raise ValueError(f"{name}: give mass or density, not both")
+            mass = float(_finite(mass, f"{name}: mass", positive=True))
+        oid = len(self.objects)
+        idx = self.state.n_elements
+        self._append_elements(c[None], v[None], q[None], w[None], np.array([radius]), np.array([mass]),
+                              np.array([0.4 * mass * radius * radius]), oid, 0, 0, 1 if kinematic else 0)
+        s = self.state
+        s.sp_ptr = np.concatenate([s.sp_ptr, [s.sp_ptr[-1]]]).astype(np.int64)
+        s.large_idx = np.concatenate([s.large_idx, [idx]]).astype(np.int64)
+        s.large_kind = np.concatenate([s.large_kind, [kind]]).astype(np.int8)
+        s.large_half = np.ascontiguousarray(np.concatenate([s.large_half, [half]]))
+        s.large_inertia = np.ascontiguousarray(np.concatenate([s.large_inertia, [np.asarray(inertia_b) * mass]]))
+        kname = "rigid_sphere" if kind == K.LARGE_SPHERE else "rigid_box"
+        return self._add_object(ObjectInfo(name, kname, material, None, idx, 1), material)
+
+    def spawn_rigid_sphere(self, center, radius, mass=None, density=None, velocity=(0.0, 0.0, 0.0),
+                           angular_velocity=(0.0, 0.0, 0.0), material=None, name=None, kinematic=False) -> int:
+        """A rigid ball = one large element (Sect. 3.1.2). mass (kg) or density (kg/m^3; default
+        the material's). material: params.MaterialParams (default steel). Returns object id."""
+        name = name or f"rigid_sphere_{len(self.objects)}"
+        r = float(_finite(radius, f"{name}: radius", positive=True))
+        return self._spawn_rigid(K.LARGE_SPHERE, name, center, r, mass, density, velocity, angular_velocity,
+                                 (0, 0, 0, 1), material, kinematic, np.zeros(3), np.full(3, 0.4 * r * r),
+                                 4.0 / 3.0 * math.pi * r ** 3)
+
+    def spawn_rigid_box(self, center, half_extents, orientation=(0.0, 0.0, 0.0, 1.0), mass=None, density=None,
+                        velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0), material=None, name=None,
+                        kinematic=False) -> int:
+        """A rigid box (half extents in m). Contacts: elements, rigid spheres, polygons (by its
+        corners); box-box contact is not modelled. Returns object id."""
+        name = name or f"rigid_box_{len(self.objects)}"
+        h = _finite(half_extents, f"{name}: half_extents", 3, positive=True)
+        ib = np.array([h[1] ** 2 + h[2] ** 2, h[0] ** 2 + h[2] ** 2, h[0] ** 2 + h[1] ** 2]) / 3.0
+        return self._spawn_rigid(K.LARGE_BOX, name, center, float(np.linalg.norm(h)), mass, density, velocity,
+                                 angular_velocity, orientation, material, kinematic, h, ib, 8.0 * float(np.prod(h)))
+
+    def add_polygon(self, vertices, k_n: float = 1.0e6, eta_n: float = 100.0, eta_t: float = 20.0) -> int:
+        """Static convex planar polygon, vertices (M, 3) counter-clockwise seen from the side
+        elements are on (its normal points there). Contact with it: spring k_n (N/m), normal
+        dashpot eta_n (N s/m), tangential dashpot eta_t (N s/m); the polygon is the stiff
+        partner, so its own values are used (defaults: 10x the concrete element contact, so a
+        standing object's base rocks little). Returns polygon index."""
+        kk = _finite([k_n, eta_n, eta_t], "polygon contact constants", 3)
+        if np.any(kk < 0):
+            raise ValueError(f"polygon contact constants must be >= 0, got {kk.tolist()}")
+        v = _finite(vertices, "polygon vertices")
+        v = v.reshape(-1, 3)
+        if len(v) < 3:
+            raise ValueError("polygon needs at least 3 vertices")
+        nrm = np.zeros(3)
+        for i in range(len(v)):
+            nrm += np.cross(v[i], v[(i + 1) % len(v)])
+        ln = np.linalg.norm(nrm)
+        if ln < 1e-12:
+            raise ValueError("polygon has zero area")
+        nrm /= ln
+        d = float(nrm @ v[0])
+        if np.max(np.abs(v @ nrm - d)) > 1e-9 * max(1.0, np.abs(v).max()):
+            raise ValueError("polygon vertices are not coplanar")
+        for i in range(len(v)):
+            e = v[(i + 1) % len(v)] - v[i]
+            m = np.cross(nrm, e)
+            if np.any((v - v[i]) @ m < -1e-9 * max(1.0, np.abs(v).max())):
+                raise ValueError("polygon is not convex (or not counter-clockwise)")
+        s = self.state
+        s.poly_n = np.ascontiguousarray(np.vstack([s.poly_n, nrm]))
+        s.poly_d = np.concatenate([s.poly_d, [d]])
+        s.poly_verts = np.ascontiguousarray(np.vstack([s.poly_verts, v]))
+        s.poly_ptr = np.concatenate([s.poly_ptr, [s.poly_ptr[-1] + len(v)]]).astype(np.int64)
+        s.poly_mat = np.ascontiguousarray(np.vstack([s.poly_mat, kk]))
+        self._dirty = True
+        return len(s.poly_d) - 1
+
+    def add_floor(self, height: float = 0.0, half_size: float = 5.0, k_n: float = 1.0e6, eta_n: float = 100.0,
+                  eta_t: float = 20.0) -> int:
+        """Square floor polygon z = height (m), half side half_size (m), normal +z."""
+        h = float(_finite(height, "floor height"))
+        a = float(_finite(half_size, "floor half_size", positive=True))
+        return self.add_polygon([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]], k_n, eta_n, eta_t)
+
+    # ------------------------------------------------------------ stability
+    def stability_limit(self):
+        """(dt_limit s, description) of the stiffest oscillator, before the safety factor.
+
+        Checked: every object's pore spring (k_p, eta_p) and contact (k_cn, eta_cn, eta_ct)
+        on its lightest element, floor contacts, and contacts between every pair of objects
+        (harmonic-mean constants). Each is a spring-dashpot oscillator (see
+        ``oscillator_dt_limit``) whose inverse effective mass is that of the pair's shear
+        coordinate, 2 (1/m + r^2/I) with rotation, times a coordination factor: half the
+        largest number of springs on one element (contacts: CONTACT_COORD). The factor
+        comes from measurement: on a 256-element packed box (10.5 springs per element,
+        at most 17) the critical dt of the spring network was 2.8x below the pair formula
+        for k_p (7.7x in inverse mass) and 7.6x below it for a pure pore dashpot; n_max/2 =
+        8.5 covers both."""
+        s = self.state
+        best = (math.inf, "no springs")
+        info = []
+        for oid, ob in enumerate(self.objects):
+            sl = slice(ob.first, ob.first + ob.count)
+            i = ob.first + int(np.argmin(s.mass[sl]))
+            info.append((oid, s.mass[i], s.inertia[i], s.radius[i] if ob.kind != "rigid_box" else 0.0))
+        mat = self._mat
+
+        def consider(dt, what):
+            nonlocal best
+            if dt < best[0]:
+                best = (dt, what)
+
+        for oid, m, inert, r in info:
+            ob = self.objects[oid]
+            inv_n = 1.0 / m
+            inv_t = 1.0 / m + (r * r / inert if inert > 0 else 0.0)
+            if ob.kind == "edem":
+                ptr = s.sp_ptr[ob.first:ob.first + ob.count + 1]
+                nmax = int(np.max(np.diff(ptr))) if ob.count else 0
+                coord = max(1.0, 0.5 * nmax)
+                consider(oscillator_dt_limit(mat[oid, K.K_P], mat[oid, K.ETA_P], 2 * inv_t * coord),
+                         f"pore spring of '{ob.name}' (k_p={mat[oid, K.K_P]:g} N/m, eta_p={mat[oid, K.ETA_P]:g} N s/m, "
+                         f"element mass {m:.4g} kg, up to {nmax} springs per element)")
+                consider(oscillator_dt_limit(mat[oid, K.K_CN], mat[oid, K.ETA_CN], 2 * inv_n * CONTACT_COORD),
+                         f"contact spring inside '{ob.name}' (k_cn={mat[oid, K.K_CN]:g} N/m)")
+                consider(oscillator_dt_limit(0.0, mat[oid, K.ETA_CT], 2 * inv_t * CONTACT_COORD),
+                         f"tangential dashpot inside '{ob.name}' (eta_ct={mat[oid, K.ETA_CT]:g} N s/m)")
+            for p in range(len(s.poly_d)):
+                kp_, en_, et_ = s.poly_mat[p]
+                consider(oscillator_dt_limit(kp_, en_, inv_n),
+                         f"polygon {p} contact of '{ob.name}' (k_n={kp_:g} N/m, element mass {m:.4g} kg)")
+                consider(oscillator_dt_limit(0.0, et_, inv_t), f"polygon {p} tangential dashpot of '{ob.name}'")
+        for a in range(len(info)):
+            for b in range(a + 1, len(info)):
+                oa, ma, ia, ra = info[a]
+                ob_, mb, ib, rb = info[b]
+                k = K._mix(mat[oa, K.K_CN], mat[ob_, K.K_CN])
+                en = K._mix(mat[oa, K.ETA_CN], mat[ob_, K.ETA_CN])
+                et = K._mix(mat[oa, K.ETA_CT], mat[ob_, K.ETA_CT])
+                inv_n = 1 / ma + 1 / mb
+                inv_t = inv_n + (ra * ra / ia if ia > 0 else 0) + (rb * rb / ib if ib > 0 else 0)
+                nm = f"'{self.objects[oa].name}'-'{self.objects[ob_].name}'"
+                consider(oscillator_dt_limit(k, en, inv_n), f"contact {nm} (k={k:g} N/m)")
+                consider(oscillator_dt_limit(0.0, et, inv_t), f"tangential dashpot {nm}")
+        return best
+
+    def _check_dt(self):
+        if not self._dirty:
+            return
+        self._dirty = False
+        lim, what = self.stability_limit()
+        allowed = self.stability_safety * lim
+        self.dt_limit = allowed
+        self._set_frame_split(self.requested_dt)
+        if self.dt <= allowed:
+            return
+        if self.dt_policy == "refuse":
+            raise ValueError(
+                f"dt={self.dt:.6g} s is unstable: the stiffest spring, {what}, allows dt <= {lim:.6g} s "
+                f"(x safety {self.stability_safety} = {allowed:.6g} s). Lower dt or the stiffness, "
+                f"or set dt_policy: substep")
+        n = int(math.ceil(self.dt / allowed))
+        self._set_frame_split(self.dt / n)
+        msg = (f"dt={self.requested_dt:.6g} s exceeds the stability limit {allowed:.6g} s of {what}; "
+               f"substepping: dt={self.dt:.6g} s, {self.substeps_per_frame} substeps per frame")
+        self.notes.append(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+    # ------------------------------------------------------------ running
+    def _ensure_scratch(self):
+        s = self.state
+        n, S = s.n_elements, s.n_springs
+        sc = getattr(self, "_scratch", None)
+        if sc is None or sc["n"] != n or sc["S"] != S:
+            self._scratch = dict(
+                n=n, S=S, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
+                omega_o=np.empty((n, 3)), sp_force=np.zeros((S, 3)), sp_torque=np.zeros((S, 3)),
+                sp_energy=np.zeros(S), sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
+                sp_broke=np.zeros(S, np.uint8), w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8))
+        return self._scratch
+
+    def _run(self, nsteps):
+        self._check_dt()
+        s = self.state
+        sc = self._ensure_scratch()
+        small = s.small.astype(bool)
+        rmax_small = float(s.radius[small].max()) if small.any() else 0.0
+        skin = self.skin_factor * rmax_small
+        h_min = 2.0 * rmax_small + skin if rmax_small > 0 else 1.0
+        g = self.gravity
+        evbi = np.empty((64, 4), np.int64)
+        evbr = np.empty((64, 8))
+        evfi = np.empty((16, 1), np.int64)
+        evfr = np.empty((16, 16))
+        out = K.run_substeps(
+            int(nsteps), int(self.substeps), self.dt, g[0], g[1], g[2], self.linear_damping, self.max_cells_factor,
+            h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
+            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, self._mat,
+            s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
+            sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
+            sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
+            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, evbi, evbr, evfi, evfr)
+        (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
+         evbi, evbr, evfi, evfr, nreb) = out
+        self.list_rebuilds += nreb
+        self.substeps += done
+        self.springs_broken += nb
+        self.elements_fractured += nf
+        breaks = SpringBreaks(
+            spring=evbi[:nb, 0].copy(), a=evbi[:nb, 1].copy(), b=evbi[:nb, 2].copy(), time=evbr[:nb, 0].copy(),
+            position=evbr[:nb, 1:4].copy(), stretch=evbr[:nb, 4].copy(), rotation=evbr[:nb, 5].copy(),
+            energy=evbr[:nb, 6].copy(), cause=evbi[:nb, 3].astype(np.uint8))
+        el = evfi[:nf, 0].copy()
+        oid = s.object_id[el]
+        fr = ElementFractures(
+            element=el, time=evfr[:nf, 0].copy(), w_i=evfr[:nf, 1].copy(), w_i_per_mass=evfr[:nf, 2].copy(),
+            r_max=evfr[:nf, 3].copy(), r_dust=self._mat[oid, K.R_DUST].copy(), gs_modulus=self._mat[oid, K.GS_M].copy(),
+            mass=evfr[:nf, 4].copy(), position=evfr[:nf, 5:8].copy(), velocity=evfr[:nf, 8:11].copy(),
+            orientation=evfr[:nf, 11:15].copy())
+        if status != 0:
+            raise FloatingPointError(
+                f"EDEM state became non-finite at substep {self.substeps} (t={self.sim_time:.6g} s): "
+                f"dt={self.dt:.3g} s too large for the forces involved?")
+        return done, breaks, fr
+
+    def step(self) -> FrameEvents:
+        """One substep of ``dt`` seconds. Returns its events."""
+        done, b, f = self._run(1)
+        return FrameEvents(self.frames, self.sim_time, done, b, f)
+
+    def advance_frame(self) -> FrameEvents:
+        """All substeps of one frame (1/frame_rate s). Returns the frame's events."""
+        self._check_dt()
+        done, b, f = self._run(self.substeps_per_frame)
+        self.frames += 1
+        return FrameEvents(self.frames, self.sim_time, done, b, f)
+
+    def run(self, seconds: float) -> list:
+        """Advance whole frames for ``seconds`` of simulated time; returns the FrameEvents."""
+        nfr = int(round(float(seconds) * self.frame_rate))
+        return [self.advance_frame() for _ in range(nfr)]
+
+    # ------------------------------------------------------------ kinematic bodies
+    def set_kinematic_pose(self, object_id: int, position, orientation, linear_velocity=(0.0, 0.0, 0.0),
+                           angular_velocity=(0.0, 0.0, 0.0)) -> None:
+        """Set pose and velocity of a kinematic rigid body; it moves with these velocities
+        during the following substeps until set again."""
+        ob = self._object(object_id)
+        if ob.kind == "edem" or not self.state.kinematic[ob.first]:
+            raise ValueError(f"object {object_id} ('{ob.name}') is not a kinematic rigid body")
+        p = _finite(position, "position", 3)
+        q = _finite(orientation, "orientation", 4)
+        nq = np.linalg.norm(q)
+        if nq < 1e-12:
+            raise ValueError("orientation quaternion must be non-zero")
+        i = ob.first
+        s = self.state
+        s.pos[i] = p
+        s.quat[i] = q / nq
+        s.vel[i] = _finite(linear_velocity, "linear_velocity", 3)
+        s.omega[i] = _finite(angular_velocity, "angular_velocity", 3)
+
+    def _object(self, object_id):
+        if not (0 <= int(object_id) < len(self.objects)):
+            raise ValueError(f"no object with id {object_id!r} (have {len(self.objects)})")
+        return self.objects[int(object_id)]
+
+    # ------------------------------------------------------------ views
+    @property
+    def sim_time(self) -> float:
+        return self.substeps * self.dt
+
+    @property
+    def initial_positions(self) -> np.ndarray:
+        if not hasattr(self, "_initial_positions") or len(self._initial_positions) != self.state.n_elements:
+            self._initial_positions = self.state.pos.copy()
+        return self._initial_positions
+
+    def freeze_initial(self):
+        """Record the current positions as ``initial_positions`` (called by scene.build)."""
+        self._initial_positions = self.state.pos.copy()
+
+    @property
+    def springs(self) -> np.ndarray:
+        return self.state.pairs
+
+    @property
+    def spring_intact(self) -> np.ndarray:
+        return self.state.intact
+
+    @property
+    def element_mass(self) -> np.ndarray:
+        return self.state.mass
+
+    @property
+    def element_radius(self) -> np.ndarray:
+        return self.state.radius
+
+    @property
+    def object_id(self) -> np.ndarray:
+        return self.state.object_id
+
+    @property
+    def object_names(self) -> list:
+        return [o.name for o in self.objects]
+
+    @property
+    def object_materials(self) -> list:
+        return [o.material for o in self.objects]
+
+    @property
+    def object_kinds(self) -> list:
+        return [o.kind for o in self.objects]
+
+    @property
+    def shapes(self) -> dict:
+        return {i: o.shape for i, o in enumerate(self.objects)}
+
+    @property
+    def element_r_dust(self) -> np.ndarray:
+        return self._mat[self.state.object_id, K.R_DUST]
+
+    @property
+    def element_gs_modulus(self) -> np.ndarray:
+        return self._mat[self.state.object_id, K.GS_M]
+
+    @property
+    def element_c_b(self) -> np.ndarray:
+        return self._mat[self.state.object_id, K.C_B]
+
+    @property
+    def positions(self):
+        return self.state.pos
+
+    @property
+    def velocities(self):
+        return self.state.vel
+
+    @property
+    def orientations(self):
+        return self.state.quat
+
+    @property
+    def angular_velocities(self):
+        return self.state.omega
+
+    @property
+    def active(self):
+        return self.state.active
+
+    def object_elements(self, object_id) -> slice:
+        ob = self._object(object_id)
+        return slice(ob.first, ob.first + ob.count)
+
+    # ------------------------------------------------------------ diagnostics
+    def fracture_energy(self) -> np.ndarray:
+        """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
+        s = self.state
+        sc = self._ensure_scratch()
+        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.object_id, self._mat, s.pairs, s.rest, s.rest_len,
+                      s.intact.copy(), sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"],
+                      sc["sp_angle"], sc["sp_broke"])
+        w = np.zeros(s.n_elements)
+        on = s.intact.astype(bool)
+        np.add.at(w, s.pairs[on, 0], sc["sp_energy"][on])
+        np.add.at(w, s.pairs[on, 1], sc["sp_energy"][on])
+        return w
+
+    def energy(self) -> dict:
+        """Energies in J: kinetic (translation + rotation), spring (intact pore springs),
+        contact (element-element, element-large, polygons; k/2 overlap^2), gravity (-m g.x)."""
+        from scipy.spatial import cKDTree
+
+        s = self.state
+        act = s.active.astype(bool)
+        m = s.mass
+        kin = 0.5 * float(np.sum(m[act] * np.sum(s.vel[act] ** 2, axis=1)))
+        sm = act & s.small.astype(bool)
+        kin += 0.5 * float(np.sum(s.inertia[sm] * np.sum(s.omega[sm] ** 2, axis=1)))
+        for bb, j in enumerate(s.large_idx):
+            if not act[j]:
+                continue
+            if s.large_kind[bb] == K.LARGE_SPHERE:
+                kin += 0.5 * s.inertia[j] * float(s.omega[j] @ s.omega[j])
+            else:
+                q = s.quat[j]
+                wb = np.array(K._qrot(-q[0], -q[1], -q[2], q[3], *s.omega[j]))
+                kin += 0.5 * float(np.sum(s.large_inertia[bb] * wb ** 2))
+        sp = float(self.fracture_energy().sum() / 2.0)
+        grav = -float(np.sum(m[act & ~s.kinematic.astype(bool)] * (s.pos[act & ~s.kinematic.astype(bool)] @ self.gravity)))
+        cont = 0.0
+        idx = np.nonzero(sm)[0]
+        if len(idx) > 1:
+            rmax = s.radius[idx].max()
+            pairs = cKDTree(s.pos[idx]).query_pairs(2 * rmax, output_type="ndarray")
+            if len(pairs):
+                a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
+                d = np.linalg.norm(s.pos[a] - s.pos[b], axis=1)
+                ov = s.radius[a] + s.radius[b] - d
+                hit = ov > 0
+                bonded = set(map(tuple, s.pairs[s.intact.astype(bool)].tolist()))
+                for aa, bb_, o in zip(a[hit], b[hit], ov[hit]):
+                    key = (min(aa, bb_), max(aa, bb_))
+                    if s.object_id[aa] == s.object_id[bb_] and key in bonded:
+                        continue
+                    k = K._mix(self._mat[s.object_id[aa], K.K_CN], self._mat[s.object_id[bb_], K.K_CN])
+                    cont += 0.5 * k * o * o
+        for bb, j in enumerate(s.large_idx):
+            if not act[j] or s.large_kind[bb] != K.LARGE_SPHERE:
+                continue
+            d = np.linalg.norm(s.pos[sm] - s.pos[j], axis=1)
+            ov = s.radius[sm] + s.radius[j] - d
+            ks = np.array([K._mix(self._mat[o, K.K_CN], self._mat[s.object_id[j], K.K_CN])
+                           for o in s.object_id[sm][ov > 0]])
+            cont += float(np.sum(0.5 * ks * ov[ov > 0] ** 2)) if len(ks) else 0.0
+        for p in range(len(s.poly_d)):
+            sd = s.pos[act] @ s.poly_n[p] - s.poly_d[p]
+            ov = s.radius[act] - sd
+            hit = (ov > 0) & (sd > -s.radius[act]) & s.small[act].astype(bool)
+            cont += float(np.sum(0.5 * s.poly_mat[p, 0] * ov[hit] ** 2))
+        return dict(kinetic=kin, spring=sp, contact=cont, gravity=grav, total=kin + sp + cont + grav)
+
+    def momentum(self):
+        """(linear kg m/s (3,), angular about the origin kg m^2/s (3,)) of active bodies."""
+        s = self.state
+        act = s.active.astype(bool)
+        p = np.sum(s.mass[act, None] * s.vel[act], axis=0)
+        L = np.sum(np.cross(s.pos[act], s.mass[act, None] * s.vel[act]), axis=0)
+        sm = act & s.small.astype(bool)
+        L += np.sum(s.inertia[sm, None] * s.omega[sm], axis=0)
+        for bb, j in enumerate(s.large_idx):
+            if not act[j]:
+                continue
+            if s.large_kind[bb] == K.LARGE_SPHERE:
+                L += s.inertia[j] * s.omega[j]
+            else:
+                q = s.quat[j]
+                wb = np.array(K._qrot(-q[0], -q[1], -q[2], q[3], *s.omega[j]))
+                L += np.array(K._qrot(q[0], q[1], q[2], q[3], *(s.large_inertia[bb] * wb)))
+        return p, L
+
+    def memory_bytes(self) -> int:
+        sc = self._ensure_scratch()
+        return self.state.nbytes() + sum(v.nbytes for v in sc.values() if isinstance(v, np.ndarray))

@@ -1,0 +1,131 @@
+"""Struct-of-arrays state of the EDEM simulation.
+
+All bodies live in the element arrays: EDEM elements (small spheres, bonded by pore
+springs within their object) and rigid impactors (one large element each: a sphere, or a
+box whose ``radius`` is its bounding-sphere radius). Index = element id, stable for the
+whole run (fractured elements stay with ``active = 0``).
+
+Element arrays (N = number of elements), all C-contiguous:
+
+=============  =========  =======  ==================================================
+name           shape      dtype    meaning (unit)
+=============  =========  =======  ==================================================
+pos            (N, 3)     float64  centre position, world frame (m)
+vel            (N, 3)     float64  linear velocity (m/s)
+quat           (N, 4)     float64  orientation, quaternion x y z w (body -> world)
+omega          (N, 3)     float64  angular velocity, world axes (rad/s)
+radius         (N,)       float64  sphere radius; bounding radius for boxes (m)
+mass           (N,)       float64  mass (kg)
+inertia        (N,)       float64  sphere moment of inertia 2/5 m r^2 (kg m^2); boxes use large_inertia
+object_id      (N,)       int32    owning object
+active         (N,)       uint8    1 = simulated; 0 = left EDEM (fractured)
+small          (N,)       uint8    1 = EDEM element in the uniform grid; 0 = large rigid body
+edem           (N,)       uint8    1 = may fracture (eq. 4)
+kinematic      (N,)       uint8    1 = pose/velocity set from outside (rigid bodies only)
+=============  =========  =======  ==================================================
+
+Pore springs (S springs; pairs sorted, a < b, both in the same object):
+
+=============  =========  =======  ==================================================
+pairs          (S, 2)     int64    element ids a < b
+rest           (S, 3)     float64  rest offset x_b - x_a in the pair's mean frame at creation (m)
+rest_len       (S,)       float64  |rest| (m)
+intact         (S,)       uint8    1 = intact
+sp_ptr         (N + 1,)   int64    CSR: springs of element i are sp_idx[sp_ptr[i]:sp_ptr[i+1]]
+sp_idx         (2S,)      int64    spring ids, per element in increasing spring id
+sp_sign        (2S,)      float64  +1 if the element is the spring's a, -1 if b
+sp_other       (2S,)      int64    the other element
+=============  =========  =======  ==================================================
+
+Large bodies (B): large_idx (B,) int64 element ids, large_kind (B,) int8 (0 sphere,
+1 box), large_half (B, 3) box half extents (m), large_inertia (B, 3) principal moments in
+body axes (kg m^2).
+
+Polygons (P, static, convex, one-sided): poly_n (P, 3) unit normals, poly_d (P,) offsets
+(n . x = d on the plane, m), poly_ptr (P + 1,) int64 into poly_verts (V, 3) (m),
+poly_mat (P, 3): contact k_n (N/m), eta_n (N s/m), eta_t (N s/m) of the polygon.
+
+Memory: ~ 8 * (3+3+4+3+1+1+1) + 4 + 4 = 136 B of element state + 136 B double buffer +
+~13 B grid + ~10 springs/element * (2*8 + 3*8 + 8 + 1 + 6*8 + 3*8 + 1 + 2*(8+8+8)) ~ 1.9 kB
+of springs and scratch per element (see ``EdemState.nbytes``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+def _z(shape, dtype=np.float64):
+    return np.zeros(shape, dtype=dtype)
+
+
+@dataclass
+class EdemState:
+    pos: np.ndarray
+    vel: np.ndarray
+    quat: np.ndarray
+    omega: np.ndarray
+    radius: np.ndarray
+    mass: np.ndarray
+    inertia: np.ndarray
+    object_id: np.ndarray
+    active: np.ndarray
+    small: np.ndarray
+    edem: np.ndarray
+    kinematic: np.ndarray
+    pairs: np.ndarray
+    rest: np.ndarray
+    rest_len: np.ndarray
+    intact: np.ndarray
+    sp_ptr: np.ndarray
+    sp_idx: np.ndarray
+    sp_sign: np.ndarray
+    sp_other: np.ndarray
+    large_idx: np.ndarray
+    large_kind: np.ndarray
+    large_half: np.ndarray
+    large_inertia: np.ndarray
+    poly_n: np.ndarray
+    poly_d: np.ndarray
+    poly_ptr: np.ndarray
+    poly_verts: np.ndarray
+    poly_mat: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "EdemState":
+        return cls(
+            pos=_z((0, 3)), vel=_z((0, 3)), quat=_z((0, 4)), omega=_z((0, 3)), radius=_z(0), mass=_z(0),
+            inertia=_z(0), object_id=_z(0, np.int32), active=_z(0, np.uint8), small=_z(0, np.uint8),
+            edem=_z(0, np.uint8), kinematic=_z(0, np.uint8), pairs=_z((0, 2), np.int64), rest=_z((0, 3)),
+            rest_len=_z(0), intact=_z(0, np.uint8), sp_ptr=_z(1, np.int64), sp_idx=_z(0, np.int64),
+            sp_sign=_z(0), sp_other=_z(0, np.int64), large_idx=_z(0, np.int64), large_kind=_z(0, np.int8),
+            large_half=_z((0, 3)), large_inertia=_z((0, 3)), poly_n=_z((0, 3)), poly_d=_z(0),
+            poly_ptr=_z(1, np.int64), poly_verts=_z((0, 3)), poly_mat=_z((0, 3)))
+
+    @property
+    def n_elements(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def n_springs(self) -> int:
+        return int(self.pairs.shape[0])
+
+    def nbytes(self) -> int:
+        return int(sum(getattr(self, f.name).nbytes for f in fields(self)))
+
+    def rebuild_csr(self) -> None:
+        """Per-element spring lists from ``pairs`` (fixed order: increasing spring id)."""
+        n = self.n_elements
+        S = self.n_springs
+        ends = np.concatenate([self.pairs[:, 0], self.pairs[:, 1]])
+        sid = np.concatenate([np.arange(S), np.arange(S)])
+        sign = np.concatenate([np.ones(S), -np.ones(S)])
+        other = np.concatenate([self.pairs[:, 1], self.pairs[:, 0]])
+        order = np.lexsort((sid, ends))
+        self.sp_idx = np.ascontiguousarray(sid[order], dtype=np.int64)
+        self.sp_sign = np.ascontiguousarray(sign[order], dtype=np.float64)
+        self.sp_other = np.ascontiguousarray(other[order], dtype=np.int64)
+        cnt = np.bincount(ends, minlength=n) if S else np.zeros(n, np.int64)
+        self.sp_ptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)

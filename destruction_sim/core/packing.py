@@ -1,0 +1,179 @@
+"""Fill a closed surface with EDEM elements and connect them (Sect. 3.1.1).
+
+1. Elements of radius r are placed uniformly at random (seeded) with their centres at
+   least r inside the surface (overlap allowed).
+2. Relaxation with the contact force only: the overdamped limit of the linear contact
+   spring (each element moves by half of every overlap along the contact normal,
+   ``kernels.relax_displacements``), then every element is projected back so that its
+   sphere lies inside the surface (signed distance <= -r). Repeated until still:
+   the largest move of an iteration is below ``still_displacement * r`` and the largest
+   overlap is below ``still_overlap * r``; or, when the overlap cannot drop further
+   (dense fills), until the largest overlap has not improved by 1 % in 200 iterations;
+   or ``max_iterations``. The criterion that ended the loop is reported.
+3. Delaunay tetrahedralisation of the centres (scipy.spatial.Delaunay); a pore spring on
+   every edge, except edges longer than ``max_spring_length`` element diameters (slivers
+   on the hull of flat objects) and, for non-convex surfaces, edges whose segment leaves
+   the surface (``segment_samples`` points tested).
+4. Elements are sorted by grid cell (z, y, x) so that neighbours are near in memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+from .edem import kernels as K
+
+
+@dataclass
+class PackResult:
+    positions: np.ndarray         # (N, 3) float64, m
+    springs: np.ndarray           # (S, 2) int64, a < b, sorted
+    radius: float                 # m
+    stats: dict = field(default_factory=dict)
+
+
+def _grid_arrays(pos, radius):
+    n = len(pos)
+    use = np.ones(n, np.uint8)
+    ok, lo, h, dims = K.grid_params(pos, use, 2.0 * radius, 8 * n + 64)
+    if not ok:
+        raise FloatingPointError("non-finite element position during packing")
+    ncell = int(np.prod(dims))
+    cs = np.zeros(ncell + 1, np.int64)
+    ce = np.empty(n, np.int64)
+    ec = np.empty(n, np.int64)
+    K.grid_build(pos, use, lo, h, dims, cs, ce, ec)
+    return lo, h, dims, cs, ce, ec
+
+
+def _random_inside(shape, n, radius, rng):
+    lo, hi = shape.bounds()
+    lo = lo + radius
+    hi = hi - radius
+    if np.any(hi <= lo):
+        raise ValueError(f"element radius {radius} m does not fit inside {shape!r}")
+    out = []
+    have = 0
+    tries = 0
+    while have < n:
+        m = max(256, 2 * (n - have))
+        p = lo + (hi - lo) * rng.random((m, 3))
+        p = p[shape.signed_distance(p) <= -radius]
+        out.append(p)
+        have += len(p)
+        tries += 1
+        if tries > 200:
+            raise ValueError(f"could not place {n} elements of radius {radius} m inside {shape!r}")
+    return np.concatenate(out)[:n]
+
+
+def _project_inside(shape, pos, radius):
+    sd = shape.signed_distance(pos)
+    bad = sd > -radius
+    if np.any(bad):
+        cp, nrm = shape.closest_point_and_normal(pos[bad])
+        pos[bad] = cp - nrm * radius
+    return int(bad.sum())
+
+
+def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):
+    """Pore springs on Delaunay edges (see module docstring). Returns (S, 2) int64."""
+    if len(pos) < 2:
+        return np.zeros((0, 2), np.int64)
+    if len(pos) < 5:
+        e = np.array([(i, j) for i in range(len(pos)) for j in range(i + 1, len(pos))], np.int64)
+    else:
+        tri = Delaunay(pos, qhull_options="QJ Qbb Qc")
+        s = tri.simplices
+        e = np.concatenate([s[:, [a, b]] for a in range(4) for b in range(a + 1, 4)])
+        e = np.sort(e, axis=1)
+        e = np.unique(e, axis=0)
+    L = np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)
+    e = e[L <= max_len_diam * 2.0 * radius]
+    if not shape.is_convex and samples > 0 and len(e):
+        t = (np.arange(samples) + 0.5) / samples
+        a = pos[e[:, 0]]
+        b = pos[e[:, 1]]
+        pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+        inside = shape.contains(pts.reshape(-1, 3)).reshape(len(e), samples)
+        e = e[inside.all(axis=1)]
+    return np.ascontiguousarray(e, dtype=np.int64)
+
+
+def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int = 3000,
+         still_displacement: float = 1e-2, still_overlap: float = 0.05, max_spring_length: float = 1.6,
+         segment_samples: int = 8, relax: float = 0.25) -> PackResult:
+    """Fill ``shape`` with ``n_elements`` spheres of ``radius`` (m); deterministic for ``seed``.
+
+    Returns PackResult(positions (N,3), springs (S,2), radius, stats) with stats:
+    max_overlap, mean_overlap (m, over touching pairs), max_overlap_rel (x r),
+    springs_per_element (mean), min/max springs per element, relax_iterations,
+    stop_reason, criterion (text), packing_fraction (N sphere volumes / shape volume).
+    """
+    n = int(n_elements)
+    if n < 1:
+        raise ValueError(f"n_elements must be >= 1, got {n_elements!r}")
+    radius = float(radius)
+    if not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius must be a positive finite number, got {radius!r}")
+    rng = np.random.default_rng(seed)
+    pos = np.ascontiguousarray(_random_inside(shape, n, radius, rng))
+    rad = np.full(n, radius)
+    disp = np.empty_like(pos)
+    mo = np.empty(n)
+    best = np.inf
+    best_it = 0
+    reason = "max_iterations"
+    it = 0
+    max_move = 0.0
+    max_ov = 0.0
+    for it in range(1, max_iterations + 1):
+        lo, h, dims, cs, ce, _ = _grid_arrays(pos, radius)
+        K.relax_displacements(pos, rad, lo, h, dims, cs, ce, disp, mo, relax)
+        old = pos.copy()
+        pos += disp
+        _project_inside(shape, pos, radius)
+        max_move = float(np.sqrt(((pos - old) ** 2).sum(axis=1)).max())
+        max_ov = float(mo.max())
+        if max_move < still_displacement * radius and max_ov < still_overlap * radius:
+            reason = "still"
+            break
+        if max_ov < 0.99 * best:
+            best = max_ov
+            best_it = it
+        elif it - best_it >= 200 and max_ov < 0.5 * radius:
+            reason = "no_progress"
+            break
+    # reorder by grid cell for memory locality (deterministic: stable sort of cell index)
+    lo, h, dims, cs, ce, ec = _grid_arrays(pos, radius)
+    order = np.argsort(ec, kind="stable")
+    pos = np.ascontiguousarray(pos[order])
+    springs = delaunay_springs(pos, shape, radius, max_spring_length, segment_samples)
+    # statistics
+    lo, h, dims, cs, ce, _ = _grid_arrays(pos, radius)
+    K.relax_displacements(pos, rad, lo, h, dims, cs, ce, disp, mo, relax)
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(pos).query_pairs(2.0 * radius, output_type="ndarray")
+    ov = 2.0 * radius - np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
+    deg = np.bincount(springs.ravel(), minlength=n) if len(springs) else np.zeros(n, int)
+    stats = dict(
+        max_overlap=float(ov.max()) if len(ov) else 0.0,
+        mean_overlap=float(ov.mean()) if len(ov) else 0.0,
+        max_overlap_rel=float(ov.max() / radius) if len(ov) else 0.0,
+        springs=int(len(springs)),
+        springs_per_element=float(2.0 * len(springs) / n),
+        min_springs_per_element=int(deg.min()),
+        max_springs_per_element=int(deg.max()),
+        relax_iterations=int(it),
+        stop_reason=reason,
+        last_max_move=max_move,
+        criterion=(f"still: max move per iteration < {still_displacement} r and max overlap < "
+                   f"{still_overlap} r; or max overlap not improved 1% in 200 iterations; "
+                   f"or {max_iterations} iterations"),
+        packing_fraction=float(n * 4.0 / 3.0 * np.pi * radius ** 3 / shape.volume),
+    )
+    return PackResult(positions=pos, springs=springs, radius=radius, stats=stats)
