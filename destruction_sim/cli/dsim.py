@@ -62,7 +62,9 @@ def resolve_scene(scene: str) -> Path:
 
 def cmd_scenes(args) -> int:
     from destruction_sim.core import scene as scene_mod
-    for name, desc in scene_mod.list_scenes():
+    scenes = scene_mod.list_scenes()
+    items = scenes.items() if isinstance(scenes, dict) else scenes
+    for name, desc in items:
         print(f"{name:22s} {desc}")
     return 0
 
@@ -133,7 +135,8 @@ def cmd_run(args) -> int:
     if args.duration is not None:
         frames = max(1, int(round(args.duration * frame_rate)))
     else:
-        frames = args.frames if args.frames is not None else int(getattr(cfg, "default_frames", 120))
+        frames = args.frames if args.frames is not None else \
+            max(1, int(round(float(getattr(cfg, "duration", 2.0)) * frame_rate)))
     out = Path(args.out or f"runs/{scene_file.stem}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     check_out_dir(out)
     env = dict(os.environ)
