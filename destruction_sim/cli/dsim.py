@@ -202,6 +202,7 @@ def cmd_run(args) -> int:
     buf = b""
     t_first = None
     last_print = 0.0
+    last_shown = -2
     try:
         while True:
             chunk = None
@@ -222,11 +223,17 @@ def cmd_run(args) -> int:
                         with open(launcher.nodes["edem_node"].log_path, "a") as f:
                             f.write(s + "\n")
             now = time.monotonic()
-            if last and now - last_print > 1.0:
-                last_print = now
-                print(f"  frame {last['frame'] + 1}/{frames}  sim {last['sim_time']:.3f} s  "
+            shown = last.get("frame", -1)
+            if last and shown != last_shown and now - last_print > 0.5:
+                last_print, last_shown = now, shown
+                print(f"  frame {shown}/{frames}  sim {last['sim_time']:.3f} s  "
                       f"rtf {last.get('rtf', 0):.3f}  springs broken {last.get('springs_broken', 0)}  "
                       f"fractured {last.get('elements_fractured', 0)}", flush=True)
+            elif now - last_print > 10.0:
+                last_print = now
+                what = "the first frame (building the scene, compiling kernels)" if not last else \
+                    f"frame {shown + 1} (the slowest consumer holds the lockstep)"
+                print(f"  ... waiting for {what}, {now - t_start:.0f} s", flush=True)
             dead = launcher.poll()
             for p in dead:
                 if p.name == "edem_node" and p.returncode == 0:

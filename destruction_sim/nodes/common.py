@@ -243,28 +243,36 @@ def pin_discovery_to_loopback() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
-def run_node(factory: Callable[[], Node], spin: Callable[[Node], None] | None = None,
+def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], bool]], None] | None = None,
              args: list[str] | None = None) -> int:
-    """Shared ``main()``: init, build the node, spin (or ``spin(node)``), shut down cleanly."""
+    """Shared ``main()``: init, build the node, spin until SIGINT/SIGTERM (or run
+    ``spin(node, should_stop)``), then ``node.close()`` and a clean shutdown."""
     pin_discovery_to_loopback()
-    rclpy.init(args=args if args is not None else sys.argv)
+    from rclpy.signals import SignalHandlerOptions
+    # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down under the spin
+    # loop, and close() (reports, video, bag) needs a live context.
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = {"signal": None}
 
     def on_signal(signum, _frame):
-        stop["signal"] = signum
-        raise KeyboardInterrupt
+        stop["signal"] = signum     # only a flag: never interrupt a kernel or a write half-way
 
-    signal.signal(signal.SIGTERM, on_signal)
+    old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
     node = None
     rc = 0
     try:
         node = factory()
+        should_stop = lambda: stop["signal"] is not None  # noqa: E731
         if spin is not None:
-            spin(node)
+            spin(node, should_stop)
         else:
-            rclpy.spin(node)
+            from rclpy.executors import SingleThreadedExecutor
+            ex = SingleThreadedExecutor(context=node.context)
+            ex.add_node(node)
+            while not should_stop() and rclpy.ok(context=node.context):
+                ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
-        rc = 0                      # SIGINT / SIGTERM: a clean stop
+        rc = 0
     except ParameterError as e:
         print(f"{sys.argv[0].rsplit('/', 1)[-1]}: {e}", file=sys.stderr)
         rc = 2
@@ -285,6 +293,8 @@ def run_node(factory: Callable[[], Node], spin: Callable[[Node], None] | None = 
                     rc = rc or 1
             node.destroy_node()
         rclpy.try_shutdown()
+        for sg, h in old.items():
+            signal.signal(sg, h)
     return rc
 
 

@@ -142,9 +142,14 @@ class EdemNode(Node):
         self.counts["/tf_static"] += 1
 
     def _publish_geometry(self) -> None:
-        from destruction_sim.core.geometry import scene_geometry
+        """(Re)publish the latched geometry; cells are computed once per object."""
+        from destruction_sim.core.cells import merge_cell_geometries
+        from destruction_sim.core.geometry import object_geometry
         t0 = time.monotonic()
-        g = scene_geometry(self.sim)
+        cache = self.__dict__.setdefault("_object_cells", [])
+        while len(cache) < len(self.sim.objects):
+            cache.append(object_geometry(self.sim, len(cache)))
+        g = merge_cell_geometries(cache)
         self.geometry = g
         sim = self.sim
         msg = element_geometry_msg(g, sim.object_id, sim.element_radius, sim.element_mass,
@@ -191,7 +196,10 @@ class EdemNode(Node):
             return resp
         self._spawn_times.append(now)
         self.accepted["spawn"] += 1
-        self._publish_geometry()
+        try:
+            self._publish_geometry()
+        except Exception as e:  # noqa: BLE001 - a bad body must not take the node down
+            self.get_logger().error(f"geometry of spawned object {oid} failed: {e}")
         resp.accepted, resp.reason, resp.object_id = True, "", int(oid)
         self.get_logger().info(f"spawned object {oid} ({self.sim.object_names[oid]})")
         return resp
@@ -467,10 +475,10 @@ def _resolve_scene(ref: str) -> Path:
         raise ParameterError(f"parameter 'scene': {e}") from None
 
 
-def spin(node: EdemNode) -> None:
+def spin(node: EdemNode, should_stop) -> None:
     ex = SingleThreadedExecutor(context=node.context)
     ex.add_node(node)
-    while rclpy.ok(context=node.context) and not node.done:
+    while rclpy.ok(context=node.context) and not node.done and not should_stop():
         wait = node.tick()
         ex.spin_once(timeout_sec=wait)
     # let the last reliable messages drain to the consumers

@@ -1,0 +1,120 @@
+"""End to end: `dsim run` through the whole node graph in a private network namespace.
+
+One recorded run (module fixture) of wall_ball serves several checks: the bag's per-topic
+counts equal what every node says it published, every message deserializes with two
+independent readers, the spring breaks in the bag add up to the core's count, the bag
+replays into a subscriber that gets every message, and the summary holds what it must.
+"""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harness import ROOT, netns_cmd
+
+pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow]
+
+FRAMES = int(os.environ.get("DSIM_E2E_FRAMES", "60"))
+
+
+def dsim(args, domain, timeout=900, wrap=netns_cmd):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    exe = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "dsim"
+    return subprocess.run(wrap([str(exe)] + args), env=env, capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    from conftest import next_domain_id
+    out = tmp_path_factory.mktemp("wall_ball") / "run"
+    res = dsim(["run", "wall_ball", "--frames", str(FRAMES), "--out", str(out)], next_domain_id())
+    assert res.returncode == 0, f"dsim run failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    return out, res
+
+
+def summary(out):
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_summary_has_every_field(run_dir):
+    out, res = run_dir
+    s = summary(out)
+    for k in ("scene", "mode", "elements", "pore_springs_initial", "springs_broken", "elements_fractured",
+              "debris_spawned", "dust_mass_injected", "frames", "sim_time_s", "wall_time_s", "messages_recorded"):
+        assert k in s, k
+    assert s["scene"] == "wall_ball" and s["mode"] == "offline" and s["frames"] == FRAMES
+    assert s["elements"] >= 2048 and s["pore_springs_initial"] > 4 * 2048
+    assert s["bag_finalized"] is True and s["failure"] is None
+    assert abs(s["sim_time_s"] - FRAMES / 60.0) < 1e-6
+    assert "frame" in res.stdout and "springs broken" in res.stdout          # progress was shown
+
+
+def test_bag_counts_equal_what_the_nodes_published(run_dir):
+    out, _ = run_dir
+    s = summary(out)
+    rec = s["messages_recorded"]
+    published = {}
+    for node, counts in s["published"].items():
+        published.update({t: n for t, n in counts.items() if t != "/tf_static"})
+    assert published, "no node reported its counts"
+    for topic, n in published.items():
+        assert rec.get(topic, 0) == n, f"{topic}: published {n}, recorded {rec.get(topic, 0)}"
+    assert rec["/edem/element_states"] == FRAMES + 1          # frame 0 (initial state) .. FRAMES
+
+
+def test_every_message_deserializes_with_rosbags_and_mcap_ros2(run_dir):
+    out, _ = run_dir
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    store = get_typestore(Stores.ROS2_JAZZY)
+    n_rosbags = 0
+    with Reader(out / "bag") as r:
+        add = {}
+        for c in r.connections:
+            add.update(get_types_from_msg(c.msgdef.data, c.msgtype) if c.msgdef.data else {})
+        store.register(add)
+        for conn, _t, raw in r.messages():
+            store.deserialize_cdr(raw, conn.msgtype)
+            n_rosbags += 1
+    n_mcap = 0
+    mcap_file = next((out / "bag").glob("*.mcap"))
+    with open(mcap_file, "rb") as f:
+        for _s, _c, _m, _decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n_mcap += 1
+    assert n_rosbags == n_mcap == sum(summary(out)["messages_recorded"].values())
+
+
+def test_spring_breaks_in_the_bag_equal_the_cores_count(run_dir):
+    out, _ = run_dir
+    from rclpy.serialization import deserialize_message
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim_msgs.msg import ElementFractures, SpringBreaks
+    breaks = fractures = 0
+    for m in BagReader(out / "bag").messages(topics=["/edem/spring_breaks", "/edem/element_fractures"]):
+        if m.topic == "/edem/spring_breaks":
+            breaks += deserialize_message(m.data, SpringBreaks).count
+        else:
+            fractures += deserialize_message(m.data, ElementFractures).count
+    s = summary(out)
+    assert breaks == s["springs_broken"] > 0
+    assert fractures == s["elements_fractured"]
+
+
+def test_bag_replays_into_a_subscriber_that_gets_every_message(run_dir):
+    out, _ = run_dir
+    from conftest import next_domain_id
+    n_states = summary(out)["messages_recorded"]["/edem/element_states"]
+    sub = Path(__file__).with_name("count_sub.py")
+    player = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "bag_player"
+    script = (f'"{sys.executable}" "{sub}" /edem/element_states destruction_sim_msgs/msg/ElementStates {n_states} 60 & '
+              f'S=$!; sleep 1; "{player}" --ros-args -p bag:={out / "bag"} -p rate:=5.0 '
+              f'-p wait_for_subscribers_s:=20.0 -p "topics:=[\'/edem/element_states\']" > /dev/null; wait $S')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=180)
+    assert f"RECEIVED {n_states}" in res.stdout, res.stdout + res.stderr[-2000:]

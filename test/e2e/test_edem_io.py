@@ -1,0 +1,40 @@
+"""edem_node as other software sees it: the spawn service and the PoseStamped impactor.
+
+edem_node runs realtime on a small scene in a private network namespace; a peer process
+(io_peer.py) calls the spawn service with a NaN velocity (refused, with a reason, node
+stays up), spawns a kinematic ball, drives it with a PoseStamped stream (the element
+follows), and sends a pose in an unknown frame (ignored).
+"""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harness import ROOT, netns_cmd
+
+pytestmark = [pytest.mark.ros, pytest.mark.netns]
+HERE = Path(__file__).parent
+
+
+def test_spawn_service_and_pose_driven_impactor(ros_domain, tmp_path):
+    edem = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "edem_node"
+    report = tmp_path / "edem.json"
+    script = (f'"{edem}" --ros-args --params-file "{HERE / "small_wall.yaml"}" -p mode:=realtime '
+              f'-p report_file:={report} > {tmp_path / "edem.log"} 2>&1 & E=$!; '
+              f'"{sys.executable}" "{HERE / "io_peer.py"}" 90; kill -INT $E; wait $E; echo "EDEM_RC=$?"')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=300)
+    out = res.stdout.splitlines()
+    log = (tmp_path / "edem.log").read_text() if (tmp_path / "edem.log").exists() else ""
+    assert "DONE" in out, res.stdout + res.stderr[-2000:] + log[-3000:]
+    fails = [ln for ln in out if ln.startswith("FAIL")]
+    assert not fails, "\n".join(fails) + "\n" + log[-3000:]
+    assert {"OK nan_refused", "OK spawn_accepted", "OK pose_followed", "OK foreign_frame_ignored",
+            "OK still_serving"} <= set(out)
+    assert "EDEM_RC=0" in out, log[-3000:]
+    import json
+    rep = json.loads(report.read_text())
+    assert rep["rejected"]["spawn"] >= 1 and rep["rejected"]["pose"] >= 1
+    assert rep["accepted"]["spawn"] >= 1 and rep["accepted"]["pose"] > 10
