@@ -445,6 +445,19 @@ class EdemSim:
                 sp_broke=np.zeros(S, np.uint8), w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8))
         return self._scratch
 
+    @property
+    def external_force(self) -> np.ndarray:
+        """(N, 3) float64 applied force per EDEM element (N), added to gravity every substep
+        (zeros by default; not applied to rigid bodies). Write into it to load elements."""
+        n = self.state.n_elements
+        if getattr(self, "_ext", None) is None or self._ext.shape[0] != n:
+            old = getattr(self, "_ext", None)
+            ext = np.zeros((n, 3))
+            if old is not None:
+                ext[:min(n, len(old))] = old[:min(n, len(old))]
+            self._ext = ext
+        return self._ext
+
     def _run(self, nsteps):
         self._check_dt()
         s = self.state
@@ -461,7 +474,8 @@ class EdemSim:
         out = K.run_substeps(
             int(nsteps), int(self.substeps), self.dt, g[0], g[1], g[2], self.linear_damping, self.max_cells_factor,
             h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, self._mat,
+            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, self.external_force,
+            self._mat,
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
             sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
@@ -538,8 +552,16 @@ class EdemSim:
 
     @property
     def initial_positions(self) -> np.ndarray:
-        if not hasattr(self, "_initial_positions") or len(self._initial_positions) != self.state.n_elements:
+        """(N, 3) positions at creation: elements added later (spawned bodies) are appended
+        with their position at spawn; the others keep theirs."""
+        n = self.state.n_elements
+        if not hasattr(self, "_initial_positions"):
             self._initial_positions = self.state.pos.copy()
+        elif len(self._initial_positions) < n:
+            k = len(self._initial_positions)
+            self._initial_positions = np.concatenate([self._initial_positions, self.state.pos[k:]])
+        elif len(self._initial_positions) > n:
+            self._initial_positions = self._initial_positions[:n].copy()
         return self._initial_positions
 
     def freeze_initial(self):
