@@ -70,13 +70,22 @@ def _random_inside(shape, n, radius, rng):
     return np.concatenate(out)[:n]
 
 
-def _project_inside(shape, pos, radius):
-    sd = shape.signed_distance(pos)
-    bad = sd > -radius
-    if np.any(bad):
-        cp, nrm = shape.closest_point_and_normal(pos[bad])
-        pos[bad] = cp - nrm * radius
-    return int(bad.sum())
+def _project_inside(shape, pos, radius, max_rounds=20):
+    """Move every centre with signed distance > -radius to radius inside its closest surface
+    point; repeated because near edges and corners one projection can leave it too close to
+    another face."""
+    moved = 0
+    idx = np.arange(len(pos))
+    for _ in range(max_rounds):
+        sd = shape.signed_distance(pos[idx])
+        bad = sd > -radius * (1 - 1e-12)
+        if not np.any(bad):
+            break
+        idx = idx[bad]
+        cp, nrm = shape.closest_point_and_normal(pos[idx])
+        pos[idx] = cp - nrm * radius
+        moved += len(idx)
+    return moved
 
 
 def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):

@@ -87,15 +87,20 @@ class Shape:
     def contains(self, points) -> np.ndarray:
         return self.signed_distance(points) <= 0.0
 
-    def mesh_volume(self, resolution: int = 32) -> float:
-        """Volume of ``triangle_mesh(resolution)`` in m^3."""
-        v, t = self.triangle_mesh(resolution=resolution)
+    def _mesh(self, resolution):
+        return self.triangle_mesh() if resolution is None else self.triangle_mesh(resolution=resolution)
+
+    def mesh_volume(self, resolution=None) -> float:
+        """Volume of ``triangle_mesh(resolution)`` in m^3 (default resolution if None)."""
+        v, t = self._mesh(resolution)
         return _mesh_volume(v, t)
 
-    def planes(self, resolution: int = 32):
+    def planes(self, resolution=None):
+        """Face planes (normals (P,3), offsets (P,)) of ``triangle_mesh(resolution)``: the
+        inside of that convex polytope is normals @ x <= offsets."""
         if not self.is_convex:
             raise ValueError(f"{type(self).__name__} is not convex: planes() undefined")
-        v, t = self.triangle_mesh(resolution=resolution)
+        v, t = self._mesh(resolution)
         return _planes_from_mesh(v, t)
 
 

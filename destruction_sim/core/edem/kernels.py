@@ -611,7 +611,7 @@ def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active
 # ------------------------------------------------------------------ element forces and integration
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                 mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                 ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
                  nbr_ptr, nbr_idx, nbr_spring,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
@@ -640,10 +640,10 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         oi = obj[i]
         m = mass[i]
         ri = radius[i]
-        # 1. external force
-        fx = m * gx
-        fy = m * gy
-        fz = m * gz
+        # 1. external force: gravity and any applied load (N)
+        fx = m * gx + ext_force[i, 0]
+        fy = m * gy + ext_force[i, 1]
+        fz = m * gz + ext_force[i, 2]
         tx = 0.0
         ty = 0.0
         tz = 0.0
@@ -1012,7 +1012,7 @@ def _grow2(a, n):
 @njit(cache=True)
 def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_min, rmax_small, skin,
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
-                 radius, mass, inertia, obj, active, small, edem, kinematic, mat,
+                 radius, mass, inertia, obj, active, small, edem, kinematic, ext_force, mat,
                  pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
                  sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
@@ -1172,7 +1172,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             rebuild = False
             n_rebuilds += 1
         element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                     ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
                      nbr_ptr, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
                      poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,

@@ -1,0 +1,412 @@
+"""EDEM dynamics as physics: conservation laws, stiffness, neighbour search, breakage,
+fracture energy, stability check, determinism, input validation."""
+
+import numba
+import numpy as np
+import pytest
+
+from destruction_sim.core import packing, params
+from destruction_sim.core.edem import kernels as K
+from destruction_sim.core.edem.sim import EdemSim
+from destruction_sim.core.packing import PackResult
+from destruction_sim.core.shapes import Box, Sphere
+
+R = 0.017
+
+
+@pytest.fixture(scope="module")
+def block():
+    shape = Box([0, 0, 0.3], [0.12, 0.06, 0.12])
+    return shape, packing.fill(shape, 200, R, seed=11)
+
+
+def _mat(**ov):
+    return params.make_material("concrete", ov)
+
+
+def _free_block(block, mat, dt=1 / 30000, seed=0, spin=True):
+    shape, pr = block
+    sim = EdemSim(dt=dt, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, mat)
+    rng = np.random.default_rng(seed)
+    s = sim.state
+    s.vel[:] = rng.normal(0, 0.05, s.vel.shape) + [0.3, -0.1, 0.2]
+    if spin:
+        s.omega[:] = rng.normal(0, 2.0, s.omega.shape)
+    return sim
+
+
+def test_momentum_conserved_without_external_forces(block):
+    sim = _free_block(block, _mat())
+    ball = sim.spawn_rigid_sphere([-0.5, 0, 0.3], 0.08, velocity=[8.0, 0, 0], name="ball")
+    box = sim.spawn_rigid_box([0.5, 0.0, 0.32], [0.05, 0.05, 0.05], velocity=[-6.0, 0, 0.3],
+                              angular_velocity=[1, 2, 3], name="box")
+    p0, L0 = sim.momentum()
+    for _ in range(4):
+        sim.advance_frame()
+    p1, L1 = sim.momentum()
+    assert sim.springs_broken > 0  # the impacts really happened
+    scale_p = np.sum(sim.state.mass * np.linalg.norm(sim.state.vel, axis=1))
+    assert np.allclose(p1, p0, atol=1e-9 * scale_p)
+    assert np.allclose(L1, L0, atol=1e-7 * max(1.0, np.abs(L0).max()))
+    assert sim.object_kinds == ["edem", "rigid_sphere", "rigid_box"] and ball == 1 and box == 2
+
+
+def test_energy_non_increasing_with_damping(block):
+    sim = _free_block(block, _mat())
+    sim.state.vel[:] += np.random.default_rng(3).normal(0, 0.3, sim.state.vel.shape)
+    e = [sim.energy()["total"]]
+    for _ in range(20):
+        sim.advance_frame()
+        e.append(sim.energy()["total"])
+    e = np.array(e)
+    assert np.all(np.diff(e) <= 1e-6 * e[0])
+    assert e[-1] < 0.9 * e[0]  # dashpots dissipate
+
+
+def test_energy_bounded_without_damping(block):
+    m = _mat(eta_cn=0.0, eta_ct=0.0, eta_p=0.0)
+    sim = _free_block(block, m)
+    sim.state.vel[:] += np.random.default_rng(4).normal(0, 0.3, sim.state.vel.shape)
+    e0 = sim.energy()["total"]
+    e = []
+    for _ in range(20):
+        sim.advance_frame()
+        e.append(sim.energy()["total"])
+    e = np.array(e)
+    assert sim.springs_broken == 0
+    # symplectic Euler: the energy evaluated at (x_n, v_n) oscillates about a shadow value
+    # (about 1 % here) but does not drift
+    assert np.all(np.abs(e - e0) < 0.03 * e0), (e0, e.min(), e.max())
+    assert abs(e[-5:].mean() - e[:5].mean()) < 0.005 * e0
+
+
+def test_grid_search_equals_brute_force():
+    rng = np.random.default_rng(7)
+    for trial in range(6):
+        n = int(rng.integers(50, 600))
+        pos = rng.uniform(-0.3, 0.3, (n, 3)) * rng.uniform(0.2, 1.0, 3)
+        rad = rng.uniform(0.005, 0.02, n)
+        use = (rng.random(n) > 0.1).astype(np.uint8)
+        ok, lo, h, dims = K.grid_params(pos, use, 2 * rad.max(), 8 * n + 64)
+        cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
+        ce = np.empty(n, np.int64)
+        ec = np.empty(n, np.int64)
+        assert K.grid_build(pos, use, lo, h, dims, cs, ce, ec) == use.sum()
+        cnt = np.zeros(n, np.int64)
+        K.grid_pairs_count(pos, rad, use, lo, h, dims, cs, ce, cnt)
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+        touch = (d < rad[:, None] + rad[None]) & use[:, None].astype(bool) & use[None].astype(bool)
+        np.fill_diagonal(touch, False)
+        assert np.array_equal(cnt, touch.sum(axis=1))
+        # candidate lists with a skin, as the simulation uses them
+        skin = 0.004
+        ok, lo, h, dims = K.grid_params(pos, use, 2 * rad.max() + skin, 8 * n + 64)
+        cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
+        K.grid_build(pos, use, lo, h, dims, cs, ce, ec)
+        counts = np.zeros(n, np.int64)
+        ptr = np.zeros(n + 1, np.int64)
+        e = np.zeros(0, np.int64)
+        K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, e, e,
+                    False)
+        ptr[1:] = np.cumsum(counts)
+        idx = np.empty(ptr[-1], np.int64)
+        spr = np.empty(ptr[-1], np.int64)
+        K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, idx, spr,
+                    True)
+        near = (d < rad[:, None] + rad[None] + skin) & use[:, None].astype(bool) & use[None].astype(bool)
+        np.fill_diagonal(near, False)
+        for i in range(n):
+            assert set(idx[ptr[i]:ptr[i + 1]].tolist()) == set(np.nonzero(near[i])[0].tolist())
+
+
+def test_chain_stiffness_is_springs_in_series():
+    n, k, F = 8, 3.0e5, 20.0
+    pos = np.c_[np.arange(n) * 2 * R, np.zeros(n), np.zeros(n)]
+    pr = PackResult(pos, np.c_[np.arange(n - 1), np.arange(1, n)], R)
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0), linear_damping=40.0)
+    sim.add_edem_object("bar", Box([0.12, 0, 0], [0.2, R, R]), pr, _mat(k_p=k, eta_p=20.0, k_cn=0.0))
+    sim.external_force[0] = [-F, 0, 0]
+    sim.external_force[n - 1] = [F, 0, 0]
+    for _ in range(60):
+        sim.advance_frame()
+    elong = (sim.state.pos[n - 1, 0] - sim.state.pos[0, 0]) - (n - 1) * 2 * R
+    assert elong == pytest.approx(F * (n - 1) / k, rel=1e-3)
+
+
+def _linear_stiffness(pos, pairs, rest, k):
+    """Stiffness matrix of the co-rotated pore springs linearised about the rest state:
+    dx = u_b - u_a + d0 x (th_a + th_b)/2 (6 DOF per element)."""
+    n = len(pos)
+    Kg = np.zeros((6 * n, 6 * n))
+    for (a, b), d0 in zip(pairs, rest):
+        X = np.array([[0, -d0[2], d0[1]], [d0[2], 0, -d0[0]], [-d0[1], d0[0], 0]])  # X @ th = d0 x th
+        B = np.zeros((3, 6 * n))
+        B[:, 6 * a:6 * a + 3] = -np.eye(3)
+        B[:, 6 * b:6 * b + 3] = np.eye(3)
+        B[:, 6 * a + 3:6 * a + 6] = 0.5 * X
+        B[:, 6 * b + 3:6 * b + 6] = 0.5 * X
+        Kg += k * B.T @ B
+    return Kg
+
+
+def test_bonded_bar_stiffness_matches_the_spring_network(block):
+    shape = Box([0, 0, 0], [0.15, 0.04, 0.04])
+    pr = packing.fill(shape, 90, R, seed=2)
+    k = 3.0e5
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0), linear_damping=30.0)
+    sim.add_edem_object("bar", shape, pr, _mat(k_p=k, eta_p=15.0, k_cn=0.0))
+    x = pr.positions[:, 0]
+    left, right = x < x.min() + 0.02, x > x.max() - 0.02
+    f = np.zeros((len(x), 3))
+    F = 30.0  # N in total on each end, along the bar axis (y = z = 0): no net moment
+
+    def axial_weights(sel):
+        yz = pr.positions[sel][:, 1:]
+        A = np.c_[np.ones(len(yz)), yz]          # w = a + b y + c z
+        coef = np.linalg.solve(A.T @ A, np.array([1.0, 0.0, 0.0]))
+        return A @ coef                          # sum w = 1, sum w y = sum w z = 0
+
+    f[left, 0] = -F * axial_weights(left)
+    f[right, 0] = F * axial_weights(right)
+    assert np.allclose(np.cross(pr.positions, f).sum(axis=0), 0, atol=1e-9)
+    sim.external_force[:] = f
+    for _ in range(90):
+        sim.advance_frame()
+    u_sim = sim.state.pos - pr.positions
+    Kg = _linear_stiffness(pr.positions, sim.springs, sim.state.rest, k)
+    rhs = np.zeros(6 * len(x))
+    rhs[0::6], rhs[1::6], rhs[2::6] = f[:, 0], f[:, 1], f[:, 2]
+    u_lin = (np.linalg.pinv(Kg, rcond=1e-10) @ rhs).reshape(-1, 6)[:, :3]
+    e_sim = u_sim[right, 0].mean() - u_sim[left, 0].mean()
+    e_lin = u_lin[right, 0].mean() - u_lin[left, 0].mean()
+    assert e_sim > 0
+    assert e_sim == pytest.approx(e_lin, rel=0.02)
+    # the network is much softer than the chain of its own springs: it is a real 3D check
+    assert e_lin > F * 0.3 / (k * 10)
+
+
+def test_co_rotated_springs_let_a_body_rotate_rigidly(block):
+    """Decision: pore springs act in the pair's rotating frame. A block spun as a rigid body
+    (v = w x (x - c), every element's angular velocity w) stores no spring energy and keeps
+    its shape even after a quarter turn; world-frame springs would tear it apart."""
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat(eta_p=0.0, eta_ct=0.0, eta_cn=0.0))
+    w = np.array([0.0, 0.0, 2 * np.pi])  # 1 turn per second
+    c = pr.positions.mean(axis=0)
+    sim.state.vel[:] = np.cross(w, pr.positions - c)
+    sim.state.omega[:] = w
+    ek = sim.energy()["kinetic"]
+    for _ in range(15):  # 0.25 s: a quarter turn
+        sim.advance_frame()
+    assert sim.springs_broken == 0
+    assert sim.energy()["spring"] < 1e-3 * ek
+    d0 = np.linalg.norm(pr.positions[sim.springs[:, 1]] - pr.positions[sim.springs[:, 0]], axis=1)
+    p = sim.state.pos
+    d1 = np.linalg.norm(p[sim.springs[:, 1]] - p[sim.springs[:, 0]], axis=1)
+    assert np.abs(d1 - d0).max() < 1e-3 * R
+    ang = np.arctan2(*(p[0, :2] - c[:2])[::-1]) - np.arctan2(*(pr.positions[0, :2] - c[:2])[::-1])
+    assert np.cos(ang) == pytest.approx(0.0, abs=0.02)  # really turned by 90 degrees
+
+
+def _pair(mat, dt=1 / 30000):
+    pr = PackResult(np.array([[0.0, 0, 0], [2 * R, 0, 0]]), np.array([[0, 1]]), R)
+    sim = EdemSim(dt=dt, gravity=(0, 0, 0))
+    sim.add_edem_object("pair", Sphere([R, 0, 0], 3 * R), pr, mat)
+    return sim
+
+
+def test_stretch_break_event():
+    m = _mat(eta_p=0.0, break_strain=0.03)
+    sim = _pair(m)
+    sim.state.vel[0] = [-1.5, 0, 0]
+    sim.state.vel[1] = [1.5, 0, 0]
+    ev = [sim.advance_frame() for _ in range(10)]
+    b = [e.spring_breaks for e in ev if len(e.spring_breaks)]
+    assert sim.springs_broken == 1 and len(b) == 1
+    b = b[0]
+    assert b.cause[0] == 1 and b.a[0] == 0 and b.b[0] == 1 and b.spring[0] == 0
+    # breaks in the first substep past the threshold: overshoot <= relative speed * dt
+    assert 0.03 * 2 * R < b.stretch[0] <= 0.03 * 2 * R + 3.0 * sim.dt
+    assert b.energy[0] == pytest.approx(0.5 * m.k_p * b.stretch[0] ** 2, rel=1e-9)
+    assert b.position[0] == pytest.approx(0.5 * (sim.state.pos[0] + sim.state.pos[1]), abs=0.02)
+    assert 0 < b.time[0] < sim.sim_time
+    assert not sim.spring_intact[0]
+
+
+def test_rotation_break_event():
+    m = _mat(eta_p=0.0, break_angle=0.2)
+    sim = _pair(m)
+    sim.state.omega[0] = [20.0, 0, 0]  # twist about the bond axis: no stretch, only rotation
+    sim.state.omega[1] = [-20.0, 0, 0]
+    for _ in range(3):
+        sim.advance_frame()
+    assert sim.springs_broken == 1
+
+
+def test_w_i_includes_the_spring_breaking_in_that_step():
+    """Decision: W_I is sampled every substep over the springs intact at its start, so a
+    spring that breaks in the substep loads its elements with its energy at break."""
+    m = _mat(eta_p=0.0, break_strain=0.03)
+    # C_B such that R_max < r needs W_I > 1.000001 x the energy at the break stretch: only
+    # reached in the substep where the spring breaks (never while it is intact), so the
+    # element can fracture only if breaking springs count
+    e_break = 0.5 * m.k_p * (0.03 * 2 * R) ** 2
+    mass = m.density * Sphere([R, 0, 0], 3 * R).volume / 2
+    c_b = 1.000001 * np.sqrt(R) * e_break / mass
+    sim = _pair(params.make_material("concrete", dict(eta_p=0.0, break_strain=0.03, c_b=c_b)))
+    sim.state.vel[0] = [-1.5, 0, 0]
+    sim.state.vel[1] = [1.5, 0, 0]
+    evs = [sim.advance_frame() for _ in range(10)]
+    fr = [e.element_fractures for e in evs if len(e.element_fractures)]
+    br = [e.spring_breaks for e in evs if len(e.spring_breaks)]
+    assert len(fr) == 1 and len(br) == 1
+    fr, br = fr[0], br[0]
+    assert sorted(fr.element.tolist()) == [0, 1]
+    assert br.cause.tolist() == [1]  # broken by stretch in the same substep, counted once
+    assert np.all(fr.time == br.time[0])
+    assert fr.w_i == pytest.approx([br.energy[0]] * 2)
+    assert fr.w_i_per_mass == pytest.approx(fr.w_i / mass)
+    assert fr.r_max == pytest.approx((c_b / fr.w_i_per_mass) ** 2)
+    assert np.all(fr.r_max < R)
+    assert np.all(fr.r_dust == m.r_dust) and np.all(fr.gs_modulus == m.gs_modulus)
+    assert not sim.active[0] and not sim.active[1]
+
+
+def test_fracture_breaks_remaining_springs_with_cause_3(block):
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat(c_b=1e-3))  # tiny C_B: any stretch shatters
+    i = 50
+    sim.state.vel[i] = [0, 0, 3.0]
+    ev = sim.advance_frame()
+    fr = ev.element_fractures
+    assert i in fr.element.tolist()
+    c3 = ev.spring_breaks.cause == 3
+    assert c3.any()
+    s3 = ev.spring_breaks.spring[c3]
+    assert np.all(~sim.spring_intact[s3].astype(bool))
+    ends = sim.springs[s3]
+    assert np.all(np.isin(ends, fr.element).any(axis=1))
+    assert sim.elements_fractured == len(fr) and np.all(sim.active[fr.element] == 0)
+    p = sim.state.pos[i].copy()
+    sim.advance_frame()
+    assert np.array_equal(sim.state.pos[i], p)  # left EDEM
+
+
+def test_dt_above_stability_limit_is_refused_or_substepped(block):
+    shape, pr = block
+
+    def make(**kw):
+        sim = EdemSim(**kw)
+        sim.add_edem_object("block", shape, pr, _mat())
+        return sim
+
+    with pytest.raises(ValueError, match=r"unstable.*allows dt <= [0-9.e-]+ s"):
+        make(dt=5e-4).advance_frame()
+    with pytest.warns(RuntimeWarning, match="substepping"):
+        sim = make(dt=5e-4, dt_policy="substep")
+        sim.advance_frame()
+    assert sim.dt <= sim.dt_limit and len(sim.notes) == 1
+    sim.advance_frame()
+    assert len(sim.notes) == 1  # said once
+    lim, what = sim.stability_limit()
+    assert "pore spring" in what
+    # the limit is a sufficient condition: at the limit the block is stable; far above it
+    # (10x) it diverges (measured: this block's real critical step is 3-4x the estimate)
+
+    def diverges(factor, steps):
+        s2 = make(dt=1e-5, gravity=(0, 0, -9.81))
+        s2.state.vel[:] = np.random.default_rng(0).normal(0, 0.01, s2.state.vel.shape)
+        s2.dt = factor * lim
+        s2._dirty = False
+        try:
+            for _ in range(steps // 50):
+                s2._run(50)
+                if np.abs(s2.state.vel).max() > 100:
+                    return True
+        except FloatingPointError:
+            return True
+        return False
+
+    assert not diverges(1.0, 3000)
+    assert diverges(10.0, 3000)
+
+
+def test_kinematic_body_follows_its_pose_and_pushes(block):
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat())
+    kb = sim.spawn_rigid_sphere([0, -0.3, 0.3], 0.06, mass=1.0, kinematic=True, name="pusher")
+    sim.set_kinematic_pose(kb, [0, -0.25, 0.3], [0, 0, 0, 1], [0, 2.0, 0], [0, 0, 0])
+    for _ in range(12):
+        sim.advance_frame()
+    j = sim.object_elements(kb).start
+    assert sim.state.pos[j] == pytest.approx([0, -0.25 + 2.0 * sim.sim_time, 0.3], abs=1e-9)
+    assert sim.state.vel[j] == pytest.approx([0, 2.0, 0])
+    assert sim.state.vel[:len(pr.positions), 1].mean() > 0.05  # it pushed the block
+    with pytest.raises(ValueError, match="not a kinematic"):
+        sim.set_kinematic_pose(0, [0, 0, 0], [0, 0, 0, 1])
+
+
+def test_rigid_box_rests_on_the_floor():
+    sim = EdemSim(dt=1 / 30000)
+    sim.add_floor()
+    sim.spawn_rigid_box([0, 0, 0.2], [0.1, 0.05, 0.04], orientation=[0.1, 0.05, 0, 1], mass=2.0)
+    for _ in range(90):
+        sim.advance_frame()
+    s = sim.state
+    assert abs(s.vel[0]).max() < 0.05
+    assert s.pos[0, 2] == pytest.approx(0.04, abs=0.005)  # lies on its largest face
+
+
+def test_invalid_inputs_raise_clear_errors(block):
+    sim = EdemSim(dt=1 / 30000)
+    with pytest.raises(ValueError, match="radius"):
+        sim.spawn_rigid_sphere([0, 0, 0], -1.0)
+    with pytest.raises(ValueError, match="finite"):
+        sim.spawn_rigid_sphere([0, np.nan, 0], 0.1)
+    with pytest.raises(ValueError, match="velocity"):
+        sim.spawn_rigid_sphere([0, 0, 0], 0.1, velocity=[np.inf, 0, 0])
+    with pytest.raises(ValueError, match="mass"):
+        sim.spawn_rigid_sphere([0, 0, 0], 0.1, mass=0.0)
+    with pytest.raises(ValueError, match="half_extents"):
+        sim.spawn_rigid_box([0, 0, 0], [0.1, 0, 0.1])
+    with pytest.raises(ValueError, match="orientation"):
+        sim.spawn_rigid_box([0, 0, 0], [0.1, 0.1, 0.1], orientation=[0, 0, 0, 0])
+    with pytest.raises(ValueError, match="dt"):
+        EdemSim(dt=-1)
+    with pytest.raises(ValueError, match="no object"):
+        sim.set_kinematic_pose(7, [0, 0, 0], [0, 0, 0, 1])
+    with pytest.raises(ValueError, match="convex"):
+        sim.add_polygon([[0, 0, 0], [1, 0, 0], [0.2, 0.2, 0], [0, 1, 0]])
+
+
+def _run_block(block, threads):
+    shape, pr = block
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        sim = EdemSim(dt=1 / 30000)
+        sim.add_floor(0.15)
+        sim.add_edem_object("block", shape, pr, _mat(c_b_scale=0.001))
+        sim.spawn_rigid_sphere([0, -0.3, 0.3], 0.07, velocity=[0, 12.0, 0])
+        evs = [sim.advance_frame() for _ in range(6)]
+    finally:
+        numba.set_num_threads(old)
+    return sim, evs
+
+
+def test_seeded_runs_bit_reproducible_for_any_thread_count(block):
+    a, ea = _run_block(block, 1)
+    b, eb = _run_block(block, numba.config.NUMBA_NUM_THREADS)
+    c, ec = _run_block(block, 1)
+    assert a.springs_broken > 0
+    for x, y in [(a, b), (a, c)]:
+        for f in ("pos", "vel", "quat", "omega", "intact", "active"):
+            assert np.array_equal(getattr(x.state, f), getattr(y.state, f)), f
+    for e1, e2 in zip(ea, eb):
+        assert np.array_equal(e1.spring_breaks.spring, e2.spring_breaks.spring)
+        assert np.array_equal(e1.spring_breaks.energy, e2.spring_breaks.energy)
+        assert np.array_equal(e1.element_fractures.w_i, e2.element_fractures.w_i)
