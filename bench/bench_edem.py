@@ -1,0 +1,165 @@
+"""EDEM benchmark: element-substeps per second and memory per element.
+
+    .venv/bin/python bench/bench_edem.py                 # 128 .. 2048, 16k, 128k, 1M
+    .venv/bin/python bench/bench_edem.py --max-n 200000  # skip 1M
+    .venv/bin/python bench/bench_edem.py --yade          # also the Yade comparison (needs `yade`)
+
+Sizes 128..2048: a concrete slab of N elements (r = 0.017 m, the paper's wall proportions,
+packed by packing.fill) standing on the floor under gravity. 16k / 128k / 1M: copies of
+the packed 2048-element wall side by side on the floor, as one object (the same
+per-element structure, so the cost per element-substep can be compared across sizes).
+Timed after a warm-up frame (numba compilation excluded; it is reported separately as
+"first frame"). Threads: numba's default (all cores) and 1.
+
+--yade: the 2048-element wall_ball scene (wall + rigid ball at 20 m/s, impact included)
+for the same number of substeps, same dt and the same sphere positions, in our code and
+in Yade (bench/yade_wall.py, Yade's bonded-sphere law) on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numba  # noqa: E402
+
+from destruction_sim.core import packing, params, scene  # noqa: E402
+from destruction_sim.core.edem.sim import EdemSim  # noqa: E402
+from destruction_sim.core.packing import PackResult  # noqa: E402
+from destruction_sim.core.shapes import Box  # noqa: E402
+
+R = 0.017
+DT = 1.0 / 30000.0
+WALL_VOL_PER_ELEMENT = 1.0 * 1.0 * 0.08 / 2048  # m^3
+
+
+def slab(n, seed=1):
+    """Box of the wall's thickness and element density holding n elements."""
+    side = np.sqrt(n * WALL_VOL_PER_ELEMENT / 0.08)
+    shape = Box([0, 0, side / 2], [side / 2, 0.04, side / 2])
+    return shape, packing.fill(shape, n, R, seed=seed)
+
+
+def tiled(n_copies, base_shape, base):
+    """n_copies of a packed wall side by side (x, y grid) on the floor, one object."""
+    nx = int(np.ceil(np.sqrt(n_copies)))
+    pos, spr = [], []
+    m = len(base.positions)
+    for c in range(n_copies):
+        off = np.array([(c % nx) * 1.1, (c // nx) * 0.2, 0.0])
+        pos.append(base.positions + off)
+        spr.append(base.springs + c * m)
+    lo, hi = base_shape.bounds()
+    he = (hi - lo) / 2
+    # a box of the same total volume gives the same element mass as the single wall
+    shape = Box([0, 0, he[2]], [he[0] * n_copies, he[1], he[2]])
+    return shape, PackResult(np.concatenate(pos), np.concatenate(spr), R, dict(base.stats))
+
+
+def make_sim(shape, pr):
+    sim = EdemSim(dt=DT)
+    sim.add_floor(0.0, half_size=60.0)
+    sim.add_edem_object("slab", shape, pr, params.make_material("concrete"))
+    sim.freeze_initial()
+    return sim
+
+
+def time_sim(sim, min_seconds=2.0, max_frames=40):
+    t = time.perf_counter()
+    sim.advance_frame()  # warm-up (and compile on the first call)
+    first = time.perf_counter() - t
+    n = sim.state.n_elements
+    frames = 0
+    steps0 = sim.substeps
+    t = time.perf_counter()
+    while frames < max_frames and (time.perf_counter() - t) < min_seconds:
+        sim.advance_frame()
+        frames += 1
+    el = time.perf_counter() - t
+    steps = sim.substeps - steps0
+    return n * steps / el, first, steps
+
+
+def run_sizes(max_n, threads_list):
+    print(f"# dt = {DT:.4g} s, {numba.threading_layer() if numba.config.NUMBA_NUM_THREADS else ''}"
+          f" threads available: {numba.config.NUMBA_NUM_THREADS}")
+    base_shape, base = slab(2048)
+    rows = []
+    sizes = [128, 256, 512, 1024, 2048, 16384, 131072, 1048576]
+    for n in sizes:
+        if n > max_n:
+            continue
+        if n <= 2048:
+            shape, pr = (base_shape, base) if n == 2048 else slab(n)
+        else:
+            shape, pr = tiled(n // 2048, base_shape, base)
+        sim = make_sim(shape, pr)
+        mem = sim.memory_bytes() / sim.state.n_elements
+        for th in threads_list:
+            numba.set_num_threads(th)
+            rate, first, steps = time_sim(sim, min_seconds=3.0 if n <= 2048 else 5.0,
+                                          max_frames=60 if n <= 2048 else 3)
+            rows.append((n, th, rate, first, mem))
+            print(f"N={sim.state.n_elements:8d} threads={th} element-substeps/s={rate / 1e6:8.2f} M "
+                  f"ns/element-substep={1e9 / rate * th:7.1f} (x threads) first_frame={first:6.2f} s "
+                  f"memory/element={mem:6.0f} B", flush=True)
+        del sim
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return rows
+
+
+def run_yade_comparison(steps=2000):
+    sim = scene.load("wall_ball")
+    n = sim.object_elements(0).stop
+    dt = sim.dt
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "wall.txt")
+        np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
+        sim.advance_frame()  # compile / warm up (first frame of the impact run)
+        sim2 = scene.load("wall_ball")
+        t = time.perf_counter()
+        sim2._run(steps)
+        el = time.perf_counter() - t
+        ours = (sim2.state.n_elements - 1) * steps / el
+        print(f"OURS wall_ball elements={n} steps={steps} dt={dt:.4g} seconds={el:.3f} "
+              f"element_steps_per_s={ours:.1f} springs_broken={sim2.springs_broken}", flush=True)
+        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "yade_wall.py")
+        try:
+            out = subprocess.run(["yade", "-n", "-j", str(numba.config.NUMBA_NUM_THREADS), "-x", script, p,
+                                  str(steps), repr(dt)], capture_output=True, text=True, timeout=1800)
+        except FileNotFoundError:
+            print("YADE not installed (apt-get install yade)")
+            return
+        line = [x for x in out.stdout.splitlines() if x.startswith("YADE")]
+        if not line:
+            print("YADE failed:", out.stdout[-2000:], out.stderr[-2000:])
+            return
+        print(line[0])
+        yr = float(line[0].split("element_steps_per_s=")[1])
+        print(f"RATIO ours/yade = {ours / yr:.1f}x")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--max-n", type=int, default=1 << 20, help="largest element count (default 1M)")
+    ap.add_argument("--yade", action="store_true", help="also run the Yade comparison on wall_ball")
+    ap.add_argument("--no-sizes", action="store_true", help="skip the size sweep")
+    ap.add_argument("--threads", default="all,1", help="comma list of thread counts ('all' = default)")
+    a = ap.parse_args()
+    th = [numba.config.NUMBA_NUM_THREADS if t == "all" else int(t) for t in a.threads.split(",")]
+    if not a.no_sizes:
+        run_sizes(a.max_n, th)
+    if a.yade:
+        run_yade_comparison()
+
+
+if __name__ == "__main__":
+    main()
