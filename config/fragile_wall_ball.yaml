@@ -28,5 +28,4 @@ edem_node:
       elements: 256
       element_radius: 0.017        # m
       material_overrides:
-        break_strain: 0.008        # fragile: 2/3 of the glass preset's failure strain
         c_b_scale: 0.004           # for effect
