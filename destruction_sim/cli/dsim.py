@@ -89,6 +89,8 @@ def cmd_play(args) -> int:
         ros_args += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
     if args.remap:
         ros_args += ["-p", "remaps:=[" + ",".join(f"'{r}'" for r in args.remap) + "]"]
+    if args.lockstep:
+        ros_args += ["-p", "lockstep_consumers:=[" + ",".join(f"'/{n.lstrip('/')}'" for n in args.lockstep) + "]"]
     p = launcher.add("bag_player", "bag_player", ros_args)
     p.popen.stdout = None
     try:
@@ -189,6 +191,7 @@ def cmd_run(args) -> int:
         "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true"],
         stdout_pipe=True, netns=where("edem_node"))
     os.set_blocking(edem.popen.stdout.fileno(), False)
+    (out / "launch.json").write_text(json.dumps({n: p.cmd for n, p in launcher.nodes.items()}, indent=2) + "\n")
 
     interrupted = {"sig": None}
 
@@ -337,6 +340,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start-offset", type=float, default=0.0)
     p.add_argument("--topics", nargs="*")
     p.add_argument("--remap", nargs="*", help="FROM:=TO topic remaps")
+    p.add_argument("--lockstep", nargs="*", metavar="NODE",
+                   help="offline replay: wait for these nodes' frame acks (nothing dropped however slow)")
     p.add_argument("--log-dir")
     p.set_defaults(func=cmd_play)
     i = sub.add_parser("info", help="topics, types, counts and duration of a bag")

@@ -79,6 +79,10 @@ class Launcher:
             self.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"
         self.env.setdefault("PYTHONUNBUFFERED", "1")
+        # Several numba-parallel processes share the cores: OpenMP threads that spin while
+        # idle starve the others (measured: wall_ball through the graph 4.5 s/frame with the
+        # default wait policy, 1 s/frame with PASSIVE, same machine and load).
+        self.env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         self.nodes: dict[str, NodeProcess] = {}
         self.quiet = quiet
 

@@ -222,6 +222,7 @@ class SceneConfig:
     seed: int = 0
     dt_policy: str = "refuse"       # refuse | substep: what to do when dt exceeds the stability limit
     stability_safety: float = 0.6   # 1, fraction of the stiffest spring's critical step allowed
+    threads: int = 0                # numba threads for the EDEM kernels (0 = all cores)
     floor: FloorParams = field(default_factory=FloorParams)
     packing: PackingParams = field(default_factory=PackingParams)
     polygons: list = field(default_factory=list)   # [PolygonParams]
@@ -233,7 +234,7 @@ _SCENE_SCALARS = {
     "description": ("str", {}), "dt": ("num", dict(positive=True)), "frame_rate": ("num", dict(positive=True)),
     "duration": ("num", dict(positive=True)), "gravity": ("vec", {}), "linear_damping": ("num", dict(nonneg=True)),
     "seed": ("num", dict(integer=True, nonneg=True)), "dt_policy": ("choice", ("refuse", "substep")),
-    "stability_safety": ("num", dict(positive=True, hi=1.0)),
+    "stability_safety": ("num", dict(positive=True, hi=1.0)), "threads": ("num", dict(integer=True, nonneg=True)),
 }
 _PACK = {"max_iterations": dict(integer=True, positive=True), "still_displacement": dict(positive=True),
          "still_overlap": dict(positive=True), "max_spring_length": dict(positive=True),

@@ -96,7 +96,7 @@ def make_shape(o, base_dir: str = "."):
 def build(cfg: SceneConfig) -> EdemSim:
     """Pack every EDEM object, create rigid impactors and the floor, check dt."""
     sim = EdemSim(dt=cfg.dt, frame_rate=cfg.frame_rate, gravity=cfg.gravity, linear_damping=cfg.linear_damping,
-                  dt_policy=cfg.dt_policy, stability_safety=cfg.stability_safety)
+                  dt_policy=cfg.dt_policy, stability_safety=cfg.stability_safety, threads=cfg.threads)
     sim.scene = cfg
     if cfg.floor.enabled:
         f = cfg.floor

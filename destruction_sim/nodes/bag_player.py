@@ -103,8 +103,24 @@ class BagPlayer(Node):
                                        "recorded RIHS01 type hash differs from the installed type")
         self.ack_timeout_s = declare(self, "ack_timeout_s", 5.0, "at the end, wait this long "
                                      "for reliable subscribers to acknowledge", lo=0.0, hi=600.0)
+        self.lockstep_consumers = _strings(self, "lockstep_consumers", [], "offline replay: hold each "
+                                           "message of frame_topic until these nodes acked frame - window "
+                                           "on /pipeline/ack (empty: play on the recorded timing only)")
+        self.lockstep_window = declare(self, "lockstep_window", 2, "frames the replay may run ahead of "
+                                       "the slowest consumer", lo=1, hi=64)
+        self.frame_topic = declare(self, "frame_topic", "/edem/element_states",
+                                   "topic whose messages are frames (field 'frame') for the lockstep")
+        self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 120.0, "give up waiting for an ack "
+                                          "after this long", lo=0.1, hi=3600.0)
         if not self.bag:
             raise ParameterError("parameter 'bag' is required (the bag directory to play)")
+        self.lockstep = None
+        if self.lockstep_consumers:
+            from destruction_sim.nodes.common import Lockstep
+            from rclpy.executors import SingleThreadedExecutor
+            self.lockstep = Lockstep(self, self.lockstep_consumers, self.lockstep_window)
+            self._ls_exec = SingleThreadedExecutor(context=self.context)
+            self._ls_exec.add_node(self)
         self.remap = {}
         for r in remaps:
             if ":=" not in r:
@@ -208,7 +224,27 @@ class BagPlayer(Node):
             else:
                 time.sleep(min(left, 0.05))
 
+    def _hold_for_lockstep(self, topic: str, data: bytes) -> None:
+        """Offline replay: frame k goes out once every consumer acked k - window."""
+        if self.lockstep is None or topic != self.frame_topic:
+            return
+        from rclpy.serialization import deserialize_message
+        cls = self.__dict__.get("_frame_cls")
+        if cls is None:
+            cls = self._frame_cls = import_type(next(t.type for t in self.info.topics if t.name == topic))
+        frame = int(deserialize_message(data, cls).frame)
+        t0 = time.monotonic()
+        while not self.lockstep.may_publish(frame):
+            if self._stop_flag():
+                raise _Stop
+            if time.monotonic() - t0 > self.lockstep_timeout_s:
+                name, k = self.lockstep.slowest()
+                raise RuntimeError(f"lockstep: no ack from {name} for {self.lockstep_timeout_s} s "
+                                   f"(it acked frame {k}; waiting to publish frame {frame})")
+            self._ls_exec.spin_once(timeout_sec=0.01)
+
     def _publish(self, topic: str, data: bytes, t: int) -> None:
+        self._hold_for_lockstep(topic, data)
         self.pubs[topic].publish(data)
         self.published[topic] += 1
 

@@ -54,6 +54,7 @@ class RenderNode(Node):
         self.intact = None
         self.springs = None
         self.dirty = False
+        self._drawn_intact = None
         self.frames_drawn = 0
         self.frames_seen = 0
         self.times = []
@@ -106,12 +107,14 @@ class RenderNode(Node):
         self.gate.marker(int(msg.frame), msg, {BREAKS: int(msg.spring_breaks_in_frame)})
 
     def _on_states_complete(self, frame: int, msg: ElementStates, events: dict) -> None:
-        for b in events[BREAKS]:
-            s = np.array(cv.get(b, "springs"), dtype=np.int64)
-            s = s[s < len(self.intact)]
-            self.intact[s] = False
-            self.dirty = True
-        self.pending.setdefault(frame, {})["states"] = msg
+        if events[BREAKS]:
+            # copy on write: frame k is drawn with k's springs even if k+1's breaks come
+            # in while k still waits for its debris or dust
+            self.intact = self.intact.copy()
+            for b in events[BREAKS]:
+                s = np.array(cv.get(b, "springs"), dtype=np.int64)
+                self.intact[s[s < len(self.intact)]] = False
+        self.pending.setdefault(frame, {}).update(states=msg, intact=self.intact)
         self._try(frame)
 
     def _part(self, msg, key: str) -> None:
@@ -119,7 +122,7 @@ class RenderNode(Node):
         self._try(int(msg.frame))
 
     def _try(self, frame: int) -> None:
-        need = ["states"] + (["debris"] if self.with_debris else []) + (["dust"] if self.with_dust else [])
+        need = ["states", "intact"] + (["debris"] if self.with_debris else []) + (["dust"] if self.with_dust else [])
         parts = self.pending.get(frame, {})
         if not all(k in parts for k in need):
             return
@@ -152,10 +155,15 @@ class RenderNode(Node):
                     detail = np.transpose(c, (3, 2, 1, 0))
                 dust = DustFrame(dens, np.asarray(g.origin), float(g.cell_size), detail=detail)
             t0 = time.perf_counter()
+            intact = parts["intact"]
+            if len(intact) != len(self.springs):      # geometry re-sent (spawn) since this frame
+                intact = self.intact
+            changed = self.dirty or intact is not self._drawn_intact
             img = self.renderer.render(cv.get(st, "positions", (n, 3)), cv.get(st, "orientations", (n, 4)),
                                        active=cv.get(st, "active"), debris=debris, dust=dust,
-                                       springs_intact=self.intact if self.dirty else None)
+                                       springs_intact=intact if changed else None)
             self.dirty = False
+            self._drawn_intact = intact
             self.times.append(time.perf_counter() - t0)
             self.frames_drawn += 1
             if self.publish_image:

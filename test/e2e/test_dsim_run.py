@@ -118,3 +118,82 @@ def test_bag_replays_into_a_subscriber_that_gets_every_message(run_dir):
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=180)
     assert f"RECEIVED {n_states}" in res.stdout, res.stdout + res.stderr[-2000:]
+
+
+def test_two_offline_runs_give_the_same_messages(run_dir, tmp_path):
+    """Same seeded scene twice: every topic carries the same bytes in the same order.
+
+    (Only receive times, which are not in the messages, may differ; per-topic order is
+    what DDS guarantees, so that is what is compared.)"""
+    from conftest import next_domain_id
+    from destruction_sim.bag.reader import BagReader
+    out1, _ = run_dir
+    frames = min(FRAMES, 20)
+    out2 = tmp_path / "again"
+    res = dsim(["run", "wall_ball", "--frames", str(frames), "--out", str(out2)], next_domain_id())
+    assert res.returncode == 0, res.stderr[-3000:]
+
+    def per_topic(out, last_frame):
+        from rclpy.serialization import deserialize_message
+        seqs = {}
+        for m in BagReader(out / "bag").messages():
+            seqs.setdefault(m.topic, []).append(m.data)
+        return seqs
+    a, b = per_topic(out1, frames), per_topic(out2, frames)
+    assert set(a) == set(b)
+    for topic in b:
+        n = len(b[topic])
+        if topic in ("/edem/element_geometry", "/tf_static"):
+            assert a[topic] == b[topic], topic
+            continue
+        assert a[topic][:n] == b[topic], f"{topic} differs between two runs of the same seeded scene"
+
+
+def test_replayed_fractures_give_the_same_debris_and_dust(run_dir, tmp_path):
+    """The recorded fracture stream, replayed into debris_node and dust_node, gives the same
+    debris count and dust mass as the live run and as the cores fed in-process."""
+    import numpy as np
+    from conftest import next_domain_id
+    from rclpy.serialization import deserialize_message
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.core.debris.sim import DebrisSim
+    from destruction_sim.nodes import conversions as cv
+    from destruction_sim_msgs.msg import ElementFractures, ElementGeometry
+    out, _ = run_dir
+    live = summary(out)
+    lib = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim"
+    rep = tmp_path
+    topics = "['/edem/element_geometry','/edem/element_fractures','/edem/element_states','/clock']"
+    script = (f'"{lib / "debris_node"}" --ros-args -p use_sim_time:=true -p report_file:={rep / "debris.json"} '
+              f'> {rep / "debris.log"} 2>&1 & D=$!; '
+              f'"{lib / "dust_node"}" --ros-args -p use_sim_time:=true -p report_file:={rep / "dust.json"} '
+              f'> {rep / "dust.log"} 2>&1 & U=$!; sleep 2; '
+              f'"{lib / "bag_player"}" --ros-args -p bag:={out / "bag"} -p rate:=2.0 '
+              f'-p "lockstep_consumers:=[\'/debris_node\',\'/dust_node\']" '
+              f'-p "topics:={topics}" > {rep / "player.log"} 2>&1; sleep 2; kill -INT $D $U; wait $D $U')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=300)
+    d = json.loads((rep / "debris.json").read_text())
+    u = json.loads((rep / "dust.json").read_text())
+    assert d["frames"] == live["frames"] + 1, (rep / "debris.log").read_text()[-2000:]
+    assert d["debris_spawned"] == live["debris_spawned"] > 0
+    # in-process: the same core on the same recorded messages
+    geom = fr = None
+    sim = DebrisSim()
+    dust = 0.0
+    for m in BagReader(out / "bag").messages(topics=["/edem/element_geometry", "/edem/element_fractures"]):
+        if m.topic == "/edem/element_geometry":
+            geom, _s, radii, masses, _o = cv.geometry_from_msg(deserialize_message(m.data, ElementGeometry))
+            density = masses / (4.0 / 3.0 * np.pi * radii ** 3)
+            continue
+        f = deserialize_message(m.data, ElementFractures)
+        el = np.array(cv.get(f, "elements"), dtype=np.int64)
+        src = sim.spawn_from_fractures(el, cv.get(f, "positions", (-1, 3)), cv.get(f, "velocities", (-1, 3)),
+                                       cv.get(f, "masses"), cv.get(f, "r_max"), cv.get(f, "r_dust"),
+                                       cv.get(f, "gs_modulus"), cells=geom,
+                                       orientations=cv.get(f, "orientations", (-1, 4)), density=density[el])
+        dust += float(np.sum(src.masses))
+    assert sim.spawned_total == d["debris_spawned"]
+    assert dust == pytest.approx(d["dust_mass_emitted"], rel=1e-12)
+    assert u["dust_mass_injected"] == pytest.approx(dust, rel=1e-6)      # float32 on the wire
+    assert u["dust_mass_injected"] == pytest.approx(live["dust_mass_injected"], rel=1e-12)

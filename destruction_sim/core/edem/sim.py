@@ -42,6 +42,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from . import kernels as K
@@ -158,13 +159,21 @@ class EdemSim:
     ``add_polygon`` / ``add_floor``; then ``advance_frame()`` or ``step()``."""
 
     def __init__(self, dt: float = 1e-4, frame_rate: float = FPS_DEFAULT, gravity=(0.0, 0.0, -9.81),
-                 linear_damping: float = 0.0, dt_policy: str = "refuse", stability_safety: float = 0.6):
+                 linear_damping: float = 0.0, dt_policy: str = "refuse", stability_safety: float = 0.6,
+                 threads: int = 0):
         dt = float(_finite(dt, "dt", positive=True))
         frame_rate = float(_finite(frame_rate, "frame_rate", positive=True))
         if dt_policy not in ("refuse", "substep"):
             raise ValueError(f"dt_policy must be 'refuse' or 'substep', got {dt_policy!r}")
         if not (0 < stability_safety <= 1):
             raise ValueError(f"stability_safety must be in (0, 1], got {stability_safety!r}")
+        if int(threads) < 0:
+            raise ValueError(f"threads must be >= 0 (0 = numba's default), got {threads!r}")
+        # numba threads used by step()/advance_frame() (0 = numba's default, all cores). On a
+        # loaded 2-core machine 1 is much faster: a parallel region waits for a descheduled
+        # thread (measured: 2048 elements, 0.18 M element-substeps/s with 2 threads vs 3.95 M
+        # with 1 while another process used a core). Results are identical for any value.
+        self.threads = int(threads)
         self.requested_dt = dt
         self.frame_rate = frame_rate
         self.gravity = _finite(gravity, "gravity", 3)
@@ -182,7 +191,7 @@ class EdemSim:
         self.springs_broken = 0
         self.elements_fractured = 0
         self.max_cells_factor = 8
-        self.skin_factor = 0.2   # 1 (x largest element radius): candidate-list skin
+        self.skin_factor = 0.5   # 1 (x largest element radius): candidate-list skin
         self.list_rebuilds = 0
         self._dirty = True
         self.dt = dt
@@ -471,7 +480,17 @@ class EdemSim:
         evbr = np.empty((64, 8))
         evfi = np.empty((16, 1), np.int64)
         evfr = np.empty((16, 16))
-        out = K.run_substeps(
+        old_threads = numba.get_num_threads()
+        if self.threads:
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        try:
+            out = self._call_driver(nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr)
+        finally:
+            numba.set_num_threads(old_threads)
+        return self._collect(out, s, sc)
+
+    def _call_driver(self, nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr):
+        return K.run_substeps(
             int(nsteps), int(self.substeps), self.dt, g[0], g[1], g[2], self.linear_damping, self.max_cells_factor,
             h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
             s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, self.external_force,
@@ -480,6 +499,8 @@ class EdemSim:
             sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, evbi, evbr, evfi, evfr)
+
+    def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
          evbi, evbr, evfi, evfr, nreb) = out
         self.list_rebuilds += nreb
