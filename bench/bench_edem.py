@@ -8,8 +8,10 @@ Sizes 128..2048: a concrete slab of N elements (r = 0.017 m, the paper's wall pr
 packed by packing.fill) standing on the floor under gravity. 16k / 128k / 1M: copies of
 the packed 2048-element wall side by side on the floor, as one object (the same
 per-element structure, so the cost per element-substep can be compared across sizes).
-Timed after a warm-up frame (numba compilation excluded; it is reported separately as
-"first frame"). Threads: numba's default (all cores) and 1.
+Timed over a fixed number of substeps after a 5-substep warm-up (numba compilation
+excluded; the warm-up time is reported as "first_call"). memory/element counts the
+element state, springs, CSR and scratch arrays (EdemSim.memory_bytes), not the per-call
+candidate list and grid (~0.4 kB more per element). Threads: numba's default (all cores) and 1.
 
 --yade: the 2048-element wall_ball scene (wall + rigid ball at 20 m/s, impact included)
 for the same number of substeps, same dt and the same sphere positions, in our code and
@@ -72,26 +74,23 @@ def make_sim(shape, pr):
     return sim
 
 
-def time_sim(sim, min_seconds=2.0, max_frames=40):
+def time_sim(sim, steps):
+    """(element-substeps/s, first call s incl. compilation, steps) over ``steps`` substeps
+    run in one call (the candidate list is rebuilt at the start of each call)."""
     t = time.perf_counter()
-    sim.advance_frame()  # warm-up (and compile on the first call)
+    sim._run(5)  # warm-up (and compile on the first call)
     first = time.perf_counter() - t
     n = sim.state.n_elements
-    frames = 0
-    steps0 = sim.substeps
     t = time.perf_counter()
-    while frames < max_frames and (time.perf_counter() - t) < min_seconds:
-        sim.advance_frame()
-        frames += 1
+    sim._run(steps)
     el = time.perf_counter() - t
-    steps = sim.substeps - steps0
     return n * steps / el, first, steps
 
 
 def run_sizes(max_n, threads_list):
-    print(f"# dt = {DT:.4g} s, {numba.threading_layer() if numba.config.NUMBA_NUM_THREADS else ''}"
-          f" threads available: {numba.config.NUMBA_NUM_THREADS}")
-    base_shape, base = slab(2048)
+    base_shape, base = slab(2048)  # (runs parallel kernels: initialises the threading layer)
+    print(f"# dt = {DT:.4g} s, threading layer {numba.threading_layer()}, "
+          f"threads available: {numba.config.NUMBA_NUM_THREADS}", flush=True)
     rows = []
     sizes = [128, 256, 512, 1024, 2048, 16384, 131072, 1048576]
     for n in sizes:
@@ -105,46 +104,51 @@ def run_sizes(max_n, threads_list):
         mem = sim.memory_bytes() / sim.state.n_elements
         for th in threads_list:
             numba.set_num_threads(th)
-            rate, first, steps = time_sim(sim, min_seconds=3.0 if n <= 2048 else 5.0,
-                                          max_frames=60 if n <= 2048 else 3)
+            rate, first, steps = time_sim(sim, max(20, min(3000, int(3e7 / n))))
             rows.append((n, th, rate, first, mem))
             print(f"N={sim.state.n_elements:8d} threads={th} element-substeps/s={rate / 1e6:8.2f} M "
-                  f"ns/element-substep={1e9 / rate * th:7.1f} (x threads) first_frame={first:6.2f} s "
+                  f"ns/element-substep={1e9 / rate * th:7.1f} (x threads) steps={steps} first_call={first:6.2f} s "
                   f"memory/element={mem:6.0f} B", flush=True)
         del sim
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     return rows
 
 
-def run_yade_comparison(steps=2000):
-    sim = scene.load("wall_ball")
-    n = sim.object_elements(0).stop
-    dt = sim.dt
-    with tempfile.TemporaryDirectory() as d:
-        p = os.path.join(d, "wall.txt")
-        np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
-        sim.advance_frame()  # compile / warm up (first frame of the impact run)
-        sim2 = scene.load("wall_ball")
-        t = time.perf_counter()
-        sim2._run(steps)
-        el = time.perf_counter() - t
-        ours = (sim2.state.n_elements - 1) * steps / el
-        print(f"OURS wall_ball elements={n} steps={steps} dt={dt:.4g} seconds={el:.3f} "
-              f"element_steps_per_s={ours:.1f} springs_broken={sim2.springs_broken}", flush=True)
-        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "yade_wall.py")
-        try:
-            out = subprocess.run(["yade", "-n", "-j", str(numba.config.NUMBA_NUM_THREADS), "-x", script, p,
-                                  str(steps), repr(dt)], capture_output=True, text=True, timeout=1800)
-        except FileNotFoundError:
-            print("YADE not installed (apt-get install yade)")
-            return
-        line = [x for x in out.stdout.splitlines() if x.startswith("YADE")]
-        if not line:
-            print("YADE failed:", out.stdout[-2000:], out.stderr[-2000:])
-            return
-        print(line[0])
-        yr = float(line[0].split("element_steps_per_s=")[1])
-        print(f"RATIO ours/yade = {ours / yr:.1f}x")
+def run_yade_comparison(threads, steps=2000):
+    """wall_ball (impact) and the same wall standing without the ball, ours vs Yade."""
+    numba.set_num_threads(threads)
+    script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "yade_wall.py")
+    for ball in (True, False):
+        sim = scene.load("wall_ball")
+        n = sim.object_elements(0).stop
+        dt = sim.dt
+        with tempfile.TemporaryDirectory() as d:
+            p = os.path.join(d, "wall.txt")
+            np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
+            if not ball:
+                sim.state.pos[n] = [0.0, -50.0, 0.5]  # far away: no impact
+                sim.state.vel[n] = 0.0
+            sim._run(5)  # compile / warm up
+            t = time.perf_counter()
+            sim._run(steps)
+            el = time.perf_counter() - t
+            ours = n * steps / el
+            tag = "wall_ball" if ball else "wall_standing"
+            print(f"OURS threads={threads} {tag} elements={n} steps={steps} dt={dt:.4g} seconds={el:.3f} "
+                  f"element_steps_per_s={ours:.1f} springs_broken={sim.springs_broken}", flush=True)
+            try:
+                out = subprocess.run(["yade", "-n", "-j", str(threads), "-x", script, p, str(steps), repr(dt)]
+                                     + ([] if ball else ["noball"]), capture_output=True, text=True, timeout=1800)
+            except FileNotFoundError:
+                print("YADE not installed (apt-get install yade)")
+                return
+            line = [x for x in out.stdout.splitlines() if x.startswith("YADE")]
+            if not line:
+                print("YADE failed:", out.stdout[-2000:], out.stderr[-2000:])
+                continue
+            yr = float(line[0].split("element_steps_per_s=")[1])
+            print(f"{line[0]} threads={threads} {tag}")
+            print(f"RATIO {tag} ours/yade = {ours / yr:.1f}x", flush=True)
 
 
 def main():
@@ -158,7 +162,8 @@ def main():
     if not a.no_sizes:
         run_sizes(a.max_n, th)
     if a.yade:
-        run_yade_comparison()
+        for t in th:
+            run_yade_comparison(t)
 
 
 if __name__ == "__main__":

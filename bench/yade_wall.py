@@ -24,6 +24,7 @@ args = [a for a in sys.argv[1:] if not a.startswith("-")]
 path = args[0]
 steps = int(args[1]) if len(args) > 1 else 2000
 dt = float(args[2]) if len(args) > 2 else 1.0 / 12000.0
+with_ball = not (len(args) > 3 and args[3] == "noball")
 
 conc = O.materials.append(CohFrictMat(young=3e7, poisson=0.25, density=2400, frictionAngle=0.5,
                                       normalCohesion=1e6, shearCohesion=1e6, momentRotationLaw=True,
@@ -39,7 +40,8 @@ with open(path) as f:
 O.bodies.append(utils.wall(0.0, axis=2, material=steel))
 ball = utils.sphere((0.0, -0.6, 0.5), 0.15, material=steel)
 ball.state.vel = (0.0, 20.0, 0.0)
-O.bodies.append(ball)
+if with_ball:
+    O.bodies.append(ball)
 
 O.engines = [
     ForceResetter(),

@@ -222,7 +222,7 @@ class SceneConfig:
     seed: int = 0
     dt_policy: str = "refuse"       # refuse | substep: what to do when dt exceeds the stability limit
     stability_safety: float = 0.6   # 1, fraction of the stiffest spring's critical step allowed
-    threads: int = 0                # numba threads for the EDEM kernels (0 = all cores)
+    threads: int = 0                # numba threads for the EDEM kernels (0 = auto, see EdemSim)
     floor: FloorParams = field(default_factory=FloorParams)
     packing: PackingParams = field(default_factory=PackingParams)
     polygons: list = field(default_factory=list)   # [PolygonParams]

@@ -385,16 +385,11 @@ def test_invalid_inputs_raise_clear_errors(block):
 
 def _run_block(block, threads):
     shape, pr = block
-    old = numba.get_num_threads()
-    numba.set_num_threads(threads)
-    try:
-        sim = EdemSim(dt=1 / 30000)
-        sim.add_floor(0.15)
-        sim.add_edem_object("block", shape, pr, _mat(c_b_scale=0.001))
-        sim.spawn_rigid_sphere([0, -0.3, 0.3], 0.07, velocity=[0, 12.0, 0])
-        evs = [sim.advance_frame() for _ in range(6)]
-    finally:
-        numba.set_num_threads(old)
+    sim = EdemSim(dt=1 / 30000, threads=threads)
+    sim.add_floor(0.15)
+    sim.add_edem_object("block", shape, pr, _mat(c_b_scale=0.001))
+    sim.spawn_rigid_sphere([0, -0.3, 0.3], 0.07, velocity=[0, 12.0, 0])
+    evs = [sim.advance_frame() for _ in range(6)]
     return sim, evs
 
 

@@ -39,6 +39,7 @@ Decisions where the paper is open (each is tested in test/core/test_edem_*.py):
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import dataclass, field
 
@@ -168,11 +169,14 @@ class EdemSim:
         if not (0 < stability_safety <= 1):
             raise ValueError(f"stability_safety must be in (0, 1], got {stability_safety!r}")
         if int(threads) < 0:
-            raise ValueError(f"threads must be >= 0 (0 = numba's default), got {threads!r}")
-        # numba threads used by step()/advance_frame() (0 = numba's default, all cores). On a
-        # loaded 2-core machine 1 is much faster: a parallel region waits for a descheduled
-        # thread (measured: 2048 elements, 0.18 M element-substeps/s with 2 threads vs 3.95 M
-        # with 1 while another process used a core). Results are identical for any value.
+            raise ValueError(f"threads must be >= 0 (0 = auto), got {threads!r}")
+        # numba threads used by step()/advance_frame(). 0 = auto: all of numba's threads on
+        # machines with >= 4 cores, 1 on smaller ones: on the loaded 2-core VM a parallel
+        # region waits for a descheduled thread (measured: 2048 elements, 0.18 M
+        # element-substeps/s with 2 threads vs 3.95 M with 1 while another process used a
+        # core), and the pipeline runs several processes. Results are identical for any value.
+        if int(threads) == 0:
+            threads = numba.config.NUMBA_NUM_THREADS if (os.cpu_count() or 1) >= 4 else 1
         self.threads = int(threads)
         self.requested_dt = dt
         self.frame_rate = frame_rate
@@ -481,8 +485,7 @@ class EdemSim:
         evfi = np.empty((16, 1), np.int64)
         evfr = np.empty((16, 16))
         old_threads = numba.get_num_threads()
-        if self.threads:
-            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         try:
             out = self._call_driver(nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr)
         finally:
