@@ -8,20 +8,23 @@ How the values were chosen
 The paper gives no constants. Real stiffnesses (concrete E ~ 30 GPa gives a bond
 stiffness k ~ E r ~ 5e8 N/m for r = 0.017 m) would need dt ~ 1e-6 s; the paper runs
 2048 elements at interactive rates, so its springs are far softer. We keep the
-*ratios* between materials physical and scale the absolute stiffness so that the
-paper's wall (r = 0.017 m, element mass ~0.09 kg) is stable at dt = 1e-4 s with the
-stability check of ``edem.sim`` (k_p = 2e5 N/m for concrete, ~4.3x below the limit):
+*order* between materials physical and soften the absolute stiffness as far as the
+paper's wall allows: the 1.0 m x 0.08 m wall (two to three element layers, r = 0.017 m,
+element mass ~0.09 kg) buckled under its own weight at k_p = 1e5 N/m and stands with
+k_p = 3.5e5 N/m, which the stability check of ``edem.sim`` allows up to dt ~5.7e-5 s
+(the scenes use dt = 1/30000 s).
 
-- k_p, k_cn: proportional to Young's modulus (concrete 30 GPa, brick 15 GPa,
-  granite 50 GPa, soda-lime glass 70 GPa; engineering handbook values), concrete = 2e5 N/m.
+- k_p, k_cn: 3.5e5 N/m for concrete, scaled by sqrt(E / 30 GPa) for the others
+  (concrete 30 GPa, brick 15 GPa, granite 50 GPa, soda-lime glass 70 GPa, steel 200 GPa;
+  handbook values). sqrt, not linear, keeps every preset stable at the same dt.
 - break_strain: pore spring breaks at |dx| > break_strain * rest length. Set from the
   tensile failure strain scaled by the same softening (a settled wall under gravity
   compresses its bottom springs by ~0.5 %, so thresholds sit well above that): concrete
   3 %, brick 2.5 %, granite 3.5 %, glass 1.2 % (brittle: lowest failure strain).
 - break_angle: relative rotation at which a bond fails, rad; glass smallest.
-- eta_*: dashpots set for a damping ratio of roughly 0.1-0.3 of the element-pair
-  oscillator (eta ~ 2 zeta sqrt(k m/2), m ~ 0.09 kg): settles a standing object within
-  ~1 s while impacts still propagate.
+- eta_*: small dashpots (damping ratio ~0.05-0.1 of the element-pair oscillator): larger
+  pore dashpots acting on the rotation-coupled stretch rate made the explicit step
+  unstable long before the spring did (measured), and impacts must still propagate.
 - density: handbook values (concrete 2400, brick 1900, granite 2700, glass 2500, steel
   7850 kg/m^3).
 - work_index (Bond, kWh per short ton): granite 14.4 (Bond's tables, via NOTES.md);
