@@ -128,6 +128,7 @@ class EdemNode(Node):
         self._publish_geometry()
         self.frame = 0              # next frame to publish
         self.done = False
+        self.frame_walls: list[float] = []   # s since frame 0, at each frame's publication
         self.t_wall0 = None
         self.t_ready = None
         self.t_start = time.monotonic()
@@ -308,6 +309,7 @@ class EdemNode(Node):
         self.counts["/edem/element_states"] += 1
         self.frame += 1
         self._last_progress_t = time.monotonic()
+        self.frame_walls.append(round(self._last_progress_t - self.t_wall0, 6))
         if self.progress:
             print("PROGRESS " + json.dumps(self._status()), flush=True)
 
@@ -337,6 +339,7 @@ class EdemNode(Node):
                 "sim_time_s": st["sim_time"], "wall_time_s": st["wall"],
                 "realtime_factor": st["rtf"], "substeps_per_frame": int(self.sim.substeps_per_frame),
                 "published": dict(self.counts), "accepted": dict(self.accepted),
+                "frame_wall_s": self.frame_walls,
                 "rejected": dict(self.rejected), "mode": self.mode}
 
     def close(self) -> None:
