@@ -117,10 +117,8 @@ class BagPlayer(Node):
         self.lockstep = None
         if self.lockstep_consumers:
             from destruction_sim.nodes.common import Lockstep
-            from rclpy.executors import SingleThreadedExecutor
+            # acks arrive through main()'s spinner thread, which spins this node
             self.lockstep = Lockstep(self, self.lockstep_consumers, self.lockstep_window)
-            self._ls_exec = SingleThreadedExecutor(context=self.context)
-            self._ls_exec.add_node(self)
         self.remap = {}
         for r in remaps:
             if ":=" not in r:
@@ -241,7 +239,7 @@ class BagPlayer(Node):
                 name, k = self.lockstep.slowest()
                 raise RuntimeError(f"lockstep: no ack from {name} for {self.lockstep_timeout_s} s "
                                    f"(it acked frame {k}; waiting to publish frame {frame})")
-            self._ls_exec.spin_once(timeout_sec=0.01)
+            time.sleep(0.005)
 
     def _publish(self, topic: str, data: bytes, t: int) -> None:
         self._hold_for_lockstep(topic, data)
