@@ -9,7 +9,8 @@ import pytest
 
 from harness import ROOT, netns_cmd
 
-pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.netns]
+SMALL = ROOT / "test" / "e2e" / "small_wall.yaml"   # quick to build: these tests are about processes
 
 
 def test_killed_debris_node_is_named_and_the_bag_survives(ros_domain, tmp_path):
@@ -17,7 +18,7 @@ def test_killed_debris_node_is_named_and_the_bag_survives(ros_domain, tmp_path):
     out = tmp_path / "run"
     exe = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "dsim"
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
-    p = subprocess.Popen(netns_cmd([str(exe), "run", "wall_ball", "--frames", "200", "--no-render",
+    p = subprocess.Popen(netns_cmd([str(exe), "run", str(SMALL), "--frames", "400", "--no-render",
                                     "--out", str(out)]), env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=ROOT)
     t0 = time.monotonic()
@@ -47,7 +48,7 @@ def test_interrupted_run_stops_every_node_cleanly_and_finalizes_the_bag(ros_doma
     out = tmp_path / "run"
     exe = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "dsim"
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
-    p = subprocess.Popen(netns_cmd([str(exe), "run", "wall_ball", "--frames", "200", "--no-render",
+    p = subprocess.Popen(netns_cmd([str(exe), "run", str(SMALL), "--frames", "400", "--no-render",
                                     "--out", str(out)]), env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=ROOT)
     seen = []
