@@ -1,0 +1,719 @@
+"""``dsim bench``: the benchmarks of issue 7 in one run -> OUT/bench.json and OUT/bench.md.
+
+    dsim bench [--quick] [--out DIR] [--only table1,yade,scaling,graph,startup]
+    python -m destruction_sim.cli.bench --quick --out DIR
+
+Sections (each one that fails records ``{"error": ...}`` in bench.json; the run goes on
+and the exit status is 1):
+
+* ``table1``: the paper's Table 1 on wall_ball, ours next to the paper's fps (NOTES.md),
+  with the substeps per frame. A frame is 1/60 s of simulated time through the cores in
+  this process (EDEM advance_frame -> debris spawn + 4 steps -> dust sources + step ->
+  render, the loop the nodes run, without messages). Rows vary one of: (a) the screen,
+  (b) the element count (with rendering), (c) the dust grid, (d) the element count
+  without rendering. The paper's (d) is read as EDEM alone ("cost roughly linear in the
+  element count"), so (d) here is EDEM advance_frame alone. The element count is varied
+  on wall_ball's wall (same size, element_radius = 0.017 (2048 / n)^(1/3), so the packing
+  density stays the paper's). Base settings: 2048 elements, 1280x720, dust 64^3.
+* ``edem_vs_yade``: wall_ball (wall + rigid ball, impact included) for the same number
+  of substeps and dt, same spheres, in EdemSim and in Yade (bench/yade_wall.py, its
+  bonded-sphere law), single- and two-thread; the bond counts of both are reported.
+  Top-level keys are the single-thread wall_ball case; ``runs`` holds every case.
+* ``edem``: ``element_steps_per_s["2048"]``: the standing 2048-element wall (scaling).
+* ``scaling``: EDEM (bench/bench_edem.py slab / tiled walls) and debris particles at
+  2k .. 1M: ns per element-substep (per particle-step), memory per element (peak RSS
+  growth, VmHWM reset through /proc/self/clear_refs, and EdemSim.memory_bytes); dust
+  32^3 .. 128^3 step times (bench/bench_debris_dust.py).
+* ``graph``: wall_ball at 640x360 (the render node's default) through ``dsim run`` vs
+  the same loop in one process; ElementStates transport (bench/bench_transport.py);
+  the recorder's write rate (bag bytes and messages over the run's frame wall time).
+* ``startup``: ``dsim run wall_ball --frames 1``: time to the first frame published by
+  edem_node (the summary's time_to_first_frame_s) and to the whole run's end (every
+  node has taken the frame), cold (NUMBA_CACHE_DIR = a fresh empty folder) and warm.
+
+Figures are medians over several runs after a warm-up; the warm-up (numba compile or
+cache load) is reported separately as ``first_call_s``. ``--quick`` runs every section
+at its smallest size (few frames, 320x180, dust 16^3) to check the harness, not to
+measure. It is not under 90 s: packing the 2048-element wall once (~23 s, shared by every
+section), a 3-frame node graph, and above all the cold start (edem_node compiling with an
+empty numba cache, ~60 s) make it ~4-6 min on the shared 2-core VM. Anything that starts ROS nodes must run in a private network namespace:
+    unshare -n -- bash -c 'ip link set lo up && ROS_DOMAIN_ID=91 dsim bench --quick'
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import gc
+import importlib.util
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCH_DIR = ROOT / "bench"
+WALL_BALL = ROOT / "config" / "wall_ball.yaml"
+R_PAPER, N_PAPER = 0.017, 2048
+
+# The paper's Table 1 (fps; Core 2 X6800 2.93 GHz, GeForce 8800 GTX), /work/shared/paper/NOTES.md
+PAPER = {
+    "a": {"320x180": 9.0, "640x360": 8.9, "960x540": 8.9, "1280x720": 8.8},
+    "b": {128: 11.0, 256: 10.7, 512: 10.7, 1024: 10.6, 2048: 8.8},
+    "c": {8: 9.1, 16: 9.1, 32: 9.0, 64: 8.8},
+    "d": {128: 320.0, 256: 160.0, 512: 75.0, 1024: 30.0, 2048: 9.0},
+}
+SECTIONS = ("table1", "yade", "scaling", "graph", "startup")
+
+
+def _load_bench(name):
+    """A module of bench/ (not a package) by file name."""
+    spec = importlib.util.spec_from_file_location(f"_dsim_bench_{name}", BENCH_DIR / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _median(xs):
+    return float(statistics.median(xs))
+
+
+# ----------------------------------------------------------------------------- memory
+def _proc_status_kb(key):
+    with open("/proc/self/status") as f:
+        for ln in f:
+            if ln.startswith(key + ":"):
+                return int(ln.split()[1])
+    raise KeyError(key)
+
+
+def _reset_peak_rss():
+    """Reset VmHWM to the current RSS (Linux >= 4.0); returns the RSS in bytes."""
+    gc.collect()
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    return _proc_status_kb("VmRSS") * 1024
+
+
+def _peak_rss():
+    return _proc_status_kb("VmHWM") * 1024
+
+
+# ----------------------------------------------------------------------------- machine
+def machine_info():
+    import numba
+
+    cpu = platform.processor() or "?"
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                cpu = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    return {"cpu": cpu, "cores": os.cpu_count(), "load_1min_at_start": load,
+            "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "python": platform.python_version(),
+            "numpy": np.__version__, "numba": numba.__version__, "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "platform": platform.platform()}
+
+
+# ----------------------------------------------------------------------------- the cores in one process
+def wall_ball_config(elements=N_PAPER):
+    """wall_ball's SceneConfig with ``elements`` in the wall, same wall size and packing density."""
+    from destruction_sim.core import scene
+
+    cfg = scene.load_scene_file(WALL_BALL)
+    wall = next(o for o in cfg.objects if o.name == "wall")
+    wall.elements = int(elements)
+    # the paper's density; capped below the half thickness (0.04 m): at 128 elements the
+    # scaled radius (0.043 m) would not fit, so that row's wall is packed a little looser
+    half_thickness = 0.5 * min(wall.size)
+    wall.element_radius = min(R_PAPER * (N_PAPER / float(elements)) ** (1.0 / 3.0), 0.9 * half_thickness)
+    cfg.dt_policy = "substep"   # smaller elements may need a smaller dt: the frame split shows it
+    return cfg
+
+
+class Pipeline:
+    """What the nodes do for one frame, in one process (bench/bench_graph.py's in_process, with
+    the element count, screen and dust grid as parameters)."""
+
+    def __init__(self, sim, width=640, height=360, dust_n=64, render=True, debris=True, dust=True):
+        from destruction_sim.core.debris.sim import DebrisSim
+        from destruction_sim.core.dust.grid import Grid
+        from destruction_sim.core.dust.sim import DustSim
+        from destruction_sim.core.geometry import scene_geometry
+
+        self.sim = sim
+        r = sim.element_radius
+        self.dens = sim.element_mass / (4.0 / 3.0 * np.pi * r ** 3)
+        lo = (sim.initial_positions - r[:, None]).min(0)
+        hi = (sim.initial_positions + r[:, None]).max(0)
+        self.geom = scene_geometry(sim) if (debris or render) else None
+        self.dust = DustSim(Grid.fit_to_scene(lo, hi, dust_n, margin=0.5, floor_z=0.0)) if dust else None
+        self.debris = DebrisSim() if debris else None
+        self.rend = None
+        self.gl = None
+        if render:
+            from destruction_sim.render.camera import Camera
+            from destruction_sim.render.renderer import Renderer
+            self.rend = Renderer(width, height, Camera.frame_bounds(lo, hi, width / height, -60.0, 20.0))
+            self.rend.set_geometry(self.geom, sim.springs, radii=r)
+            self.gl = self.rend.gl_renderer
+
+    def frame(self):
+        """One frame; returns {part: seconds} with 'total'."""
+        sim, t = self.sim, {}
+        dt = 1.0 / sim.frame_rate
+        t0 = time.perf_counter()
+        ev = sim.advance_frame()
+        t1 = time.perf_counter()
+        t["edem"] = t1 - t0
+        if self.debris is not None:
+            f = ev.element_fractures
+            if len(f):
+                src = self.debris.spawn_from_fractures(
+                    f.element, f.position, f.velocity, f.mass, f.r_max, f.r_dust, f.gs_modulus, cells=self.geom,
+                    orientations=f.orientation, density=self.dens[f.element])
+                if self.dust is not None:
+                    self.dust.add_sources(src.positions, src.velocities, src.masses)
+            for _ in range(4):
+                self.debris.step(dt / 4)
+        t2 = time.perf_counter()
+        t["debris"] = t2 - t1
+        if self.dust is not None:
+            self.dust.step(dt)
+        t3 = time.perf_counter()
+        t["dust"] = t3 - t2
+        if self.rend is not None:
+            from destruction_sim.render.renderer import DebrisFrame, DustFrame
+            s = self.debris.state if self.debris is not None else None
+            self.rend.render(sim.positions, sim.orientations, active=sim.active,
+                             debris=DebrisFrame(s.positions, s.orientations, s.sizes, s.source_elements)
+                             if s is not None and s.n else None,
+                             dust=DustFrame(self.dust.density, self.dust.grid.origin, self.dust.grid.cell_size)
+                             if self.dust is not None else None,
+                             springs_intact=sim.spring_intact.astype(bool))
+        t["render"] = time.perf_counter() - t3
+        t["total"] = time.perf_counter() - t0
+        return t
+
+    def close(self):
+        if self.rend is not None:
+            self.rend.release()
+            self.rend = None
+
+
+def run_frames(pipe, frames):
+    """First frame (compile / cache load, scene start) apart, then the median of ``frames``."""
+    first = pipe.frame()["total"]
+    ts = [pipe.frame() for _ in range(frames)]
+    med = {k: _median([x[k] for x in ts]) for k in ts[0]}
+    return {"fps": 1.0 / med["total"], "ms_per_frame": med["total"] * 1e3,
+            "parts_ms": {k: v * 1e3 for k, v in med.items() if k != "total"},
+            "mean_ms_per_frame": float(np.mean([x["total"] for x in ts])) * 1e3,
+            "first_call_s": first, "frames": frames}
+
+
+class _Scenes:
+    """Built wall_ball scenes by element count (packing once per run: 2048 elements take ~23 s
+    here; a deep copy per use)."""
+
+    def __init__(self):
+        self._built = {}
+
+    def get(self, n):
+        from destruction_sim.core import scene
+        if n not in self._built:
+            t = time.perf_counter()
+            sim = scene.build(wall_ball_config(n))
+            self._built[n] = (sim, time.perf_counter() - t)
+        return copy.deepcopy(self._built[n][0]), self._built[n][1]
+
+    def wall_packing(self, n=N_PAPER):
+        """(Box, PackResult) of the wall: bench_edem.slab(2048) is this very box, radius and seed."""
+        from destruction_sim.core.packing import PackResult
+        from destruction_sim.core.scene import make_shape
+
+        self.get(n)
+        sim = self._built[n][0]
+        wall = next(o for o in sim.scene.objects if o.name == "wall")
+        k = sim.object_elements(0).stop
+        return make_shape(wall), PackResult(sim.initial_positions[:k].copy(), np.asarray(sim.springs).copy(),
+                                            float(wall.element_radius), {})
+
+
+SCENES = _Scenes()
+
+
+def bench_table1(quick):
+    frames = 2 if quick else 5
+    base = {"elements": 2048, "res": (320, 180) if quick else (1280, 720), "dust": 16 if quick else 64}
+    rows_def = {
+        "a": [("320x180", dict(res=(320, 180)))] if quick else
+             [(k, dict(res=tuple(int(v) for v in k.split("x")))) for k in PAPER["a"]],
+        "b": [(n, dict(elements=n)) for n in ([128] if quick else PAPER["b"])],
+        "c": [(n, dict(dust=n)) for n in ([8] if quick else PAPER["c"])],
+        "d": [(n, dict(elements=n, render=False)) for n in ([128] if quick else PAPER["d"])],
+    }
+    scenes = SCENES
+    out = {"base": {"elements": base["elements"], "screen": "%dx%d" % base["res"], "dust": base["dust"]},
+           "frames_timed": frames, "frame_s": 1 / 60.0}
+    for tab, rows in rows_def.items():
+        res_rows = []
+        for key, over in rows:
+            c = {**base, "render": True, **over}
+            sim, t_build = scenes.get(c["elements"])
+            if tab == "d":
+                pipe = Pipeline(sim, render=False, debris=False, dust=False)
+            else:
+                pipe = Pipeline(sim, c["res"][0], c["res"][1], c["dust"], render=c["render"])
+            try:
+                r = run_frames(pipe, frames)
+            finally:
+                gl = pipe.gl
+                pipe.close()
+            paper = PAPER[tab][key]
+            r.update(key=str(key), elements=int(sim.state.n_elements), screen="%dx%d" % c["res"] if tab != "d" else "-",
+                     dust=c["dust"] if tab != "d" else 0, substeps_per_frame=int(sim.substeps_per_frame),
+                     dt=float(sim.dt), paper_fps=paper, ratio_to_paper=r["fps"] / paper, build_s=t_build)
+            if gl:
+                out["gl_renderer"] = gl
+            res_rows.append(r)
+            print(f"table1 ({tab}) {key}: {r['fps']:.2f} fps (paper {paper}), "
+                  f"{r['substeps_per_frame']} substeps/frame", flush=True)
+        out[tab] = res_rows
+    return out
+
+
+# ----------------------------------------------------------------------------- EDEM vs Yade
+_YADE_WRAPPER = """
+import os, sys
+_SCRIPT = {script!r}
+_real_exit = os._exit
+def _exit(code=0):
+    try:
+        from yade import O
+        nb = 0
+        for i in O.interactions:
+            p = i.phys
+            if i.isReal and p is not None and getattr(p, "cohesionBroken", True) is False:
+                nb += 1
+        print("YADEBONDS bonds=%d" % nb, flush=True)
+    finally:
+        _real_exit(code)
+os._exit = _exit
+__file__ = _SCRIPT
+exec(compile(open(_SCRIPT).read(), _SCRIPT, "exec"))
+"""
+
+
+def _yade_run(positions_file, steps, dt, threads, ball):
+    with tempfile.NamedTemporaryFile("w", suffix="_yade_bonds.py", delete=False) as f:
+        f.write(_YADE_WRAPPER.format(script=str(BENCH_DIR / "yade_wall.py")))
+        wrapper = f.name
+    try:
+        cmd = ["yade", "-n", "-j", str(threads), "-x", wrapper, positions_file, str(steps), repr(dt)]
+        out = subprocess.run(cmd + ([] if ball else ["noball"]), capture_output=True, text=True, timeout=1800)
+    finally:
+        os.unlink(wrapper)
+    line = [x for x in out.stdout.splitlines() if x.startswith("YADE ")]
+    if not line:
+        raise RuntimeError(f"yade failed (rc {out.returncode}): {out.stdout[-1500:]} {out.stderr[-1500:]}")
+    rate = float(line[0].split("element_steps_per_s=")[1].split()[0])
+    bl = [x for x in out.stdout.splitlines() if x.startswith("YADEBONDS")]
+    bonds = int(bl[0].split("bonds=")[1]) if bl else None
+    return rate, bonds
+
+
+def bench_yade(quick):
+    """Same spheres, dt and number of substeps in EdemSim and Yade (bench_edem.run_yade_comparison's
+    set-up, returning the figures and the bond counts)."""
+    if shutil.which("yade") is None:
+        print("edem_vs_yade: skipped, yade not installed (apt-get install yade)", flush=True)
+        return {"skipped": "yade not installed"}
+    steps = 200 if quick else 2000
+    repeats = 1 if quick else 3
+    cases = [("wall_ball", True)] if quick else [("wall_ball", True), ("wall_standing", False)]
+    thread_list = [1] if quick else [1, 2]
+    runs = []
+    for tag, ball in cases:
+        for th in thread_list:
+            sim, _ = SCENES.get(N_PAPER)
+            sim.threads = th
+            n = sim.object_elements(0).stop
+            springs_initial = int(len(sim.springs))
+            with tempfile.TemporaryDirectory() as d:
+                p = os.path.join(d, "wall.txt")
+                np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
+                if not ball:
+                    sim.state.pos[n] = [0.0, -50.0, 0.5]   # far away: no impact
+                    sim.state.vel[n] = 0.0
+                t = time.perf_counter()
+                sim._run(5)   # compile / cache load, warm-up
+                first = time.perf_counter() - t
+                # several runs from the same start: the impact changes the work per step
+                snap = copy.deepcopy(sim)
+                rates = []
+                for _ in range(repeats):
+                    s2 = copy.deepcopy(snap)
+                    t = time.perf_counter()
+                    s2._run(steps)
+                    rates.append(n * steps / (time.perf_counter() - t))
+                ours = _median(rates)
+                ours_bonds_end = int(s2.spring_intact.sum())
+                yrates, ybonds = [], None
+                for _ in range(repeats):
+                    yr, ybonds = _yade_run(p, steps, sim.dt, th, ball)
+                    yrates.append(yr)
+            yade = _median(yrates)
+            r = {"case": tag, "threads": th, "elements": int(n), "dt": float(sim.dt), "steps": steps,
+                 "ours_element_steps_per_s": ours, "yade_element_steps_per_s": yade, "ratio": ours / yade,
+                 "bonds": springs_initial, "ours_bonds_intact_at_end": ours_bonds_end,
+                 "yade_bonds_intact_at_end": ybonds,
+                 "bonds_within_10pct": None if ybonds is None else
+                 bool(abs(ybonds - ours_bonds_end) <= 0.1 * max(ours_bonds_end, 1)),
+                 "ours_first_call_s": first, "repeats": repeats}
+            runs.append(r)
+            print(f"edem_vs_yade {tag} threads={th}: ours {ours / 1e6:.2f} M, yade {yade / 1e6:.3f} M "
+                  f"element-steps/s, ratio {r['ratio']:.1f}x; bonds ours {ours_bonds_end} yade {ybonds}", flush=True)
+    top = dict(runs[0])
+    top["runs"] = runs
+    return top
+
+
+# ----------------------------------------------------------------------------- scaling
+def _scaling_worker(kind, n, quick, base_file):
+    """One size in a fresh process (so that its peak RSS is its own): prints one JSON line."""
+    import pickle
+
+    be = _load_bench("bench_edem")
+    bdd = _load_bench("bench_debris_dust")
+    repeats = 2 if quick else 3
+    if kind == "edem":
+        with open(base_file, "rb") as f:
+            base_shape, base = pickle.load(f)
+        warm = be.make_sim(base_shape, base)   # numba cache load / thread pool outside the measurement
+        warm._run(2)                           # (kept alive: the measured sim must not reuse its pages)
+        rss0 = _reset_peak_rss()
+        shape, pr = (base_shape, base) if n == 2048 else be.tiled(n // 2048, base_shape, base)
+        sim = be.make_sim(shape, pr)
+        sim.threads = 1
+        steps = max(20, min(300 if quick else 3000, int((3e6 if quick else 3e7) / n)))
+        runs = [be.time_sim(sim, steps) for _ in range(repeats)]
+        peak = _peak_rss()
+        rate = _median([x[0] for x in runs])
+        ne = int(sim.state.n_elements)
+        r = {"elements": ne, "threads": 1, "steps": steps, "element_steps_per_s": rate,
+             "ns_per_element_step": 1e9 / rate, "first_call_s": runs[0][1],
+             "memory_per_element_bytes": (peak - rss0) / ne, "state_bytes_per_element": sim.memory_bytes() / ne}
+    else:
+        bdd.bench_debris(64, 2)   # compile / cache load outside the measurement
+        rss0 = _reset_peak_rss()
+        d = bdd.bench_debris(n, 5 if quick else 20)
+        peak = _peak_rss()
+        r = {"particles": n, "step_ms": d["median_ms"], "ns_per_particle_step": d["median_ms"] * 1e6 / n,
+             "memory_per_particle_bytes": (peak - rss0) / n}
+    print("WORKER " + json.dumps(r), flush=True)
+
+
+def _worker_call(kind, n, quick, base_file):
+    cmd = [sys.executable, "-m", "destruction_sim.cli.bench", "--_worker", kind, str(n), str(int(quick)), base_file]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=str(ROOT))
+    line = [x for x in res.stdout.splitlines() if x.startswith("WORKER ")]
+    if res.returncode != 0 or not line:
+        raise RuntimeError(f"scaling worker {kind} {n} failed (rc {res.returncode}): {res.stderr[-2000:]}")
+    return json.loads(line[0][7:])
+
+
+def bench_scaling(quick, tmp):
+    """EDEM and debris per size in a fresh process each (peak RSS growth from the point just
+    before the size's objects are made: VmHWM reset through /proc/self/clear_refs); dust here."""
+    import pickle
+
+    bdd = _load_bench("bench_debris_dust")
+    sizes = [2048, 16384] if quick else [2048, 16384, 131072, 1048576]
+    base_file = os.path.join(tmp, "slab2048.pkl")
+    with open(base_file, "wb") as f:
+        pickle.dump(SCENES.wall_packing(), f)
+    edem, debris = [], []
+    for n in sizes:
+        r = _worker_call("edem", n, quick, base_file)
+        edem.append(r)
+        print(f"scaling edem {r['elements']}: {r['ns_per_element_step']:.1f} ns/element-substep, "
+              f"{r['memory_per_element_bytes']:.0f} B/element peak RSS", flush=True)
+    for n in sizes:
+        r = _worker_call("debris", n, quick, base_file)
+        debris.append(r)
+        print(f"scaling debris {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, "
+              f"{r['memory_per_particle_bytes']:.0f} B/particle", flush=True)
+    dust = []
+    for n in ([32] if quick else [32, 64, 128]):
+        r = bdd.bench_dust(n, 3 if quick else (20 if n < 128 else 5), False)
+        dust.append({"n": n, "cells": n ** 3, "step_ms": r["median_ms"], "min_ms": r["min_ms"],
+                     "ns_per_cell_step": r["median_ms"] * 1e6 / n ** 3})
+        print(f"scaling dust {n}^3: {r['median_ms']:.1f} ms/step", flush=True)
+    c = [e["ns_per_element_step"] for e in edem]
+    return {"edem": edem, "debris": debris, "dust": dust,
+            "edem_cost_ratio_largest_to_2k": c[-1] / c[0]}
+
+
+# ----------------------------------------------------------------------------- graph, start-up
+def _dsim_cmd():
+    exe = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "dsim"
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "destruction_sim.cli.dsim"]
+
+
+def dsim_run(frames, out, extra=(), env=None, timeout=900):
+    """``dsim run wall_ball --frames N --out OUT``; returns (summary, edem report, wall s)."""
+    cmd = _dsim_cmd() + ["run", str(WALL_BALL), "--frames", str(frames), "--out", str(out)] + list(extra)
+    t = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env or dict(os.environ))
+    wall = time.monotonic() - t
+    if res.returncode != 0:
+        raise RuntimeError(f"dsim run failed (rc {res.returncode}): {res.stdout[-1500:]} {res.stderr[-1500:]}")
+    summary = json.loads((Path(out) / "summary.json").read_text())
+    edem = json.loads((Path(out) / "reports" / "edem_node.json").read_text())
+    return summary, edem, wall
+
+
+def _dir_bytes(p):
+    return sum(f.stat().st_size for f in Path(p).rglob("*") if f.is_file())
+
+
+def bench_graph(quick, tmp):
+    frames = 3 if quick else 30
+    w, h = 640, 360
+    pipe = Pipeline(SCENES.get(N_PAPER)[0], w, h, 64)
+    try:
+        ip = run_frames(pipe, frames)
+    finally:
+        pipe.close()
+    out = Path(tmp) / "graph_run"
+    summary, edem, wall = dsim_run(frames, out)
+    fw = edem["frame_wall_s"]        # publication wall time of each frame; frame 0 -> 1 holds the compile
+    per = (fw[-1] - fw[1]) / max(1, len(fw) - 2)
+    g = {"fps": 1.0 / per, "ms_per_frame": per * 1e3, "frames": frames, "first_frame_s": fw[1] - fw[0]}
+    span = edem["wall_time_s"]
+    rec = json.loads((out / "reports" / "bag_recorder.json").read_text())
+    bag_bytes = _dir_bytes(out / "bag")
+    recorder = {"messages": rec.get("message_count", 0), "bytes": bag_bytes,
+                "messages_per_s": rec.get("message_count", 0) / span, "MB_per_s": bag_bytes / span / 1e6,
+                "over_s": span}
+    shutil.rmtree(out, ignore_errors=True)
+    print(f"graph: in-process {ip['fps']:.2f} fps, node graph {g['fps']:.2f} fps", flush=True)
+    bt = _load_bench("bench_transport")
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "90"))
+    transport = []
+    # quick: one transport per size (100k ElementStates = 6.5 MB under DEFAULT took > 120 s for 15
+    # messages here: UDP fragments; LARGE_DATA is the setting meant for it)
+    cases = [(2048, 40, "DEFAULT"), (100_000, 20, "LARGE_DATA")] if quick else \
+        [(n, c, tr) for n, c in ((2048, 600), (100_000, 100)) for tr in ("DEFAULT", "LARGE_DATA")]
+    for n, count, tr in cases:
+        r = bt.run_case(n, count, tr, domain)
+        if not r["msgs_per_s"] > 0:
+            raise RuntimeError(f"transport {n} {tr}: {r['received']} of {count} messages received")
+        transport.append(r)
+        print(f"transport {n} {tr}: {r['msgs_per_s']:.0f} msg/s {r['MB_per_s']:.1f} MB/s", flush=True)
+    return {"screen": f"{w}x{h}", "dust": 64, "elements": 2048, "in_process": ip, "graph": g,
+            "graph_overhead": g["ms_per_frame"] / ip["ms_per_frame"] - 1.0, "transport": transport,
+            "recorder": recorder}
+
+
+def bench_startup(quick, tmp):
+    # quick: edem_node and the recorder alone (a cold full graph compiles every node: ~75 s here)
+    extra = ["--no-render", "--skip-node", "debris_node", "--skip-node", "dust_node"] if quick else []
+    res = {"graph": "edem_node + bag_recorder" if quick else "full (edem, debris, dust, render, recorder)"}
+    for kind, reps in (("cold", 1), ("warm", 1 if quick else 3)):
+        runs = []
+        for k in range(reps):
+            env = dict(os.environ)
+            cache = None
+            if kind == "cold":
+                cache = tempfile.mkdtemp(prefix="numba_cold_", dir=tmp)
+                env["NUMBA_CACHE_DIR"] = cache
+            out = Path(tmp) / f"startup_{kind}_{k}"
+            s, _, wall = dsim_run(1, out, extra, env=env)
+            runs.append((s["time_to_first_frame_s"], wall))
+            shutil.rmtree(out, ignore_errors=True)
+            if cache:
+                shutil.rmtree(cache, ignore_errors=True)
+        res[kind] = {"first_frame_s": _median([r[0] for r in runs]), "run_1_frame_s": _median([r[1] for r in runs]),
+                     "runs": len(runs)}
+        print(f"startup {kind}: first frame {res[kind]['first_frame_s']:.1f} s, "
+              f"1-frame run {res[kind]['run_1_frame_s']:.1f} s", flush=True)
+    return res
+
+
+# ----------------------------------------------------------------------------- report
+def _f(x, nd=2):
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if abs(x) >= 1e5:
+            return f"{x / 1e6:.{nd + 1}f} M"
+        return f"{x:.{nd}f}"
+    return str(x)
+
+
+def markdown(res):
+    m = res["machine"]
+    L = [f"# dsim bench{' (--quick: harness check, not a measurement)' if res['quick'] else ''}", "",
+         f"Machine: {m['cpu']}, {m['cores']} cores (load {m['load_1min_at_start']:.2f} at start), "
+         f"{m['date_utc']} UTC; numpy {m['numpy']}, numba {m['numba']}; total {res['total_s']:.0f} s.", ""]
+    t1 = res["sections"].get("table1", {})
+    if "error" in t1:
+        L += ["## Table 1", "", f"ERROR: {t1['error'].splitlines()[-1]}", ""]
+    elif t1:
+        b = t1["base"]
+        L += ["## Table 1 (wall_ball, fps; a frame = 1/60 s simulated)", "",
+              f"Base: {b['elements']} elements, {b['screen']}, dust {b['dust']}^3; GL {t1.get('gl_renderer', '?')}; "
+              f"median of {t1['frames_timed']} frames after one warm-up frame. (d) is EDEM alone. "
+              "Paper: Core 2 X6800 + GeForce 8800 GTX.", ""]
+        names = {"a": "(a) screen", "b": "(b) elements, rendering", "c": "(c) dust grid", "d": "(d) elements, no rendering"}
+        for tab in "abcd":
+            L += [f"### {names[tab]}", "", "| row | ours fps | paper fps | ours / paper | substeps/frame | "
+                  "edem ms | debris ms | dust ms | render ms | first frame s |", "|---|---|---|---|---|---|---|---|---|---|"]
+            for r in t1[tab]:
+                p = r["parts_ms"]
+                L.append(f"| {r['key']} | {r['fps']:.2f} | {r['paper_fps']} | {r['ratio_to_paper']:.2f} | "
+                         f"{r['substeps_per_frame']} | {p['edem']:.0f} | {p['debris']:.1f} | {p['dust']:.1f} | "
+                         f"{p['render']:.1f} | {r['first_call_s']:.2f} |")
+            L.append("")
+    y = res["sections"].get("edem_vs_yade", {})
+    L += ["## EDEM vs Yade (same spheres, dt, substeps)", ""]
+    if "skipped" in y:
+        L += [f"Skipped: {y['skipped']}.", ""]
+    elif "error" in y:
+        L += [f"ERROR: {y['error'].splitlines()[-1]}", ""]
+    elif y:
+        L += ["| case | threads | elements | bonds (ours initial / ours end / yade end) | dt | steps | "
+              "ours element-steps/s | yade element-steps/s | ratio |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in y["runs"]:
+            L.append(f"| {r['case']} | {r['threads']} | {r['elements']} | {r['bonds']} / "
+                     f"{r['ours_bonds_intact_at_end']} / {_f(r['yade_bonds_intact_at_end'])} | {r['dt']:.3g} | "
+                     f"{r['steps']} | {_f(r['ours_element_steps_per_s'])} | {_f(r['yade_element_steps_per_s'])} | "
+                     f"{r['ratio']:.1f}x |")
+        L.append("")
+    e = res["sections"].get("edem", {})
+    if "element_steps_per_s" in e:
+        L += [f"EDEM, standing 2048-element wall, 1 thread: {_f(e['element_steps_per_s']['2048'])} "
+              "element-substeps/s.", ""]
+    sc = res["sections"].get("scaling", {})
+    L += ["## Scaling", ""]
+    if "error" in sc:
+        L += [f"ERROR: {sc['error'].splitlines()[-1]}", ""]
+    elif sc:
+        L += ["| elements | EDEM ns/element-substep | EDEM B/element (peak RSS) | EDEM state B/element | "
+              "debris ns/particle-step | debris B/particle (peak RSS) |", "|---|---|---|---|---|---|"]
+        for a, b in zip(sc["edem"], sc["debris"]):
+            L.append(f"| {a['elements']} | {a['ns_per_element_step']:.1f} | {a['memory_per_element_bytes']:.0f} | "
+                     f"{a['state_bytes_per_element']:.0f} | {b['ns_per_particle_step']:.1f} | "
+                     f"{b['memory_per_particle_bytes']:.0f} |")
+        L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f}", "",
+              "| dust grid | ms/step | ns/cell-step |", "|---|---|---|"]
+        L += [f"| {d['n']}^3 | {d['step_ms']:.1f} | {d['ns_per_cell_step']:.1f} |" for d in sc["dust"]]
+        L.append("")
+    g = res["sections"].get("graph", {})
+    L += ["## Node graph vs in-process (wall_ball)", ""]
+    if "error" in g:
+        L += [f"ERROR: {g['error'].splitlines()[-1]}", ""]
+    elif g:
+        L += [f"{g['elements']} elements, {g['screen']}, dust {g['dust']}^3, {g['graph']['frames']} frames.", "",
+              "| | fps | ms/frame |", "|---|---|---|",
+              f"| in one process | {g['in_process']['fps']:.2f} | {g['in_process']['ms_per_frame']:.0f} |",
+              f"| node graph (dsim run) | {g['graph']['fps']:.2f} | {g['graph']['ms_per_frame']:.0f} |",
+              f"| overhead | {100 * g['graph_overhead']:+.0f} % | |", "",
+              "| ElementStates | transport | msg/s | MB/s | MB/msg |", "|---|---|---|---|---|"]
+        L += [f"| {t['elements']} | {t['transport']} | {t['msgs_per_s']:.0f} | {t['MB_per_s']:.1f} | "
+              f"{t['message_bytes'] / 1e6:.2f} |" for t in g["transport"]]
+        r = g["recorder"]
+        L += ["", f"Recorder: {r['messages']} messages, {r['bytes'] / 1e6:.1f} MB in {r['over_s']:.1f} s: "
+              f"{r['messages_per_s']:.1f} msg/s, {r['MB_per_s']:.2f} MB/s (what the graph produced; not its limit).", ""]
+    s = res["sections"].get("startup", {})
+    L += ["## Start-up (`dsim run wall_ball --frames 1`)", ""]
+    if "error" in s:
+        L += [f"ERROR: {s['error'].splitlines()[-1]}", ""]
+    elif s:
+        L += [f"Graph: {s['graph']}.", "", "| numba cache | to first frame s | 1-frame run s |", "|---|---|---|",
+              f"| cold (empty) | {s['cold']['first_frame_s']:.1f} | {s['cold']['run_1_frame_s']:.1f} |",
+              f"| warm | {s['warm']['first_frame_s']:.1f} | {s['warm']['run_1_frame_s']:.1f} |", ""]
+    if res["errors"]:
+        L += ["## Errors", ""] + [f"- {k}: {v}" for k, v in res["errors"].items()] + [""]
+    return "\n".join(L)
+
+
+# ----------------------------------------------------------------------------- entry points
+def add_arguments(parser):
+    parser.add_argument("--quick", action="store_true", help="every section at its smallest size (harness check)")
+    parser.add_argument("--out", default="bench_out", help="output folder for bench.json and bench.md")
+    parser.add_argument("--only", default=",".join(SECTIONS),
+                        help=f"comma list of sections to run (default all: {','.join(SECTIONS)})")
+    return parser
+
+
+def run(args) -> int:
+    t_start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = [s.strip() for s in args.only.split(",") if s.strip()]
+    bad = [s for s in only if s not in SECTIONS]
+    if bad:
+        print(f"dsim bench: unknown section(s) {', '.join(bad)} (have {', '.join(SECTIONS)})", file=sys.stderr)
+        return 2
+    res = {"quick": bool(args.quick), "machine": machine_info(), "sections": {}, "errors": {}}
+    tmp = tempfile.mkdtemp(prefix="dsim_bench_")
+    jobs = {"table1": lambda: bench_table1(args.quick), "yade": lambda: bench_yade(args.quick),
+            "scaling": lambda: bench_scaling(args.quick, tmp), "graph": lambda: bench_graph(args.quick, tmp),
+            "startup": lambda: bench_startup(args.quick, tmp)}
+    try:
+        for name in only:
+            key = "edem_vs_yade" if name == "yade" else name
+            t = time.perf_counter()
+            try:
+                r = jobs[name]()
+            except Exception as e:  # noqa: BLE001  (a section's failure is recorded, the run goes on)
+                r = {"error": f"{type(e).__name__}: {e}\n{traceback.format_exc()}"}
+                res["errors"][key] = f"{type(e).__name__}: {e}"
+                print(f"dsim bench: section {key} failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            r["section_s"] = time.perf_counter() - t
+            res["sections"][key] = r
+            if name == "scaling" and "error" not in r:
+                e2k = next(x for x in r["edem"] if x["elements"] == 2048)
+                res["sections"]["edem"] = {"element_steps_per_s": {"2048": e2k["element_steps_per_s"]},
+                                           "threads": e2k["threads"], "scene": "standing 2048-element wall"}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    res["total_s"] = time.perf_counter() - t_start
+    (out / "bench.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    (out / "bench.md").write_text(markdown(res) + "\n")
+    print(f"dsim bench: {out / 'bench.json'}, {out / 'bench.md'} ({res['total_s']:.0f} s)"
+          + (f"; FAILED sections: {', '.join(res['errors'])}" if res["errors"] else ""), flush=True)
+    return 1 if res["errors"] else 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--_worker"]:
+        _scaling_worker(argv[1], int(argv[2]), bool(int(argv[3])), argv[4])
+        return 0
+    ap = argparse.ArgumentParser(prog="dsim bench", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

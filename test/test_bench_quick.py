@@ -1,0 +1,134 @@
+"""`dsim bench --quick` (destruction_sim/cli/bench.py) produces every key of bench.json with
+sane values: positive and finite; no section errored. No timing thresholds: the figures of a
+shared test machine mean nothing; this checks the harness. Runs in a private network
+namespace because the graph and start-up sections start nodes."""
+import json
+import math
+import os
+import shutil
+import sys
+
+import pytest
+
+from harness import ROOT, run_in_netns
+
+pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow]
+
+
+def positive(d, path):
+    """The value at dotted ``path`` of ``d``: must be a positive finite number."""
+    x = d
+    for k in path.split("."):
+        assert isinstance(x, dict) and k in x, f"missing {path} (at {k!r})"
+        x = x[k]
+    assert isinstance(x, (int, float)) and not isinstance(x, bool), f"{path} = {x!r} is not a number"
+    assert math.isfinite(x) and x > 0, f"{path} = {x!r} is not positive and finite"
+    return x
+
+
+def all_finite(x, path=""):
+    if isinstance(x, dict):
+        for k, v in x.items():
+            all_finite(v, f"{path}.{k}")
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            all_finite(v, f"{path}[{i}]")
+    elif isinstance(x, float):
+        assert math.isfinite(x), f"{path} = {x!r}"
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    from conftest import next_domain_id
+    out = tmp_path_factory.mktemp("bench")
+    res = run_in_netns(f"'{sys.executable}' -m destruction_sim.cli.bench --quick --out '{out}'", timeout=600,
+                       env={"ROS_DOMAIN_ID": str(next_domain_id())})
+    assert (out / "bench.json").exists(), f"no bench.json:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    return json.loads((out / "bench.json").read_text()), (out / "bench.md").read_text(), res
+
+
+def test_no_section_failed(bench):
+    d, _, res = bench
+    for name, sec in d["sections"].items():
+        assert "error" not in sec, f"section {name} failed:\n{sec['error']}"
+    assert d["errors"] == {}
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def test_machine(bench):
+    d, _, _ = bench
+    m = d["machine"]
+    assert m["cpu"] and m["date_utc"]
+    positive(d, "machine.cores")
+    assert d["quick"] is True
+
+
+def test_table1(bench):
+    d, md, _ = bench
+    t = d["sections"]["table1"]
+    for tab in "abcd":
+        assert t[tab], tab
+        for r in t[tab]:
+            for k in ("fps", "ms_per_frame", "paper_fps", "ratio_to_paper", "substeps_per_frame", "dt",
+                      "first_call_s", "elements"):
+                positive(r, k)
+            for part in ("edem",) + (("dust", "render") if tab != "d" else ()):
+                positive(r["parts_ms"], part)
+    assert "Table 1" in md and "paper fps" in md and "substeps/frame" in md
+
+
+def test_edem_vs_yade(bench):
+    d, md, _ = bench
+    y = d["sections"]["edem_vs_yade"]
+    if shutil.which("yade") is None:
+        assert y.get("skipped") == "yade not installed" and "Skipped" in md
+    else:
+        for k in ("ours_element_steps_per_s", "yade_element_steps_per_s", "ratio", "threads", "elements",
+                  "bonds", "dt"):
+            positive(y, k)
+        assert abs(y["ratio"] - y["ours_element_steps_per_s"] / y["yade_element_steps_per_s"]) < 1e-9 * y["ratio"]
+        assert "EDEM vs Yade" in md
+    positive(d, "sections.edem.element_steps_per_s.2048")
+
+
+def test_scaling(bench):
+    d, _, _ = bench
+    s = d["sections"]["scaling"]
+    assert [e["elements"] for e in s["edem"]][0] == 2048 and len(s["edem"]) >= 2
+    for e in s["edem"]:
+        for k in ("element_steps_per_s", "ns_per_element_step", "memory_per_element_bytes",
+                  "state_bytes_per_element", "first_call_s"):
+            positive(e, k)
+    for e in s["debris"]:
+        for k in ("ns_per_particle_step", "memory_per_particle_bytes", "step_ms"):
+            positive(e, k)
+    assert s["dust"]
+    for e in s["dust"]:
+        positive(e, "step_ms")
+    positive(s, "edem_cost_ratio_largest_to_2k")
+
+
+def test_graph(bench):
+    d, _, _ = bench
+    g = d["sections"]["graph"]
+    for k in ("in_process.fps", "in_process.ms_per_frame", "graph.fps", "graph.ms_per_frame",
+              "recorder.messages_per_s", "recorder.MB_per_s"):
+        positive(g, k)
+    assert math.isfinite(g["graph_overhead"])
+    assert {t["elements"] for t in g["transport"]} == {2048, 100000}
+    for t in g["transport"]:
+        positive(t, "msgs_per_s")
+        positive(t, "MB_per_s")
+
+
+def test_startup(bench):
+    d, md, _ = bench
+    s = d["sections"]["startup"]
+    for kind in ("cold", "warm"):
+        positive(s, f"{kind}.first_frame_s")
+        positive(s, f"{kind}.run_1_frame_s")
+    assert "Start-up" in md
+
+
+def test_everything_finite(bench):
+    all_finite(bench[0])
