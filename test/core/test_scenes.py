@@ -205,4 +205,6 @@ def test_scene_files_hold_no_machine_paths():
     for n in NAMES:
         with open(scene.scene_path(n)) as f:
             t = f.read()
-        assert "/work/" not in t and "/root" not in t and os.sep + "home" not in t
+        checkout = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        for machine_path in (checkout, os.path.dirname(checkout), os.path.expanduser("~")):
+            assert machine_path + os.sep not in t, machine_path
