@@ -12,7 +12,7 @@ import pytest
 
 from harness import ROOT, run_in_netns
 
-pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow, pytest.mark.bench]
 
 
 def positive(d, path):

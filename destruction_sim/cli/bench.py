@@ -65,7 +65,7 @@ BENCH_DIR = ROOT / "bench"
 WALL_BALL = ROOT / "config" / "wall_ball.yaml"
 R_PAPER, N_PAPER = 0.017, 2048
 
-# The paper's Table 1 (fps; Core 2 X6800 2.93 GHz, GeForce 8800 GTX), /work/shared/paper/NOTES.md
+# The paper's Table 1 (fps; Core 2 X6800 2.93 GHz, GeForce 8800 GTX), shared/paper/NOTES.md
 PAPER = {
     "a": {"320x180": 9.0, "640x360": 8.9, "960x540": 8.9, "1280x720": 8.8},
     "b": {128: 11.0, 256: 10.7, 512: 10.7, 1024: 10.6, 2048: 8.8},

@@ -349,6 +349,10 @@ def parser() -> argparse.ArgumentParser:
     i.set_defaults(func=cmd_info)
     s = sub.add_parser("scenes", help="the built-in scenes and what they show")
     s.set_defaults(func=cmd_scenes)
+    b = sub.add_parser("bench", help="benchmarks: the paper's Table 1, Yade, scaling, the graph (bench.json, bench.md)")
+    from . import bench as bench_mod
+    bench_mod.add_arguments(b)
+    b.set_defaults(func=bench_mod.run)
     return ap
 
 
