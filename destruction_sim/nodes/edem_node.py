@@ -87,13 +87,14 @@ class EdemNode(Node):
         from destruction_sim.core import scene as scene_mod
         flat = overrides(self, exclude=NODE_PARAMS)
         if scene_ref:
+            # the named scene's parameters, amended by this node's own overrides (-p wall.elements:=512)
+            import yaml
+            from destruction_sim.core.params import flatten
             path = _resolve_scene(scene_ref)
-            base = scene_mod.load_scene_params(path) if hasattr(scene_mod, "load_scene_params") else None
-            if base is not None:
-                base.update(flat)
-                cfg = scene_mod.scene_from_params(base)
-            else:
-                cfg = scene_mod.load_scene_file(path)
+            doc = yaml.safe_load(path.read_text()) or {}
+            base = flatten(((doc.get("edem_node") or {}).get("ros__parameters")) or {})
+            base.update(flat)
+            cfg = scene_mod.scene_from_params(base, name=path.stem, base_dir=str(path.parent))
         else:
             if not flat:
                 raise ParameterError("no scene: give --params-file config/<scene>.yaml or -p scene:=<name>")
@@ -132,6 +133,7 @@ class EdemNode(Node):
         self.t_wall0 = None
         self.t_ready = None
         self.t_start = time.monotonic()
+        self._last_progress_t = self.t_start      # last frame published (ack timeouts count from it)
 
     # ------------------------------------------------------------------ static data
     def _publish_tf_static(self) -> None:
@@ -283,8 +285,6 @@ class EdemNode(Node):
             self.t_wall0 = now
         self._publish_frame()
         return 0.0
-
-    _last_progress_t = time.monotonic()
 
     def _publish_frame(self) -> None:
         k = self.frame

@@ -38,3 +38,16 @@ def test_spawn_service_and_pose_driven_impactor(ros_domain, tmp_path):
     rep = json.loads(report.read_text())
     assert rep["rejected"]["spawn"] >= 1 and rep["rejected"]["pose"] >= 1
     assert rep["accepted"]["spawn"] >= 1 and rep["accepted"]["pose"] > 10
+
+
+def test_named_scene_takes_the_nodes_own_overrides(ros_domain, tmp_path):
+    """-p scene:=wall_ball -p wall.elements:=300: the override amends the named scene."""
+    import json
+    edem = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "edem_node"
+    report = tmp_path / "edem.json"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    res = subprocess.run(netns_cmd([str(edem), "--ros-args", "-p", "scene:=wall_ball", "-p", "wall.elements:=300",
+                                    "-p", "frames:=1", "-p", f"report_file:={report}"]),
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads(report.read_text())["elements"] == 300 + 1        # the wall and the ball
