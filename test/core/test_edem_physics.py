@@ -107,13 +107,14 @@ def test_grid_search_equals_brute_force():
         counts = np.zeros(n, np.int64)
         ptr = np.zeros(n + 1, np.int64)
         e = np.zeros(0, np.int64)
+        marks = np.full((2, n), -1, np.int64)
         K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, e, e,
-                    False)
+                    marks, False)
         ptr[1:] = np.cumsum(counts)
         idx = np.empty(ptr[-1], np.int64)
         spr = np.empty(ptr[-1], np.int64)
         K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, idx, spr,
-                    True)
+                    marks, True)
         near = (d < rad[:, None] + rad[None] + skin) & use[:, None].astype(bool) & use[None].astype(bool)
         np.fill_diagonal(near, False)
         for i in range(n):

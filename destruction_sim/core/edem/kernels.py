@@ -85,8 +85,16 @@ def _qintegrate(qx, qy, qz, qw, wx, wy, wz, dt):
     if th < 1e-12:
         return qx, qy, qz, qw
     h = 0.5 * th
-    s = np.sin(h) / th * dt
-    ax, ay, az, aw = wx * s, wy * s, wz * s, np.cos(h)
+    if h < 0.02:
+        # Taylor series of sin(h)/h and cos(h): the next terms are below 1e-14 relative
+        # here (|w| dt / 2 < 0.02 is every realistic substep) and it is 3x cheaper.
+        h2 = h * h
+        s = 0.5 * dt * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 * (1.0 / 5040.0))))
+        aw = 1.0 - h2 * (0.5 - h2 * (1.0 / 24.0 - h2 * (1.0 / 720.0)))
+    else:
+        s = np.sin(h) / th * dt
+        aw = np.cos(h)
+    ax, ay, az = wx * s, wy * s, wz * s
     # (a) (x) (q)
     rx = aw * qx + ax * qw + ay * qz - az * qy
     ry = aw * qy - ax * qz + ay * qw + az * qx
@@ -429,59 +437,72 @@ def relax_displacements(pos, radius, lo, h, dims, cell_start, cell_elems, out, m
 
 
 # ------------------------------------------------------------------ candidate (Verlet) lists
+@njit(cache=True, inline="always")
+def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+              mark, w, nbr_idx, nbr_spring, fill):
+    """Candidates of element i (see nbr_build); returns their number. With fill, writes
+    them from slot w on; mark (n,) must be -1 everywhere and is left so."""
+    d0 = dims[0]
+    d1 = dims[1]
+    d2 = dims[2]
+    xi = pos[i, 0]
+    yi = pos[i, 1]
+    zi = pos[i, 2]
+    ri = radius[i] + skin
+    cx, cy, cz = _cell_of(xi, yi, zi, lo, h, dims)
+    x0 = max(cx - 1, 0)
+    x1 = min(cx + 1, d0 - 1)
+    if fill:
+        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+            mark[sp_other[qq]] = sp_idx[qq]
+    c = 0
+    for z in range(max(cz - 1, 0), min(cz + 1, d2 - 1) + 1):
+        for y in range(max(cy - 1, 0), min(cy + 1, d1 - 1) + 1):
+            row = (z * d1 + y) * d0
+            for q in range(cell_start[row + x0], cell_start[row + x1 + 1]):
+                j = cell_elems[q]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                rs = ri + radius[j]
+                if dx * dx + dy * dy + dz * dz < rs * rs and j != i:
+                    if fill:
+                        nbr_idx[w + c] = j
+                        nbr_spring[w + c] = mark[j]
+                    c += 1
+    if fill:
+        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+            mark[sp_other[qq]] = -1
+    return c
+
+
 @njit(cache=True, parallel=True)
 def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-              counts, nbr_ptr, nbr_idx, nbr_spring, fill):
+              counts, nbr_ptr, nbr_idx, nbr_spring, marks, fill):
     """Candidate list from the 27-cell search: for each used element i, the used j != i with
     |x_i - x_j| < r_i + r_j + skin, in the fixed grid order (cells z, y, x; index order in a
     cell), and the spring joining i and j (-1 if none). fill=False: only count into
-    counts; fill=True: write nbr_idx / nbr_spring at nbr_ptr."""
+    counts; fill=True: write nbr_idx / nbr_spring at nbr_ptr.
+    The three cells x-1..x+1 of a grid row are adjacent in cell order, so each of the 9
+    rows is one contiguous run of cell_elems (same order as cell by cell). The spring of a
+    pair is looked up in a scratch row of marks (C, n) int64, all -1, one row per chunk
+    of elements: element i's springs are marked, its candidates read the mark, the marks
+    are cleared (a linear search of i's springs per candidate cost 3x the whole scan)."""
     n = pos.shape[0]
-    for i in prange(n):
-        if not use[i]:
-            if not fill:
-                counts[i] = 0
-            continue
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        zi = pos[i, 2]
-        cx, cy, cz = _cell_of(xi, yi, zi, lo, h, dims)
-        c = 0
-        w = nbr_ptr[i] if fill else 0
-        for oz in range(-1, 2):
-            z = cz + oz
-            if z < 0 or z >= dims[2]:
-                continue
-            for oy in range(-1, 2):
-                y = cy + oy
-                if y < 0 or y >= dims[1]:
-                    continue
-                for ox in range(-1, 2):
-                    x = cx + ox
-                    if x < 0 or x >= dims[0]:
-                        continue
-                    cell = (z * dims[1] + y) * dims[0] + x
-                    for q in range(cell_start[cell], cell_start[cell + 1]):
-                        j = cell_elems[q]
-                        if j == i:
-                            continue
-                        dx = pos[j, 0] - xi
-                        dy = pos[j, 1] - yi
-                        dz = pos[j, 2] - zi
-                        rs = radius[i] + radius[j] + skin
-                        if dx * dx + dy * dy + dz * dz < rs * rs:
-                            if fill:
-                                sid = -1
-                                for qq in range(sp_ptr[i], sp_ptr[i + 1]):
-                                    if sp_other[qq] == j:
-                                        sid = sp_idx[qq]
-                                        break
-                                nbr_idx[w] = j
-                                nbr_spring[w] = sid
-                                w += 1
-                            c += 1
-        if not fill:
-            counts[i] = c
+    if not fill:
+        for i in prange(n):
+            counts[i] = 0
+            if use[i]:
+                counts[i] = _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
+                                      sp_idx, marks[0], 0, nbr_idx, nbr_spring, False)
+        return
+    nch = marks.shape[0]
+    for ch in prange(nch):
+        mark = marks[ch]
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            if use[i]:
+                _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                          mark, nbr_ptr[i], nbr_idx, nbr_spring, True)
 
 
 @njit(cache=True, parallel=True)
@@ -522,6 +543,9 @@ def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
         broke[s] = 0
         if not intact[s]:
             energy[s] = 0.0
+            for c in range(3):
+                force[s, c] = 0.0
+                torque[s, c] = 0.0
             continue
         a = pairs[s, 0]
         b = pairs[s, 1]
@@ -701,17 +725,17 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         tx += t1x
         ty += t1y
         tz += t1z
-        # 3. pore springs (gathered in CSR order)
+        # 3. pore springs (gathered in CSR order; spring_pass and run_substeps leave zero
+        # force and torque on every spring that is not intact, so no test is needed)
         for q in range(sp_ptr[i], sp_ptr[i + 1]):
             s = sp_idx[q]
-            if intact[s]:
-                sg = sp_sign[q]
-                fx += sg * sp_force[s, 0]
-                fy += sg * sp_force[s, 1]
-                fz += sg * sp_force[s, 2]
-                tx += sp_torque[s, 0]
-                ty += sp_torque[s, 1]
-                tz += sp_torque[s, 2]
+            sg = sp_sign[q]
+            fx += sg * sp_force[s, 0]
+            fy += sg * sp_force[s, 1]
+            fz += sg * sp_force[s, 2]
+            tx += sp_torque[s, 0]
+            ty += sp_torque[s, 1]
+            tz += sp_torque[s, 2]
         # 4. other objects: elements (summed above), then large bodies
         fx += f2x
         fy += f2y
@@ -1016,9 +1040,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
                  sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
-                 poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+                 poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real):
-    """Run up to nsteps substeps. Events are appended to growable buffers:
+    """Run up to nsteps substeps. marks: (C, n) int64 scratch, all -1 (see nbr_build). Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
     W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
@@ -1113,6 +1137,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         s = sp_idx[q]
                         if intact[s]:
                             intact[s] = 0
+                            for c in range(3):
+                                sp_force[s, c] = 0.0
+                                sp_torque[s, c] = 0.0
                             if nb_tot + 1 > ev_b_int.shape[0]:
                                 ev_b_int = _grow2(ev_b_int, nb_tot + 1)
                                 ev_b_real = _grow2(ev_b_real, nb_tot + 1)
@@ -1158,14 +1185,14 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                 cell_start = np.zeros(2 * ncell + 1, np.int64)
             grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
             nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                      counts, nbr_ptr, nbr_idx, nbr_spring, False)
+                      counts, nbr_ptr, nbr_idx, nbr_spring, marks, False)
             for i in range(n):
                 nbr_ptr[i + 1] = nbr_ptr[i] + counts[i]
             if nbr_ptr[n] > nbr_idx.shape[0]:
                 nbr_idx = np.empty(nbr_ptr[n] + nbr_ptr[n] // 4 + 16, np.int64)
                 nbr_spring = np.empty(nbr_idx.shape[0], np.int64)
             nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                      counts, nbr_ptr, nbr_idx, nbr_spring, True)
+                      counts, nbr_ptr, nbr_idx, nbr_spring, marks, True)
             for i in range(n):
                 for c in range(3):
                     pos_ref[i, c] = pos[i, c]

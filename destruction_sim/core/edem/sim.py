@@ -455,7 +455,8 @@ class EdemSim:
                 n=n, S=S, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
                 omega_o=np.empty((n, 3)), sp_force=np.zeros((S, 3)), sp_torque=np.zeros((S, 3)),
                 sp_energy=np.zeros(S), sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
-                sp_broke=np.zeros(S, np.uint8), w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8))
+                sp_broke=np.zeros(S, np.uint8), w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
+                marks=np.full((numba.config.NUMBA_NUM_THREADS, n), -1, np.int64))
         return self._scratch
 
     @property
@@ -501,7 +502,7 @@ class EdemSim:
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
             sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
-            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, evbi, evbr, evfi, evfr)
+            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr)
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
