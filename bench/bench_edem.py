@@ -104,6 +104,7 @@ def run_sizes(max_n, threads_list):
         mem = sim.memory_bytes() / sim.state.n_elements
         for th in threads_list:
             numba.set_num_threads(th)
+            sim.threads = th   # EdemSim sets numba's thread count from this on every call
             rate, first, steps = time_sim(sim, max(20, min(3000, int(3e7 / n))))
             rows.append((n, th, rate, first, mem))
             print(f"N={sim.state.n_elements:8d} threads={th} element-substeps/s={rate / 1e6:8.2f} M "
@@ -120,11 +121,14 @@ def run_yade_comparison(threads, steps=2000):
     script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "yade_wall.py")
     for ball in (True, False):
         sim = scene.load("wall_ball")
+        sim.threads = threads   # (its default, auto, is 1 thread on fewer than 4 cores)
         n = sim.object_elements(0).stop
         dt = sim.dt
         with tempfile.TemporaryDirectory() as d:
             p = os.path.join(d, "wall.txt")
             np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
+            pp = os.path.join(d, "pairs.txt")   # Yade bonds exactly our springs: same network
+            np.savetxt(pp, sim.state.pairs[(sim.state.pairs < n).all(axis=1)], fmt="%d")
             if not ball:
                 sim.state.pos[n] = [0.0, -50.0, 0.5]  # far away: no impact
                 sim.state.vel[n] = 0.0
@@ -138,7 +142,8 @@ def run_yade_comparison(threads, steps=2000):
                   f"element_steps_per_s={ours:.1f} springs_broken={sim.springs_broken}", flush=True)
             try:
                 out = subprocess.run(["yade", "-n", "-j", str(threads), "-x", script, p, str(steps), repr(dt)]
-                                     + ([] if ball else ["noball"]), capture_output=True, text=True, timeout=1800)
+                                     + ([] if ball else ["noball"]) + [f"pairs={pp}"],
+                                     capture_output=True, text=True, timeout=1800)
             except FileNotFoundError:
                 print("YADE not installed (apt-get install yade)")
                 return

@@ -320,13 +320,14 @@ exec(compile(open(_SCRIPT).read(), _SCRIPT, "exec"))
 """
 
 
-def _yade_run(positions_file, steps, dt, threads, ball):
+def _yade_run(positions_file, steps, dt, threads, ball, pairs_file=None):
     with tempfile.NamedTemporaryFile("w", suffix="_yade_bonds.py", delete=False) as f:
         f.write(_YADE_WRAPPER.format(script=str(BENCH_DIR / "yade_wall.py")))
         wrapper = f.name
     try:
         cmd = ["yade", "-n", "-j", str(threads), "-x", wrapper, positions_file, str(steps), repr(dt)]
-        out = subprocess.run(cmd + ([] if ball else ["noball"]), capture_output=True, text=True, timeout=1800)
+        cmd += ([] if ball else ["noball"]) + ([f"pairs={pairs_file}"] if pairs_file else [])
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
     finally:
         os.unlink(wrapper)
     line = [x for x in out.stdout.splitlines() if x.startswith("YADE ")]
@@ -358,6 +359,9 @@ def bench_yade(quick):
             with tempfile.TemporaryDirectory() as d:
                 p = os.path.join(d, "wall.txt")
                 np.savetxt(p, np.c_[sim.state.pos[:n], sim.state.radius[:n]])
+                pairs = sim.state.pairs[(sim.state.pairs < n).all(axis=1)]   # the wall's springs
+                pp = os.path.join(d, "pairs.txt")
+                np.savetxt(pp, pairs, fmt="%d")   # Yade bonds exactly these (same network)
                 if not ball:
                     sim.state.pos[n] = [0.0, -50.0, 0.5]   # far away: no impact
                     sim.state.vel[n] = 0.0
@@ -376,7 +380,7 @@ def bench_yade(quick):
                 ours_bonds_end = int(s2.spring_intact.sum())
                 yrates, ybonds = [], None
                 for _ in range(repeats):
-                    yr, ybonds = _yade_run(p, steps, sim.dt, th, ball)
+                    yr, ybonds = _yade_run(p, steps, sim.dt, th, ball, pp)
                     yrates.append(yr)
             yade = _median(yrates)
             r = {"case": tag, "threads": th, "elements": int(n), "dt": float(sim.dt), "steps": steps,
