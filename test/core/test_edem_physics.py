@@ -362,6 +362,39 @@ def test_rigid_box_rests_on_the_floor():
     assert s.pos[0, 2] == pytest.approx(0.04, abs=0.005)  # lies on its largest face
 
 
+def test_box_lands_on_box_and_stacks():
+    sim = EdemSim(dt=1 / 30000)
+    sim.add_floor()
+    sim.spawn_rigid_box([0, 0, 0.05], [0.2, 0.2, 0.05], mass=5.0, name="base")
+    sim.spawn_rigid_box([0.02, -0.01, 0.3], [0.06, 0.05, 0.04], orientation=[0.05, 0.02, 0.3, 1], mass=1.0,
+                        name="top")
+    for _ in range(180):   # it bounces, tumbles and slides on the tangential dashpot; still by ~150
+        sim.advance_frame()
+    s = sim.state
+    assert np.abs(s.vel).max() < 0.05
+    assert s.pos[0, 2] == pytest.approx(0.05, abs=0.005)
+    assert s.pos[1, 2] == pytest.approx(0.1 + 0.04, abs=0.006)  # rests on the base, face down
+    assert abs(s.pos[1, 0]) < 0.2 and abs(s.pos[1, 1]) < 0.2
+
+
+def test_box_box_impact_conserves_momentum():
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.spawn_rigid_box([0, 0, 0], [0.1, 0.08, 0.06], mass=3.0, velocity=[2.0, 0, 0], angular_velocity=[0, 0, 4])
+    sim.spawn_rigid_box([0.3, 0.03, 0.02], [0.07, 0.07, 0.07], orientation=[0.2, 0.3, 0.1, 1], mass=1.5,
+                        velocity=[-1.0, 0, 0])
+    p0, L0 = sim.momentum()
+    v0 = sim.state.vel[:2].copy()
+    for _ in range(12):
+        sim.advance_frame()
+    p1, L1 = sim.momentum()
+    assert not np.allclose(sim.state.vel[:2], v0, atol=0.1)  # they did collide
+    assert sim.state.vel[1, 0] > sim.state.vel[0, 0]          # and separate, not pass through
+    assert np.allclose(p1, p0, atol=1e-9)
+    # the contact forces are exactly opposite; what is left is the explicit rotation update
+    # of an asymmetric box (a free spinning box alone drifts by ~2e-7 over these frames)
+    assert np.allclose(L1, L0, atol=1e-6)
+
+
 def test_invalid_inputs_raise_clear_errors(block):
     sim = EdemSim(dt=1 / 30000)
     with pytest.raises(ValueError, match="radius"):

@@ -808,6 +808,56 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
 
 
 @njit(cache=True)
+def _box_corners_in_box(i, j, hi, hj, pos, vel, quat, omega, k, en, et):
+    """Corners of oriented box i that lie inside oriented box j (half extents hi, hj (3,)):
+    each is a point contact along the normal of j's face nearest to it, depth = its
+    distance to that face. Returns (F on i, torque on i, torque on j) summed over corners.
+    Corner-face contacts only: two boxes meeting edge on edge (no corner inside the other)
+    pass through each other; impactors and falling boxes meet corner or face first."""
+    fx = fy = fz = tix = tiy = tiz = tjx = tjy = tjz = 0.0
+    ax, ay, az, aw = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+    bx, by, bz, bw = quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3]
+    for c in range(8):
+        lx = hi[0] if (c & 1) else -hi[0]
+        ly = hi[1] if (c & 2) else -hi[1]
+        lz = hi[2] if (c & 4) else -hi[2]
+        ox, oy, oz = _qrot(ax, ay, az, aw, lx, ly, lz)          # corner - centre of i
+        px = pos[i, 0] + ox - pos[j, 0]
+        py = pos[i, 1] + oy - pos[j, 1]
+        pz = pos[i, 2] + oz - pos[j, 2]                          # corner - centre of j
+        ux, uy, uz = _qrot_inv(bx, by, bz, bw, px, py, pz)       # in j's axes
+        gx = hj[0] - abs(ux)
+        gy = hj[1] - abs(uy)
+        gz = hj[2] - abs(uz)
+        if gx <= 0.0 or gy <= 0.0 or gz <= 0.0:
+            continue
+        mx, my, mz = 0.0, 0.0, 0.0
+        if gx <= gy and gx <= gz:
+            mx = 1.0 if ux >= 0 else -1.0
+            d = gx
+        elif gy <= gz:
+            my = 1.0 if uy >= 0 else -1.0
+            d = gy
+        else:
+            mz = 1.0 if uz >= 0 else -1.0
+            d = gz
+        nx, ny, nz = _qrot(bx, by, bz, bw, -mx, -my, -mz)       # from i towards j
+        r = _contact_general(nx, ny, nz, d, ox, oy, oz, px, py, pz,
+                             vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                             vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2], k, en, et)
+        fx += r[0]
+        fy += r[1]
+        fz += r[2]
+        tix += r[3]
+        tiy += r[4]
+        tiz += r[5]
+        tjx += r[6]
+        tjy += r[7]
+        tjz += r[8]
+    return fx, fy, fz, tix, tiy, tiz, tjx, tjy, tjz
+
+
+@njit(cache=True)
 def _box_corner_floor(bb, j, hx, hy, hz, pos, vel, quat, omega, poly_n, poly_d, poly_ptr, poly_verts, poly_mat):
     fx = fy = fz = tx = ty = tz = 0.0
     qx, qy, qz, qw = quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3]
@@ -846,7 +896,7 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
     """Large (rigid) bodies: contacts with small elements found from the grid cells
     overlapping the body's bounding box (the same contact functions as element_pass with
     the roles kept, so the reaction is the exact negative), with other large bodies
-    (sphere-sphere, sphere-box; box-box is not modelled) and with the polygons.
+    (sphere-sphere, sphere-box, box-box by corners in the other box) and with the polygons.
     Kinematic bodies ignore forces and move with their set velocities.
     Rigid boxes integrate the full inertia tensor (Euler's equations, explicit)."""
     B = large_idx.shape[0]
@@ -943,6 +993,23 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
                     tx += r[7]
                     ty += r[8]
                     tz += r[9]
+            elif kb == LARGE_BOX and kc == LARGE_BOX:
+                # corners of this box (j) in the other (i), and of the other in this one;
+                # the other body evaluates the same two calls, so forces are equal and opposite
+                r = _box_corners_in_box(j, i, large_half[bb], large_half[cc], pos, vel, quat, omega, k, en, et)
+                fx += r[0]
+                fy += r[1]
+                fz += r[2]
+                tx += r[3]
+                ty += r[4]
+                tz += r[5]
+                r = _box_corners_in_box(i, j, large_half[cc], large_half[bb], pos, vel, quat, omega, k, en, et)
+                fx -= r[0]
+                fy -= r[1]
+                fz -= r[2]
+                tx += r[6]
+                ty += r[7]
+                tz += r[8]
             elif kb == LARGE_SPHERE and kc == LARGE_BOX:
                 r = _contact_sphere_box(j, i, large_half[cc, 0], large_half[cc, 1], large_half[cc, 2],
                                         pos, vel, quat, omega, radius, k, en, et)

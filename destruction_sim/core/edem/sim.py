@@ -310,7 +310,8 @@ class EdemSim:
                         velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0), material=None, name=None,
                         kinematic=False) -> int:
         """A rigid box (half extents in m). Contacts: elements, rigid spheres, polygons (by its
-        corners); box-box contact is not modelled. Returns object id."""
+        corners), other boxes (corner in box: edge-on-edge contact is not detected).
+        Returns object id."""
         name = name or f"rigid_box_{len(self.objects)}"
         h = _finite(half_extents, f"{name}: half_extents", 3, positive=True)
         ib = np.array([h[1] ** 2 + h[2] ** 2, h[0] ** 2 + h[2] ** 2, h[0] ** 2 + h[1] ** 2]) / 3.0
