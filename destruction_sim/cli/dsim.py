@@ -4,6 +4,7 @@
              [--no-render] [--domain-id D]
     dsim play BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--remap FROM:=TO ...]
     dsim info BAG
+    dsim render BAG [--out DIR] [--scene FILE.yaml] [--png-every N] [--compare]
     dsim scenes
 
 ``dsim run`` with no scene runs ``wall_ball``. It starts one process per node (the
@@ -175,7 +176,7 @@ def cmd_run(args) -> int:
     topics = recorded_topics(["edem_node"] + nodes)
     common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
     launcher.add("bag_recorder", "bag_recorder", pfile + [
-        "-p", f"output:={out / 'bag'}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
+        "-p", f"output:={out / 'bag'}", "-p", f"scene_file:={scene_file}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
         "-p", "topics:=[" + ",".join(f"'{t}'" for t in topics) + "]",
         "-p", "use_sim_time:=true", "-p", f"ack:={str(mode == 'offline').lower()}"], netns=where("bag_recorder"))
     for n in nodes:
@@ -201,6 +202,7 @@ def cmd_run(args) -> int:
     old_int = signal.signal(signal.SIGINT, on_sig)
     old_term = signal.signal(signal.SIGTERM, on_sig)
     failure = None
+    restarts: list[dict] = []
     last = {}
     buf = b""
     t_first = None
@@ -241,7 +243,17 @@ def cmd_run(args) -> int:
             for p in dead:
                 if p.name == "edem_node" and p.returncode == 0:
                     continue
-                failure = f"node {p.name} died ({describe_exit(p.returncode)})"
+                how = f"node {p.name} died ({describe_exit(p.returncode)})"
+                if args.restart and p.name in RESTARTABLE and p.restarts < args.max_restarts:
+                    n = p.restarts + 1
+                    print(f"dsim: {how} at frame {last.get('frame', -1)}; restarting it "
+                          f"({n}/{args.max_restarts})", flush=True)
+                    restarts.append({"node": p.name, "how": describe_exit(p.returncode),
+                                     "after_frame": last.get("frame", -1),
+                                     "wall_s": round(time.monotonic() - t_start, 3)})
+                    launcher.restart(p.name, restart_args(p.name, n, out, reports))
+                    continue
+                failure = how
             if failure or interrupted["sig"]:
                 break
             if edem.exited and edem.returncode == 0:
@@ -259,7 +271,7 @@ def cmd_run(args) -> int:
         print(f"dsim: {failure}; last lines of its log ({launcher.nodes[name].log_path}):", file=sys.stderr)
         print(launcher.log_tail(name), file=sys.stderr)
     summary = build_summary(out, scene_file.stem, mode, frames, wall, t_first, codes, failure,
-                            interrupted["sig"])
+                            interrupted["sig"], restarts)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"dsim: {summary['frames']} frames, {summary['sim_time_s']:.3f} s simulated in {wall:.1f} s; "
           f"springs broken {summary['springs_broken']}, elements fractured {summary['elements_fractured']}; "
@@ -278,8 +290,21 @@ def _read_json(p: Path) -> dict:
         return {}
 
 
+RESTARTABLE = ("debris_node", "dust_node", "render_node")   # edem and the recorder hold the run's state
+
+
+def restart_args(name: str, n: int, out: Path, reports: Path) -> list[str]:
+    """Parameters a restarted node gets on top of its first command: its report, video and
+    contact sheet go to new files (``.restartN``), so nothing the first one wrote is lost."""
+    a = ["-p", f"report_file:={reports / f'{name}.restart{n}.json'}"]
+    if name == "render_node":
+        a += ["-p", f"video:={out / f'run.restart{n}.mp4'}",
+              "-p", f"contact_sheet:={out / f'contact_sheet.restart{n}.png'}"]
+    return a
+
+
 def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: float, t_first,
-                  codes: dict, failure, sig) -> dict:
+                  codes: dict, failure, sig, restarts: list | None = None) -> dict:
     edem = _read_json(out / "reports" / "edem_node.json")
     rec = _read_json(out / "reports" / "bag_recorder.json")
     debris = _read_json(out / "reports" / "debris_node.json")
@@ -309,6 +334,10 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
         "exit": {n: describe_exit(c) for n, c in codes.items()},
         "failure": failure,
         "interrupted_by": None if not sig else signal.Signals(sig).name,
+        # --restart: each node death and restart, and (from edem_node's lockstep) the frames
+        # each restarted node missed before it rejoined
+        "restarts": list(restarts or []),
+        "gaps": edem.get("rejoins", []),
     }
 
 
@@ -324,6 +353,10 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--frames", type=int, help="frames to simulate (1/frame_rate s each)")
     g.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--no-render", action="store_true", help="do not start the render node")
+    r.add_argument("--restart", action="store_true",
+                   help="restart a debris, dust or render node that dies; it re-reads the latched data and "
+                        "resumes (offline: the frames it missed are reported as gaps in summary.json)")
+    r.add_argument("--max-restarts", type=int, default=3, help="restarts per node with --restart (default 3)")
     r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
     r.add_argument("--multi-host", action="append", default=[], metavar="NODE",
                    help="run NODE in its own network namespace joined by a veth pair (a second host on "
@@ -347,6 +380,17 @@ def parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="topics, types, counts and duration of a bag")
     i.add_argument("bag")
     i.set_defaults(func=cmd_info)
+    rr = sub.add_parser("render", help="re-render a recorded run offline from the bag alone (render.mp4, "
+                                       "contact_sheet.png)")
+    rr.add_argument("bag", help="bag directory (or .mcap) recorded by dsim run")
+    rr.add_argument("--out", help="output directory (default: rerender/ next to the bag)")
+    rr.add_argument("--scene", help="params YAML whose render_node section to use (default: the scene stored "
+                                    "in the bag)")
+    rr.add_argument("--png-every", type=int, default=0, metavar="N", help="also write every N-th frame as PNG")
+    rr.add_argument("--compare", action="store_true",
+                    help="check each image against the bag's /render/image (exit 1 if any differs)")
+    from .render_bag import cmd_render
+    rr.set_defaults(func=cmd_render)
     s = sub.add_parser("scenes", help="the built-in scenes and what they show")
     s.set_defaults(func=cmd_scenes)
     b = sub.add_parser("bench", help="benchmarks: the paper's Table 1, Yade, scaling, the graph (bench.json, bench.md)")

@@ -105,9 +105,15 @@ class Launcher:
         p.exited = False
         log.close()
 
-    def restart(self, name: str) -> NodeProcess:
+    def restart(self, name: str, extra_args: list[str] | None = None) -> NodeProcess:
+        """Start node ``name`` again with its first command plus ``extra_args`` (later -p
+        values override earlier ones); its log continues in the same file."""
         p = self.nodes[name]
+        base = p.extra.setdefault("base_cmd", list(p.cmd))
         p.restarts += 1
+        p.cmd = base + list(extra_args or [])
+        with open(p.log_path, "a") as f:
+            f.write(f"\n---- restart {p.restarts} ----\n")
         self._spawn(p)
         return p
 

@@ -49,6 +49,7 @@ from destruction_sim.bag.reader import BagReader
 from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
 from destruction_sim.nodes.bag_recorder import _strings, import_type
 from destruction_sim.nodes.common import ParameterError, declare
+from destruction_sim.nodes.qos import MAX_LOCKSTEP_WINDOW
 
 __all__ = ["BagPlayer", "main", "playback_qos"]
 
@@ -107,7 +108,7 @@ class BagPlayer(Node):
                                            "message of frame_topic until these nodes acked frame - window "
                                            "on /pipeline/ack (empty: play on the recorded timing only)")
         self.lockstep_window = declare(self, "lockstep_window", 2, "frames the replay may run ahead of "
-                                       "the slowest consumer", lo=1, hi=64)
+                                       "the slowest consumer (at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)", lo=1, hi=MAX_LOCKSTEP_WINDOW)
         self.frame_topic = declare(self, "frame_topic", "/edem/element_states",
                                    "topic whose messages are frames (field 'frame') for the lockstep")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 120.0, "give up waiting for an ack "

@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import time
 import traceback
 from typing import Any, Callable, Iterable
 
@@ -141,6 +142,15 @@ class Lockstep:
     ``enabled=False`` (realtime mode), disables waiting. ``all_ready()`` is true once every
     consumer has said READY (or acked a frame): only then does frame 0 go out, so a
     volatile topic loses nothing to a consumer that was still starting.
+
+    Rejoin: a READY from a consumer that has acked a frame since its last READY is a
+    restarted consumer (a node killed and started again). It, and every other consumer, is
+    counted as caught up to the last published frame (``published``, which the producer
+    keeps current), so the run goes on without waiting for frames that will never be
+    processed; the frames it missed are
+    recorded in ``rejoins`` and ``rejoin_pending`` is set, so the producer can hold the
+    next frame until the newcomer's subscriptions have matched and republish what a
+    late joiner needs (see edem_node).
     """
 
     def __init__(self, node: Node, consumers: Iterable[str], window: int, enabled: bool = True):
@@ -149,14 +159,33 @@ class Lockstep:
         self.enabled = enabled and bool(self.consumers)
         self.ready: set[str] = set()
         self.acked = {c: -1 for c in self.consumers}
+        self.published = -1                     # last frame the producer published
+        self.rejoins: list[dict] = []           # {node, last_acked, resumed_after, frames_missed}
+        self.rejoin_pending: float | None = None   # monotonic time of the latest rejoin not yet handled
+        self._acked_since_ready = {c: False for c in self.consumers}
         self.sub = node.create_subscription(FrameAck, ACK_TOPIC, self._on_ack, qos_for("event"))
 
     def _on_ack(self, msg: FrameAck) -> None:
         if msg.node not in self.acked:
             return
         self.ready.add(msg.node)
-        if msg.kind == FrameAck.KIND_FRAME and msg.frame > self.acked[msg.node]:
-            self.acked[msg.node] = msg.frame
+        if msg.kind == FrameAck.KIND_READY:
+            if self._acked_since_ready[msg.node]:
+                last = self.acked[msg.node]
+                # every consumer, not only the newcomer: a node downstream of it (dust after
+                # debris) waits for the newcomer's outputs of the missed frames, which never
+                # come. The frames in flight stay within the state topics' depth (at most
+                # 2 windows + 1 <= qos.STATE_DEPTH_OFFLINE, see MAX_LOCKSTEP_WINDOW).
+                for c in self.acked:
+                    self.acked[c] = max(self.acked[c], self.published)
+                self.rejoins.append({"node": msg.node, "last_acked": last, "resumed_after": self.published,
+                                     "frames_missed": max(0, self.published - last)})
+                self.rejoin_pending = time.monotonic()
+            self._acked_since_ready[msg.node] = False
+        elif msg.kind == FrameAck.KIND_FRAME:
+            self._acked_since_ready[msg.node] = True
+            if msg.frame > self.acked[msg.node]:
+                self.acked[msg.node] = msg.frame
 
     def all_ready(self) -> bool:
         return (not self.enabled) or len(self.ready) == len(self.consumers)

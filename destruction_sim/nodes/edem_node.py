@@ -42,7 +42,7 @@ from destruction_sim_msgs.srv import SpawnImpactor
 
 from . import conversions as cv
 from .common import Lockstep, ParameterError, declare, overrides, run_node, write_report
-from .qos import MODES, qos_for
+from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 
 NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
@@ -64,8 +64,8 @@ class EdemNode(Node):
                               0, 10_000_000)
         self.consumers = [c for c in declare(self, "consumers", [""], "nodes whose acks gate the next frame "
                                              "(offline mode), fully qualified names") if c]
-        self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer",
-                              1, 64)
+        self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer (at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)",
+                              1, MAX_LOCKSTEP_WINDOW)
         self.startup_timeout = declare(self, "startup_timeout_s", 60.0,
                                        "how long to wait for consumers to say READY", 0.1, 3600.0)
         self.ack_timeout = declare(self, "ack_timeout_s", 120.0,
@@ -105,7 +105,8 @@ class EdemNode(Node):
         self.get_logger().info(f"scene built in {time.monotonic() - t0:.2f} s: {self.sim.state.n_elements} elements, "
                                f"{len(self.sim.springs)} pore springs, {self.sim.substeps_per_frame} substeps/frame")
         self.counts = {t: 0 for t in ("/clock", "/edem/element_states", "/edem/element_geometry",
-                                      "/edem/spring_breaks", "/edem/element_fractures", "/tf_static")}
+                                      "/edem/spring_breaks", "/edem/element_fractures", "/tf_static",
+                                      "/edem/broken_springs")}
         self.rejected = {"spawn": 0, "pose": 0}
         self.accepted = {"spawn": 0, "pose": 0}
 
@@ -116,6 +117,8 @@ class EdemNode(Node):
         self.pub_breaks = self.create_publisher(SpringBreaks, "/edem/spring_breaks", qos_for("event"))
         self.pub_frac = self.create_publisher(ElementFractures, "/edem/element_fractures", qos_for("event"))
         self.pub_tf = self.create_publisher(TFMessage, "/tf_static", qos_for("latched"))
+        self.pub_broken = self.create_publisher(SpringBreaks, "/edem/broken_springs", qos_for("latched"))
+        self._break_log: list = []      # every frame's SpringBreaks (core), for /edem/broken_springs
         self.srv = self.create_service(SpawnImpactor, "/edem/spawn_impactor", self._on_spawn)
         self.sub_pose = self.create_subscription(PoseStamped, "/edem/impactor_pose", self._on_pose,
                                                  qos_for("input"))
@@ -267,6 +270,17 @@ class EdemNode(Node):
             self.t_ready = now
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
+        if self.lockstep.rejoin_pending is not None:
+            # a consumer came back (restarted): let its subscriptions match, as at start,
+            # then give it what it missed that it cannot rebuild (the springs broken so far)
+            if now - self.lockstep.rejoin_pending < 0.5:
+                return 0.05
+            self.lockstep.rejoin_pending = None
+            self._publish_broken_springs()
+            r = self.lockstep.rejoins[-1]
+            self.get_logger().warning(f"{r['node']} rejoined after frame {r['resumed_after']} "
+                                      f"(it had acked {r['last_acked']}: {r['frames_missed']} frames missed)")
+            self._last_progress_t = now
         last = self.frames if self.frames > 0 else None
         if last is not None and self.frame > last:
             return self._finish(now)
@@ -300,6 +314,7 @@ class EdemNode(Node):
             if nb:
                 self.pub_breaks.publish(spring_breaks_msg(ev.spring_breaks, k, stamp))
                 self.counts["/edem/spring_breaks"] += 1
+                self._break_log.append(ev.spring_breaks)
             if nf:
                 self.pub_frac.publish(fractures_msg(ev.element_fractures, self.geometry, k, stamp))
                 self.counts["/edem/element_fractures"] += 1
@@ -307,11 +322,26 @@ class EdemNode(Node):
         self.counts["/clock"] += 1
         self.pub_states.publish(states_msg(self.sim, k, stamp, nb, nf))
         self.counts["/edem/element_states"] += 1
+        self.lockstep.published = k
         self.frame += 1
         self._last_progress_t = time.monotonic()
         self.frame_walls.append(round(self._last_progress_t - self.t_wall0, 6))
         if self.progress:
             print("PROGRESS " + json.dumps(self._status()), flush=True)
+
+    def _publish_broken_springs(self) -> None:
+        """Latched: every spring broken up to the last published frame, one SpringBreaks
+        (frame = that frame). Published when a consumer rejoins; a renderer that starts late
+        applies it before the next frame's breaks."""
+        from destruction_sim.core.edem.sim import SpringBreaks as CoreBreaks
+        log = self._break_log
+        cat = CoreBreaks(*[np.concatenate([getattr(b, f) for b in log]) if log else
+                           np.zeros((0, 3) if f == "position" else 0, np.uint8 if f == "cause" else
+                                    (np.int64 if f in ("spring", "a", "b") else float))
+                           for f in ("spring", "a", "b", "time", "position", "stretch", "rotation", "energy",
+                                     "cause")])
+        self.pub_broken.publish(spring_breaks_msg(cat, max(self.frame - 1, 0), stamp_of(self.sim.sim_time)))
+        self.counts["/edem/broken_springs"] += 1
 
     def _status(self) -> dict:
         wall = (time.monotonic() - self.t_wall0) if self.t_wall0 else 0.0
@@ -340,7 +370,8 @@ class EdemNode(Node):
                 "realtime_factor": st["rtf"], "substeps_per_frame": int(self.sim.substeps_per_frame),
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
-                "rejected": dict(self.rejected), "mode": self.mode}
+                "rejected": dict(self.rejected), "mode": self.mode,
+                "rejoins": list(self.lockstep.rejoins)}
 
     def close(self) -> None:
         write_report(self.report_file, self.report())

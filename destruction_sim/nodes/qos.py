@@ -51,6 +51,8 @@ TOPICS: dict[str, Topic] = {
                                     "edem_node", "Voronoi cells, vertex sharing (eq. 8), pore springs"),
     "/edem/spring_breaks": Topic("destruction_sim_msgs/msg/SpringBreaks", "event",
                                  "per frame with breaks", "edem_node", "broken pore springs, batched"),
+    "/edem/broken_springs": Topic("destruction_sim_msgs/msg/SpringBreaks", "latched", "when a consumer rejoins",
+                                  "edem_node", "every spring broken so far, for late joiners (a restarted node)"),
     "/edem/element_fractures": Topic("destruction_sim_msgs/msg/ElementFractures", "event",
                                      "per frame with fractures", "edem_node",
                                      "elements that left EDEM by Bond's law (eqs. 3-4)"),
@@ -69,6 +71,9 @@ TOPICS: dict[str, Topic] = {
 }
 
 STATE_DEPTH_OFFLINE = 8   # frames buffered per state topic in offline mode (>= lockstep window)
+# Largest lockstep window that cannot lose a state frame: normally `window` frames are in
+# flight; after a consumer rejoins (Lockstep) up to 2 windows + 1.
+MAX_LOCKSTEP_WINDOW = (STATE_DEPTH_OFFLINE - 1) // 2
 
 
 def qos_for(kind: str, mode: str = "offline") -> QoSProfile:
