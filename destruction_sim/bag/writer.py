@@ -168,6 +168,15 @@ class BagWriter:
         self._io(lambda: self._writer.start(profile=r2.PROFILE, library=_LIBRARY))
         self._io(lambda: self._writer.add_metadata("rosbag2", {"ROS_DISTRO": self._ros_distro}))
 
+    def add_metadata(self, name: str, data: dict) -> None:
+        """An MCAP metadata record (string map), e.g. the scene a run was recorded from.
+        ``rosbag2`` is this writer's own."""
+        if name == "rosbag2":
+            raise BagWriteError("metadata record name 'rosbag2' is reserved for rosbag2's own record")
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise BagWriteError(f"metadata {name!r}: keys and values must be strings")
+        self._io(lambda: self._writer.add_metadata(name, dict(data)))
+
     # ------------------------------------------------------------------ helpers
     def _io(self, fn):
         try:

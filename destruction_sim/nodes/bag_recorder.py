@@ -50,6 +50,8 @@ from destruction_sim.bag.rosbag2 import BagError, BagWriteError
 from destruction_sim.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 from destruction_sim.nodes.common import ParameterError, declare, steady_clock
 
+SCENE_METADATA = "destruction_sim"   # MCAP metadata record: scene_file, scene_yaml
+
 __all__ = ["BagRecorder", "main", "import_type", "request_qos"]
 
 
@@ -124,11 +126,20 @@ class BagRecorder(Node):
                                   "counts as JSON to this file ('' = no)")
         msg_dirs = _strings(self, "msg_dirs", [], "extra directories searched for .msg files")
         fsync = declare(self, "fsync", False, "fsync after every chunk (survives power loss)")
+        scene_file = declare(self, "scene_file", "", "store this params YAML (the run's scene) in the "
+                             "bag as MCAP metadata 'destruction_sim' (dsim render reads it)")
 
         if not self.output:
             self.output = datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         self.writer = BagWriter(self.output, compression=compression, chunk_size=chunk_size,
                                 flush_interval_s=flush_s, msg_dirs=msg_dirs, fsync=fsync)
+        if scene_file:
+            try:
+                text = open(scene_file, encoding="utf-8").read()
+            except OSError as e:
+                raise ParameterError(f"scene_file {scene_file!r}: {e.strerror or e}") from None
+            self.writer.add_metadata(SCENE_METADATA, {"scene_file": os.path.basename(scene_file),
+                                                      "scene_yaml": text})
         self.subs: dict[str, object] = {}
         self.types: dict[str, str] = {}
         self.skipped: dict[str, str] = {}

@@ -24,6 +24,7 @@ from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry, E
 from . import conversions as cv
 from .common import FrameAcker, FrameGate, declare, run_node, write_report
 from .qos import MODES, qos_for
+from destruction_sim.render.msg_frames import RENDER_DEFAULTS, Drawer
 
 BREAKS = "/edem/spring_breaks"
 
@@ -32,29 +33,30 @@ class RenderNode(Node):
     def __init__(self):
         super().__init__("render_node")
         mode = declare(self, "mode", "offline", "offline (acks each frame) or realtime", choices=MODES)
-        self.width = declare(self, "width", 640, "pixels", 16, 8192)
-        self.height = declare(self, "height", 360, "pixels", 16, 8192)
-        self.fov = declare(self, "fov_y_deg", 40.0, "vertical field of view, degrees", 5.0, 150.0)
-        self.azimuth = declare(self, "camera_azimuth_deg", -60.0, "orbit camera azimuth from +x, degrees",
-                               -360.0, 360.0)
-        self.elevation = declare(self, "camera_elevation_deg", 20.0, "orbit camera elevation, degrees",
-                                 -89.0, 89.0)
-        self.eye = declare(self, "camera_eye", [0.0, 0.0, 0.0], "m, fixed camera position (with camera_target; "
+        D = RENDER_DEFAULTS
+        self.width = declare(self, "width", D["width"], "pixels", 16, 8192)
+        self.height = declare(self, "height", D["height"], "pixels", 16, 8192)
+        self.fov = declare(self, "fov_y_deg", D["fov_y_deg"], "vertical field of view, degrees", 5.0, 150.0)
+        self.azimuth = declare(self, "camera_azimuth_deg", D["camera_azimuth_deg"],
+                               "orbit camera azimuth from +x, degrees", -360.0, 360.0)
+        self.elevation = declare(self, "camera_elevation_deg", D["camera_elevation_deg"],
+                                 "orbit camera elevation, degrees", -89.0, 89.0)
+        self.eye = declare(self, "camera_eye", D["camera_eye"], "m, fixed camera position (with camera_target; "
                            "equal = orbit camera framing the scene)")
-        self.target = declare(self, "camera_target", [0.0, 0.0, 0.0], "m, fixed camera target")
-        self.with_debris = declare(self, "with_debris", True, "wait for and draw /debris/states")
-        self.with_dust = declare(self, "with_dust", True, "wait for and draw /dust/grid")
-        self.every = declare(self, "every_n_frames", 1, "draw every n-th frame (acks every frame)", 1, 10_000)
+        self.target = declare(self, "camera_target", D["camera_target"], "m, fixed camera target")
+        self.with_debris = declare(self, "with_debris", D["with_debris"], "wait for and draw /debris/states")
+        self.with_dust = declare(self, "with_dust", D["with_dust"], "wait for and draw /dust/grid")
+        self.every = declare(self, "every_n_frames", D["every_n_frames"], "draw every n-th frame (acks every frame)",
+                             1, 10_000)
         self.video = declare(self, "video", "", "write an MP4 here (empty: none)")
         self.video_fps = declare(self, "video_fps", 30.0, "frames per second of the MP4", 1.0, 240.0)
         self.sheet = declare(self, "contact_sheet", "", "write a PNG contact sheet of key frames here")
         self.publish_image = declare(self, "publish_image", True, "publish /render/image")
         self.report_file = declare(self, "report_file", "", "JSON report written at exit")
-        self.renderer = None
-        self.intact = None
-        self.springs = None
-        self.dirty = False
-        self._drawn_intact = None
+        self.drawer = Drawer({k: getattr(self, a) for k, a in (
+            ("width", "width"), ("height", "height"), ("fov_y_deg", "fov"), ("camera_azimuth_deg", "azimuth"),
+            ("camera_elevation_deg", "elevation"), ("camera_eye", "eye"), ("camera_target", "target"),
+            ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"))})
         self.frames_drawn = 0
         self.frames_seen = 0
         self.times = []
@@ -66,6 +68,8 @@ class RenderNode(Node):
         self.pub = self.create_publisher(Image, "/render/image", qos_for("state", mode))
         self.create_subscription(ElementGeometry, "/edem/element_geometry", self._on_geometry, qos_for("latched"))
         self.create_subscription(SpringBreaks, BREAKS, lambda m: self.gate.event(BREAKS, m), qos_for("event"))
+        # after a restart: every spring broken before this node (re)joined
+        self.create_subscription(SpringBreaks, "/edem/broken_springs", self._on_broken_so_far, qos_for("latched"))
         self.create_subscription(ElementStates, "/edem/element_states", self._on_states, qos_for("state", mode))
         if self.with_debris:
             self.create_subscription(DebrisStates, "/debris/states", lambda m: self._part(m, "debris"),
@@ -77,44 +81,30 @@ class RenderNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_geometry(self, msg: ElementGeometry) -> None:
-        from destruction_sim.render.camera import Camera
-        from destruction_sim.render.renderer import Renderer
-        g, springs, radii, _masses, _oids = cv.geometry_from_msg(msg)
-        if self.renderer is None:
-            lo = (g.centres - radii[:, None]).min(axis=0)
-            hi = (g.centres + radii[:, None]).max(axis=0)
-            eye, tgt = np.asarray(self.eye, float), np.asarray(self.target, float)
-            aspect = self.width / self.height
-            cam = (Camera(eye, tgt, fov_y_deg=self.fov) if np.any(eye != tgt) else
-                   Camera.frame_bounds(lo, hi, aspect, self.azimuth, self.elevation, self.fov))
-            self.renderer = Renderer(self.width, self.height, cam)
-            self.get_logger().info(f"renderer: {self.renderer.gl_renderer}, {self.width}x{self.height}")
-        old = self.intact
-        self.springs = springs
-        self.intact = np.ones(len(springs), bool)
-        if old is not None:               # geometry re-sent after a spawn: springs are appended
-            self.intact[:len(old)] = old[:len(springs)]
-        self.renderer.set_geometry(g, springs, radii=radii)
-        self.dirty = True
+        first = self.drawer.renderer is None
+        self.drawer.set_geometry(msg)
+        if first:
+            self.get_logger().info(f"renderer: {self.drawer.gl_renderer}, {self.width}x{self.height}")
         waiting, self._waiting = self._waiting, []
         for m in waiting:
             self._on_states(m)
 
+    def _on_broken_so_far(self, msg: SpringBreaks) -> None:
+        self.drawer.break_springs(cv.get(msg, "springs"))
+        self.get_logger().info(f"{int(msg.count)} springs broken before frame {int(msg.frame) + 1} applied")
+
     def _on_states(self, msg: ElementStates) -> None:
-        if self.renderer is None:
+        if self.drawer.renderer is None:
             self._waiting.append(msg)
             return
         self.gate.marker(int(msg.frame), msg, {BREAKS: int(msg.spring_breaks_in_frame)})
 
     def _on_states_complete(self, frame: int, msg: ElementStates, events: dict) -> None:
-        if events[BREAKS]:
-            # copy on write: frame k is drawn with k's springs even if k+1's breaks come
-            # in while k still waits for its debris or dust
-            self.intact = self.intact.copy()
-            for b in events[BREAKS]:
-                s = np.array(cv.get(b, "springs"), dtype=np.int64)
-                self.intact[s[s < len(self.intact)]] = False
-        self.pending.setdefault(frame, {}).update(states=msg, intact=self.intact)
+        # copy on write: frame k is drawn with k's springs even if k+1's breaks come in
+        # while k still waits for its debris or dust
+        for b in events[BREAKS]:
+            self.drawer.break_springs(cv.get(b, "springs"))
+        self.pending.setdefault(frame, {}).update(states=msg, intact=self.drawer.intact)
         self._try(frame)
 
     def _part(self, msg, key: str) -> None:
@@ -133,37 +123,11 @@ class RenderNode(Node):
 
     # ------------------------------------------------------------------ draw
     def _draw(self, frame: int, parts: dict) -> None:
-        from destruction_sim.render.renderer import DebrisFrame, DustFrame
         st = parts["states"]
         self.frames_seen += 1
         if frame % self.every == 0:
-            n = cv.check_count(st, {"positions": 3, "orientations": 4, "active": 1})
-            debris = dust = None
-            if "debris" in parts and parts["debris"].count:
-                d = parts["debris"]
-                debris = DebrisFrame(cv.get(d, "positions", (-1, 3)), cv.get(d, "orientations", (-1, 4)),
-                                     cv.get(d, "sizes"), cv.get(d, "source_elements"))
-            if "dust" in parts:
-                g = parts["dust"]
-                from destruction_sim.core.dust.sim import decode
-                dims = tuple(int(x) for x in g.dims)
-                dens = decode(int(g.encoding), float(g.scale), cv.get(g, "data"), dims)
-                detail = None
-                if len(g.detail):
-                    nx, ny, nz = dims
-                    c = np.frombuffer(bytes(g.detail), dtype="<f2").astype(np.float32).reshape(nz, ny, nx, 3)
-                    detail = np.transpose(c, (3, 2, 1, 0))
-                dust = DustFrame(dens, np.asarray(g.origin), float(g.cell_size), detail=detail)
             t0 = time.perf_counter()
-            intact = parts["intact"]
-            if len(intact) != len(self.springs):      # geometry re-sent (spawn) since this frame
-                intact = self.intact
-            changed = self.dirty or intact is not self._drawn_intact
-            img = self.renderer.render(cv.get(st, "positions", (n, 3)), cv.get(st, "orientations", (n, 4)),
-                                       active=cv.get(st, "active"), debris=debris, dust=dust,
-                                       springs_intact=intact if changed else None)
-            self.dirty = False
-            self._drawn_intact = intact
+            img = self.drawer.draw(st, parts["intact"], parts.get("debris"), parts.get("dust"))
             self.times.append(time.perf_counter() - t0)
             self.frames_drawn += 1
             if self.publish_image:
@@ -195,8 +159,7 @@ class RenderNode(Node):
             idx = key_frame_indices(len(self.keep), 8)
             write_png(self.sheet, contact_sheet([self.keep[i] for i in idx], columns=4))
         write_report(self.report_file, self.report())
-        if self.renderer is not None:
-            self.renderer.release()
+        self.drawer.release()
 
 
 def image_msg(img: np.ndarray, stamp) -> Image:

@@ -197,3 +197,24 @@ def test_replayed_fractures_give_the_same_debris_and_dust(run_dir, tmp_path):
     assert dust == pytest.approx(d["dust_mass_emitted"], rel=1e-12)
     assert u["dust_mass_injected"] == pytest.approx(dust, rel=1e-6)      # float32 on the wire
     assert u["dust_mass_injected"] == pytest.approx(live["dust_mass_injected"], rel=1e-12)
+
+
+def test_dsim_render_redraws_the_recorded_images_from_the_bag_alone(run_dir, tmp_path):
+    """`dsim render BAG`: the scene stored in the bag, the node's drawing code, the same pixels."""
+    out, _ = run_dir
+    rr = tmp_path / "rerender"
+    res = dsim(["render", str(out / "bag"), "--out", str(rr), "--compare", "--png-every", "30"], 0,
+               wrap=lambda c: c)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    st = json.loads((rr / "render.json").read_text())
+    assert st["recorded_images"] == summary(out)["messages_recorded"]["/render/image"] > 0
+    assert st["compared"] == st["recorded_images"] == st["frames_drawn"] and st["mismatched"] == 0
+    assert (rr / "render.mp4").stat().st_size > 0 and (rr / "contact_sheet.png").is_file()
+    assert len(list((rr / "frames").glob("*.png"))) == -(-st["frames_drawn"] // 30)
+
+
+def test_dsim_render_of_a_bag_without_a_scene_says_what_to_give(tmp_path):
+    sample = ROOT / "bags" / "samples" / "wall_ball_3frames"
+    res = dsim(["render", str(sample), "--out", str(tmp_path / "rr")], 0, wrap=lambda c: c)
+    assert res.returncode == 2
+    assert "no scene stored in the bag" in res.stderr and "--scene" in res.stderr

@@ -1,0 +1,194 @@
+"""`dsim render BAG`: re-render a recorded run offline from the bag alone.
+
+Contract
+--------
+``render_bag(bag, out_dir, scene_yaml=None, ...)`` reads the element geometry, element
+states, spring breaks, broken-springs snapshots, debris states and dust grids of the bag,
+assembles frame k exactly as render_node does (springs broken in frames <= k, the debris
+and dust of frame k; a frame whose parts are missing is skipped) and draws it through
+``render.msg_frames.Drawer``, the node's own code path. The render settings come from the
+scene the recorder stored in the bag (MCAP metadata ``destruction_sim``, written by
+``dsim run``) or from ``scene_yaml``; their render_node section, as the live node read it.
+Writes ``render.mp4``, ``contact_sheet.png`` and, with ``png_every``, ``frames/NNNNNN.png``.
+With ``compare`` it checks each image against the bag's ``/render/image`` of the same
+stamp (byte for byte) and reports how many were compared and how many differ.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["render_bag", "scene_from_bag"]
+
+TOPICS = ("/edem/element_geometry", "/edem/element_states", "/edem/spring_breaks", "/edem/broken_springs",
+          "/debris/states", "/dust/grid", "/render/image")
+
+
+def scene_from_bag(bag: Path) -> str | None:
+    """The scene YAML text ``dsim run`` stored in the bag, or None."""
+    from mcap.reader import make_reader
+    from destruction_sim.nodes.bag_recorder import SCENE_METADATA
+    for f in sorted(Path(bag).glob("*.mcap")) if Path(bag).is_dir() else [Path(bag)]:
+        try:
+            with open(f, "rb") as fh:
+                for m in make_reader(fh).iter_metadata():
+                    if m.name == SCENE_METADATA and "scene_yaml" in m.metadata:
+                        return m.metadata["scene_yaml"]
+        except Exception:  # noqa: BLE001 - a damaged file: no stored scene (the caller says so)
+            continue
+    return None
+
+
+def _render_params(scene_yaml: str) -> dict:
+    import yaml
+    doc = yaml.safe_load(scene_yaml) or {}
+    sec = doc.get("render_node", doc.get("/render_node", {})) or {}
+    return dict(sec.get("ros__parameters", {}) or {})
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, compare: bool = False,
+               video_fps: float = 30.0, progress=print) -> dict:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.render.msg_frames import Drawer, settings
+    from destruction_sim.render.video import VideoWriter, contact_sheet, key_frame_indices, write_png
+
+    bag, out = Path(bag), Path(out_dir)
+    text = scene_yaml if scene_yaml is not None else scene_from_bag(bag)
+    if text is None:
+        raise ValueError(f"{bag}: no scene stored in the bag (recorded without dsim run?); give --scene FILE.yaml")
+    st = settings(_render_params(text))
+    reader = BagReader(bag)
+    topics = reader.topics()
+    if "/edem/element_geometry" not in topics or "/edem/element_states" not in topics:
+        raise ValueError(f"{bag}: needs /edem/element_geometry and /edem/element_states to render")
+    need_debris = bool(st["with_debris"]) and "/debris/states" in topics
+    need_dust = bool(st["with_dust"]) and "/dust/grid" in topics
+    types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
+             "/edem/spring_breaks": SpringBreaks, "/edem/broken_springs": SpringBreaks,
+             "/debris/states": DebrisStates, "/dust/grid": DustGrid, "/render/image": Image}
+    out.mkdir(parents=True, exist_ok=True)
+    if png_every:
+        (out / "frames").mkdir(exist_ok=True)
+    drawer = Drawer(st)
+    breaks: dict[int, list] = {}          # frame -> springs broken in it, not yet applied
+    parts: dict[int, dict] = {}
+    recorded: dict[int, bytes] = {}       # stamp -> digest of the bag's /render/image
+    drawn: dict[int, bytes] = {}          # stamp -> digest of our image
+    writer = None
+    keep, times = [], []
+    stats = {"frames_drawn": 0, "frames_skipped": 0, "compared": 0, "mismatched": 0}
+    done = -1
+
+    def complete(k: int) -> bool:
+        p = parts[k]
+        return "states" in p and (not need_debris or "debris" in p) and (not need_dust or "dust" in p) \
+            and (int(p["states"].spring_breaks_in_frame) == 0 or k in breaks)
+
+    def try_frame(k: int) -> None:
+        """As render_node: frame k is drawn once complete; older incomplete frames are skipped."""
+        nonlocal writer, done
+        if k not in parts or not complete(k):
+            return
+        for j in [j for j in parts if j < k]:
+            del parts[j]
+            stats["frames_skipped"] += 1
+        p = parts.pop(k)
+        for f in sorted(x for x in breaks if x <= k):
+            drawer.break_springs(np.concatenate(breaks.pop(f)))
+        done = k
+        if k % int(st["every_n_frames"]):
+            return
+        t0 = time.perf_counter()
+        img = drawer.draw(p["states"], drawer.intact, p.get("debris"), p.get("dust"))
+        times.append(time.perf_counter() - t0)
+        stats["frames_drawn"] += 1
+        if writer is None:
+            writer = VideoWriter(out / "render.mp4", fps=video_fps)
+        writer.write(img)
+        keep.append(img[::2, ::2].copy())
+        if len(keep) > 64:
+            keep[:] = keep[::2]
+        if png_every and (stats["frames_drawn"] - 1) % png_every == 0:
+            write_png(out / "frames" / f"{k:06d}.png", img)
+        if compare:
+            drawn[_stamp_ns(p["states"].header)] = hashlib.blake2b(img.tobytes(), digest_size=16).digest()
+        if progress and stats["frames_drawn"] % 50 == 0:
+            progress(f"  rendered {stats['frames_drawn']} frames (frame {k})")
+
+    want = [t for t in TOPICS if t in topics and (compare or t != "/render/image")]
+    for m in reader.messages(topics=want):
+        msg = deserialize_message(m.data, types[m.topic])
+        if m.topic == "/edem/element_geometry":
+            drawer.set_geometry(msg)
+        elif m.topic == "/edem/broken_springs":
+            drawer.break_springs(cv.get(msg, "springs"))
+        elif m.topic == "/edem/spring_breaks":
+            if int(msg.frame) > done:
+                breaks.setdefault(int(msg.frame), []).append(np.asarray(cv.get(msg, "springs"), np.int64))
+        elif m.topic == "/render/image":
+            recorded[_stamp_ns(msg.header)] = hashlib.blake2b(bytes(msg.data), digest_size=16).digest()
+        else:
+            k = int(msg.frame)
+            if k <= done:
+                continue
+            key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust"}[m.topic]
+            parts.setdefault(k, {})[key] = msg
+            if drawer.renderer is not None:
+                for j in sorted(parts):
+                    try_frame(j)
+    for j in sorted(parts):
+        try_frame(j)
+    stats["frames_skipped"] += len(parts)
+    if compare:
+        both = set(drawn) & set(recorded)
+        stats["compared"] = len(both)
+        stats["mismatched"] = sum(drawn[t] != recorded[t] for t in both)
+        stats["recorded_images"] = len(recorded)
+    if writer is not None:
+        writer.close()
+    if keep:
+        idx = key_frame_indices(len(keep), 8)
+        write_png(out / "contact_sheet.png", contact_sheet([keep[i] for i in idx], columns=4))
+    stats.update(width=int(st["width"]), height=int(st["height"]), gl_renderer=drawer.gl_renderer,
+                 render_ms_median=float(np.median(times) * 1e3) if times else None,
+                 video=str(out / "render.mp4") if writer is not None else None)
+    drawer.release()
+    (out / "render.json").write_text(json.dumps(stats, indent=2) + "\n")
+    return stats
+
+
+def cmd_render(args) -> int:
+    from .dsim import CliError
+    scene = None
+    if args.scene:
+        try:
+            scene = Path(args.scene).read_text()
+        except OSError as e:
+            raise CliError(f"--scene {args.scene}: {e.strerror or e}") from None
+    out = Path(args.out or (Path(args.bag).resolve().parent / "rerender"))
+    print(f"dsim: re-rendering {args.bag} into {out}", flush=True)
+    try:
+        s = render_bag(args.bag, out, scene, png_every=args.png_every, compare=args.compare)
+    except (ValueError, OSError) as e:
+        raise CliError(str(e)) from None
+    print(f"dsim: {s['frames_drawn']} frames drawn ({s['frames_skipped']} incomplete skipped), "
+          f"{s['width']}x{s['height']}, median {s['render_ms_median'] or 0:.1f} ms/frame; {s['video']}")
+    if args.compare:
+        print(f"dsim: compared with the bag's /render/image ({s['recorded_images']} images): "
+              f"{s['compared']} frames compared, {s['mismatched']} differ")
+        if s["compared"] == 0 or s["mismatched"]:
+            return 1
+    return 0
+
