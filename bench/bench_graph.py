@@ -27,45 +27,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def in_process(frames: int, width: int, height: int, render: bool) -> dict:
     from destruction_sim.core import scene
-    from destruction_sim.core.debris.sim import DebrisSim
-    from destruction_sim.core.dust.grid import Grid
-    from destruction_sim.core.dust.sim import DustSim
-    from destruction_sim.core.geometry import scene_geometry
-    sim = scene.build(scene.load_scene_file(ROOT / "config" / "wall_ball.yaml"))
-    geom = scene_geometry(sim)
-    r = sim.element_radius
-    dens = sim.element_mass / (4.0 / 3.0 * np.pi * r ** 3)
-    lo = (sim.initial_positions - r[:, None]).min(0)
-    hi = (sim.initial_positions + r[:, None]).max(0)
-    dust = DustSim(Grid.fit_to_scene(lo, hi, 64, margin=0.5, floor_z=0.0))
-    debris = DebrisSim()
-    rend = None
-    if render:
-        from destruction_sim.render.camera import Camera
-        from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer
-        rend = Renderer(width, height, Camera.frame_bounds(lo, hi, width / height, -60.0, 20.0))
-        rend.set_geometry(geom, sim.springs, radii=r)
-    dt = 1.0 / sim.frame_rate
+    from destruction_sim.pipeline import InProcess
+    p = InProcess(scene.load_scene_file(ROOT / "config" / "wall_ball.yaml"), *((width, height) if render else (0, 0)))
     times = []
     for k in range(frames + 1):
         t0 = time.perf_counter()
-        ev = sim.advance_frame()
-        f = ev.element_fractures
-        if len(f):
-            src = debris.spawn_from_fractures(f.element, f.position, f.velocity, f.mass, f.r_max, f.r_dust,
-                                              f.gs_modulus, cells=geom, orientations=f.orientation,
-                                              density=dens[f.element])
-            dust.add_sources(src.positions, src.velocities, src.masses)
-        for _ in range(4):
-            debris.step(dt / 4)
-        dust.step(dt)
-        if rend is not None:
-            s = debris.state
-            rend.render(sim.positions, sim.orientations, active=sim.active,
-                        debris=DebrisFrame(s.positions, s.orientations, s.sizes, s.source_elements) if s.n else None,
-                        dust=DustFrame(dust.density, dust.grid.origin, dust.grid.cell_size),
-                        springs_intact=sim.spring_intact.astype(bool))
+        p.step()
+        if render:
+            p.render()
         times.append(time.perf_counter() - t0)
+    p.release()
     t = np.array(times[1:])
     return {"frames": frames, "fps": float(1.0 / t.mean()), "ms_per_frame": float(t.mean() * 1e3)}
 
