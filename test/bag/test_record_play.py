@@ -50,7 +50,12 @@ def run_netns(script: str, domain: int, cwd: Path, timeout: float = 90) -> subpr
 
 
 def _slope(bag_ns: list[int], wall_s: list[float]) -> float:
-    """Least-squares d(arrival wall time)/d(bag time): 1/rate when timing is kept."""
+    """Least-squares d(arrival wall time)/d(bag time): 1/rate when timing is kept.
+    Fitted over the second half of the messages: the first ones can arrive in one burst
+    when the subscriber matched the player's writer just after they were sent (seen once
+    in a full-suite run: slope 0.24 for 0.5), which says nothing about the pacing."""
+    h = len(bag_ns) // 2
+    bag_ns, wall_s = bag_ns[h:], wall_s[h:]
     xs = [(t - bag_ns[0]) / 1e9 for t in bag_ns]
     mx, my = sum(xs) / len(xs), sum(wall_s) / len(wall_s)
     return sum((x - mx) * (y - my) for x, y in zip(xs, wall_s)) / \
