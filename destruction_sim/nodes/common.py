@@ -272,6 +272,27 @@ def pin_discovery_to_loopback() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def check_unknown_parameters(node: Node) -> None:
+    """Refuse parameters given to ``node`` (params file section, ``-p``) that it does not
+    declare: a typo in a YAML key is reported with the closest names, never ignored. Nodes
+    that take free-form keys and check them themselves (edem_node: the scene) set
+    ``accepts_undeclared_parameters = True``; ``qos_overrides.*`` is rclpy's own."""
+    if getattr(node, "accepts_undeclared_parameters", False):
+        return
+    given = getattr(node, "_parameter_overrides", None) or {}
+    bad = sorted(n for n in given if not node.has_parameter(n) and not n.startswith("qos_overrides."))
+    if not bad:
+        return
+    import difflib
+    names = sorted(node._parameters)  # declared names (rclpy keeps them here)
+    hints = []
+    for n in bad:
+        close = difflib.get_close_matches(n, names, n=2)
+        hints.append(f"'{n}'" + (f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""))
+    raise ParameterError(f"{node.get_name()}: unknown parameter{'s' if len(bad) > 1 else ''} {', '.join(hints)}; "
+                         f"its parameters: {', '.join(n for n in names if n != 'use_sim_time')}")
+
+
 def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], bool]], None] | None = None,
              args: list[str] | None = None) -> int:
     """Shared ``main()``: init, build the node, spin until SIGINT/SIGTERM (or run
@@ -291,6 +312,7 @@ def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], boo
     rc = 0
     try:
         node = factory()
+        check_unknown_parameters(node)
         should_stop = lambda: stop["signal"] is not None  # noqa: E731
         if spin is not None:
             spin(node, should_stop)

@@ -56,6 +56,8 @@ def stamp_of(t: float):
 
 
 class EdemNode(Node):
+    accepts_undeclared_parameters = True   # the scene's keys: checked by the scene parser (ConfigError)
+
     def __init__(self):
         super().__init__("edem_node")
         self.mode = declare(self, "mode", "offline", "offline (lockstep, nothing lost) or realtime (paced)",
