@@ -132,20 +132,27 @@ class DebrisSim:
         orientations (K,4) quaternions x y z w (default identity);
         density (K,) or scalar kg/m^3 (drag of a piece; default params.density).
         """
+        from destruction_sim.core.validate import array
         p = self.params
-        el = np.asarray(elements, dtype=np.int64).reshape(-1)
+        el = array("fracture elements", np.asarray(elements).reshape(-1), (-1,), lo=0, dtype=np.int64)
         k = len(el)
-        pos = np.asarray(positions, dtype=np.float64).reshape(k, 3)
-        vel = np.asarray(velocities, dtype=np.float64).reshape(k, 3)
-        mass = np.asarray(masses, dtype=np.float64).reshape(k)
-        rmax = np.broadcast_to(np.asarray(r_max, dtype=np.float64), (k,))
-        rdust = np.broadcast_to(np.asarray(r_dust, dtype=np.float64), (k,))
-        gsm = np.broadcast_to(np.asarray(gs_modulus, dtype=np.float64), (k,))
-        dens = np.broadcast_to(np.asarray(p.density if density is None else density, dtype=np.float64), (k,))
+        pos = array("fracture positions", positions, (k, 3))
+        vel = array("fracture velocities", velocities, (k, 3))
+        mass = array("fracture masses", masses, (k,), lo=0.0, lo_open=True)
+        rmax = array("fracture r_max", r_max, (k,), lo=0.0, lo_open=True, broadcast=True)
+        rdust = array("fracture r_dust", r_dust, (k,), lo=0.0, lo_open=True, broadcast=True)
+        gsm = array("fracture gs_modulus", gs_modulus, (k,), lo=0.0, lo_open=True, broadcast=True)
+        dens = array("debris density", p.density if density is None else density, (k,), lo=0.0, lo_open=True,
+                     broadcast=True)
         quat = (np.tile([0.0, 0.0, 0.0, 1.0], (k, 1)) if orientations is None
-                else np.asarray(orientations, dtype=np.float64).reshape(k, 4))
+                else array("fracture orientations", orientations, (k, 4)))
+        if k and np.any(np.abs(np.linalg.norm(quat, axis=1) - 1.0) > 1e-3):
+            raise ValueError("fracture orientations: quaternions must be unit length (x y z w)")
         if cells is None and face_normals is None:
             raise ValueError("need cells (CellGeometry) or a face_normals callback")
+        if cells is not None and k and el.max() >= cells.n_elements:
+            raise ValueError(f"fracture elements: element {int(el.max())} is not in the cell geometry "
+                             f"({cells.n_elements} elements)")
 
         frac = laws.dust_fraction(rdust, rmax, gsm)
         dust_m = frac * mass

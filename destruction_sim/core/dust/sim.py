@@ -64,6 +64,8 @@ ENCODING_FLOAT32 = 0
 ENCODING_UINT8 = 1
 ENCODING_FLOAT16 = 2
 _ENC_NAMES = {"float32": ENCODING_FLOAT32, "uint8": ENCODING_UINT8, "float16": ENCODING_FLOAT16}
+MAX_DENSITY = 1.0e30   # kg/m^3, most a source may put in one cell: float32 grid, headroom for advection sums
+MAX_SOURCE_SPEED = 1.0e4   # m/s, fastest dust source velocity accepted (fragments fly at tens of m/s)
 
 
 @dataclass
@@ -209,13 +211,22 @@ class DustSim:
         """Inject dust: masses (K,) kg at positions (K,3) m with velocities (K,3) m/s.
 
         Points outside the grid go to the nearest cell (clamped)."""
-        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        if len(pos) == 0:
+        from destruction_sim.core.validate import array
+        m = array("dust source masses", np.asarray(masses, dtype=float).reshape(-1), (-1,), lo=0.0)
+        k = len(m)
+        pos = array("dust source positions", positions, (k, 3)) if k else np.zeros((0, 3))
+        vel = array("dust source velocities", velocities, (k, 3)) if k else np.zeros((0, 3))
+        if k == 0:
             return
-        vel = np.ascontiguousarray(np.asarray(velocities, dtype=np.float64).reshape(-1, 3))
-        m = np.asarray(masses, dtype=np.float64).reshape(-1)
-        if np.any(m < 0):
-            raise ValueError("negative dust mass")
+        fast = np.abs(vel).max(axis=1) > MAX_SOURCE_SPEED
+        if fast.any():
+            i = int(np.argmax(fast))
+            raise ValueError(f"dust source velocities: entry {i} = {vel[i].tolist()} m/s exceeds {MAX_SOURCE_SPEED:g} m/s")
+        big = m / self.grid.cell_volume > MAX_DENSITY
+        if big.any():
+            i = int(np.argmax(big))
+            raise ValueError(f"dust source masses: entry {i} = {m[i]!r} kg would put more than {MAX_DENSITY:g} "
+                             f"kg/m^3 in one cell (the density grid is float32)")
         g = self.grid
         cell_pos = (pos - g.origin) / g.cell_size
         hi = np.asarray(g.dims, dtype=np.float64) - 1e-6

@@ -111,7 +111,11 @@ class ObjectInfo:
     pack_stats: dict = field(default_factory=dict)
 
 
-def _finite(x, name, n=None, positive=False):
+MAX_RIGID_SIZE = 1.0e3   # m, largest rigid-body radius / half extent accepted (1 km; its mass must stay finite)
+MIN_RIGID_SIZE = 1.0e-6  # m, smallest (1 um; its volume and inertia must not underflow)
+
+
+def _finite(x, name, n=None, positive=False, hi=None, lo=None):
     a = np.asarray(x, dtype=np.float64)
     if n is not None:
         a = a.reshape(-1)
@@ -121,6 +125,10 @@ def _finite(x, name, n=None, positive=False):
         raise ValueError(f"{name}: must be finite (no NaN/inf), got {x!r}")
     if positive and np.any(a <= 0):
         raise ValueError(f"{name}: must be > 0, got {x!r}")
+    if lo is not None and np.any(a < lo):
+        raise ValueError(f"{name}: must be >= {lo:g}, got {x!r}")
+    if hi is not None and np.any(a > hi):
+        raise ValueError(f"{name}: must be <= {hi:g}, got {x!r}")
     return a
 
 
@@ -283,6 +291,11 @@ class EdemSim:
             if density is not None:
                 raise ValueError(f"{name}: give mass or density, not both")
             mass = float(_finite(mass, f"{name}: mass", positive=True))
+        inertia = 0.4 * mass * radius * radius
+        ib = np.asarray(inertia_b) * mass
+        if not (0.0 < mass < np.inf and 0.0 < inertia < np.inf and np.all((ib > 0) & np.isfinite(ib))):
+            raise ValueError(f"{name}: mass {mass!r} kg with size {radius!r} m gives a mass or inertia that is "
+                             "zero or not finite")
         oid = len(self.objects)
         idx = self.state.n_elements
         self._append_elements(c[None], v[None], q[None], w[None], np.array([radius]), np.array([mass]),
@@ -301,7 +314,7 @@ class EdemSim:
         """A rigid ball = one large element (Sect. 3.1.2). mass (kg) or density (kg/m^3; default
         the material's). material: params.MaterialParams (default steel). Returns object id."""
         name = name or f"rigid_sphere_{len(self.objects)}"
-        r = float(_finite(radius, f"{name}: radius", positive=True))
+        r = float(_finite(radius, f"{name}: radius", positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE))
         return self._spawn_rigid(K.LARGE_SPHERE, name, center, r, mass, density, velocity, angular_velocity,
                                  (0, 0, 0, 1), material, kinematic, np.zeros(3), np.full(3, 0.4 * r * r),
                                  4.0 / 3.0 * math.pi * r ** 3)
@@ -313,7 +326,7 @@ class EdemSim:
         corners), other boxes (corner in box: edge-on-edge contact is not detected).
         Returns object id."""
         name = name or f"rigid_box_{len(self.objects)}"
-        h = _finite(half_extents, f"{name}: half_extents", 3, positive=True)
+        h = _finite(half_extents, f"{name}: half_extents", 3, positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE)
         ib = np.array([h[1] ** 2 + h[2] ** 2, h[0] ** 2 + h[2] ** 2, h[0] ** 2 + h[1] ** 2]) / 3.0
         return self._spawn_rigid(K.LARGE_BOX, name, center, float(np.linalg.norm(h)), mass, density, velocity,
                                  angular_velocity, orientation, material, kinematic, h, ib, 8.0 * float(np.prod(h)))
