@@ -466,3 +466,37 @@ def test_recorder_timed_flush_bounds_loss(tmp_path):
     assert [deserialize_message(m.data, String).data for m in r.messages()] == \
         [f"msg {i}" for i in range(5)]
     assert any(isinstance(p, BagTruncatedError) for p in r.problems)   # killed, not finalized
+
+
+def test_recorder_on_a_full_disk_stops_cleanly_and_keeps_what_it_wrote(tmp_path):
+    """The bag's file system fills up mid-run (a 3 MiB tmpfs in a private mount namespace):
+    the recorder says so, exits non-zero, and every message up to its last written chunk is
+    readable, in order."""
+    (tmp_path / "burst.py").write_text(BURST)
+    (tmp_path / "small").mkdir()
+    script = """
+    unshare -m -- bash -euo pipefail -c '
+      mount -t tmpfs -o size=3m tmpfs small
+      set +e
+      $PY -m destruction_sim.nodes.bag_recorder --ros-args -p output:=small/bag \\
+          -p "topics:=[/img]" -p compression:=none -p chunk_size:=262144 -p flush_interval_s:=0.0 \\
+          > rec.out 2> rec.err &
+      REC=$!
+      $PY burst.py 100000 80 > burst.out
+      wait $REC
+      echo "rc=$?" > rc.txt
+      cp -r small/bag kept
+    '
+    """
+    run_netns(textwrap.dedent(script), domain=121, cwd=tmp_path, timeout=120)
+    assert (tmp_path / "rc.txt").read_text().split() == ["rc=1"]
+    err = (tmp_path / "rec.err").read_text()
+    assert "write failed, stopping" in err and "No space left on device" in err, err[-2000:]
+    rec = _json_lines(tmp_path / "rec.out")[-1]
+    assert rec["finalized"] is False and "No space left on device" in rec["error"]
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    r = BagReader(tmp_path / "kept")
+    frames = [int(deserialize_message(m.data, Image).header.frame_id) for m in r.messages()]
+    assert 10 <= len(frames) < 80 and frames == list(range(len(frames)))     # a readable prefix, ~2.5 MB
+    assert r.problems                                                        # and it says it was cut short
