@@ -130,8 +130,9 @@ def cmd_run(args) -> int:
     scene_file = resolve_scene(args.scene)
     # Validate the scene before starting any process: a typo is reported here, in one line.
     from destruction_sim.core import scene as scene_mod
+    from destruction_sim.nodes.edem_node import NODE_PARAMS
     try:
-        cfg = scene_mod.load_scene_file(scene_file)
+        cfg = scene_mod.load_scene_file(scene_file, ignore=NODE_PARAMS)
     except (ValueError, KeyError, OSError) as e:
         raise CliError(f"{scene_file}: {e}") from None
     frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
@@ -203,6 +204,8 @@ def cmd_run(args) -> int:
     old_term = signal.signal(signal.SIGTERM, on_sig)
     failure = None
     restarts: list[dict] = []
+    rss: dict[str, list] = {}          # node -> [[wall s, frame, resident MiB], ...] once a second
+    last_rss = 0.0
     last = {}
     buf = b""
     t_first = None
@@ -239,6 +242,10 @@ def cmd_run(args) -> int:
                 what = "the first frame (building the scene, compiling kernels)" if not last else \
                     f"frame {shown + 1} (the slowest consumer holds the lockstep)"
                 print(f"  ... waiting for {what}, {now - t_start:.0f} s", flush=True)
+            if shown >= 1 and now - last_rss >= 1.0:
+                last_rss = now
+                for n, mb in launcher.rss_mb().items():
+                    rss.setdefault(n, []).append([round(now - t_start, 2), shown, round(mb, 1)])
             dead = launcher.poll()
             for p in dead:
                 if p.name == "edem_node" and p.returncode == 0:
@@ -271,7 +278,7 @@ def cmd_run(args) -> int:
         print(f"dsim: {failure}; last lines of its log ({launcher.nodes[name].log_path}):", file=sys.stderr)
         print(launcher.log_tail(name), file=sys.stderr)
     summary = build_summary(out, scene_file.stem, mode, frames, wall, t_first, codes, failure,
-                            interrupted["sig"], restarts)
+                            interrupted["sig"], restarts, rss)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"dsim: {summary['frames']} frames, {summary['sim_time_s']:.3f} s simulated in {wall:.1f} s; "
           f"springs broken {summary['springs_broken']}, elements fractured {summary['elements_fractured']}; "
@@ -304,7 +311,7 @@ def restart_args(name: str, n: int, out: Path, reports: Path) -> list[str]:
 
 
 def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: float, t_first,
-                  codes: dict, failure, sig, restarts: list | None = None) -> dict:
+                  codes: dict, failure, sig, restarts: list | None = None, rss: dict | None = None) -> dict:
     edem = _read_json(out / "reports" / "edem_node.json")
     rec = _read_json(out / "reports" / "bag_recorder.json")
     debris = _read_json(out / "reports" / "debris_node.json")
@@ -338,6 +345,9 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
         # each restarted node missed before it rejoined
         "restarts": list(restarts or []),
         "gaps": edem.get("rejoins", []),
+        "impacts": edem.get("impacts", 0),
+        # resident memory per node: [wall s since start, frame, MiB], once a second from frame 1 on
+        "rss_mb": dict(rss or {}),
     }
 
 

@@ -126,6 +126,22 @@ class Launcher:
                 out.append(p)
         return out
 
+    def rss_mb(self) -> dict[str, float]:
+        """Resident memory of each running node process, MiB (from /proc; Linux)."""
+        out = {}
+        for n, p in self.nodes.items():
+            if p.popen is None or p.returncode is not None:
+                continue
+            try:
+                with open(f"/proc/{p.popen.pid}/status") as f:
+                    for line in f:
+                        if line.startswith("VmRSS:"):
+                            out[n] = int(line.split()[1]) / 1024.0
+                            break
+            except OSError:
+                pass
+        return out
+
     def running(self) -> list[str]:
         return [n for n, p in self.nodes.items() if p.returncode is None]
 

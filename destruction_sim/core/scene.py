@@ -20,8 +20,9 @@ from .shapes import Box, Cylinder, Sphere, TriangleMesh
 CONFIG_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "config"))
 
 
-def load_scene_file(path, node_name: str = "edem_node") -> SceneConfig:
-    """Parse and validate a scene YAML (``<node_name>: ros__parameters: {...}``)."""
+def load_scene_file(path, node_name: str = "edem_node", ignore=()) -> SceneConfig:
+    """Parse and validate a scene YAML (``<node_name>: ros__parameters: {...}``). Keys in
+    ``ignore`` are the node's own parameters (mode, lockstep_window, ...), not the scene's."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ConfigError(path, "no such scene file")
@@ -37,7 +38,8 @@ def load_scene_file(path, node_name: str = "edem_node") -> SceneConfig:
     if not isinstance(sec, dict) or "ros__parameters" not in sec:
         raise ConfigError(f"{node_name}.ros__parameters", f"{path}: missing")
     name = os.path.splitext(os.path.basename(path))[0]
-    return parse_scene_dict(sec["ros__parameters"], name=name, base_dir=os.path.dirname(os.path.abspath(path)))
+    params = {k: v for k, v in (sec["ros__parameters"] or {}).items() if k not in set(ignore)}
+    return parse_scene_dict(params, name=name, base_dir=os.path.dirname(os.path.abspath(path)))
 
 
 def scene_from_params(flat: dict, name: str = "", base_dir: str = ".") -> SceneConfig:

@@ -46,7 +46,8 @@ from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 
 NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
-               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "use_sim_time")
+               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "use_sim_time",
+               "impact_period_s", "impact_origin", "impact_velocity", "impact_radius", "impact_spread")
 
 
 def stamp_of(t: float):
@@ -83,6 +84,22 @@ class EdemNode(Node):
                                   "spawn requests accepted per second at most", 0.01, 1000.0)
         self.max_speed = declare(self, "max_impactor_speed", 500.0,
                                  "m/s, fastest impactor a request may ask for", 0.0, 1e5)
+        self.impact_period = declare(self, "impact_period_s", 0.0, "s of simulated time between repeated "
+                                     "impacts (0 = none): a steel ball is (re)launched from impact_origin with "
+                                     "impact_velocity every period (soak runs)", 0.0, 1e6)
+        self.impact_origin = declare(self, "impact_origin", [0.0, -0.4, 0.2], "m, where the repeated-impact ball "
+                                     "starts")
+        self.impact_velocity = declare(self, "impact_velocity", [0.0, 15.0, 0.0], "m/s, its velocity at launch")
+        self.impact_radius = declare(self, "impact_radius", 0.05, "m, its radius", 1e-3, 10.0)
+        self.impact_spread = declare(self, "impact_spread", 0.0, "m: launch n is offset in x and z by up to "
+                                     "this much (a low-discrepancy sequence), so the impacts cover the target",
+                                     0.0, 1e3)
+        for nm, v in (("impact_origin", self.impact_origin), ("impact_velocity", self.impact_velocity)):
+            if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
+                raise ParameterError(f"{nm}: expected 3 finite numbers, got {list(v)}")
+        self._impact_oid = None
+        self._next_impact = 0.0
+        self.impacts = 0
         scene_ref = declare(self, "scene", "", "built-in scene name or params file; empty: this node's "
                             "own scene parameters")
 
@@ -94,7 +111,8 @@ class EdemNode(Node):
             from destruction_sim.core.params import flatten
             path = _resolve_scene(scene_ref)
             doc = yaml.safe_load(path.read_text()) or {}
-            base = flatten(((doc.get("edem_node") or {}).get("ros__parameters")) or {})
+            base = {k: v for k, v in flatten(((doc.get("edem_node") or {}).get("ros__parameters")) or {}).items()
+                    if k not in NODE_PARAMS}      # the node's own parameters are not the scene's
             base.update(flat)
             cfg = scene_mod.scene_from_params(base, name=path.stem, base_dir=str(path.parent))
         else:
@@ -308,6 +326,9 @@ class EdemNode(Node):
             ev = None
         else:
             self._apply_pose()
+            if self.impact_period > 0 and self.sim.sim_time >= self._next_impact - 1e-12:
+                self._launch_impact()
+                self._next_impact += self.impact_period
             ev = self.sim.advance_frame()
         stamp = stamp_of(self.sim.sim_time)
         nb = nf = 0
@@ -330,6 +351,24 @@ class EdemNode(Node):
         self.frame_walls.append(round(self._last_progress_t - self.t_wall0, 6))
         if self.progress:
             print("PROGRESS " + json.dumps(self._status()), flush=True)
+
+    def _launch_impact(self) -> None:
+        """Repeated impacts: the first launch spawns the ball (and re-sends the geometry);
+        later ones put the same ball back at the origin with the launch velocity, so a soak
+        run does not grow the scene."""
+        k, sp = self.impacts, self.impact_spread
+        # golden-ratio sequences: launch points spread evenly over [-sp, sp]^2, deterministic
+        dx, dz = sp * (2.0 * ((k * 0.6180339887) % 1.0) - 1.0), sp * (2.0 * ((k * 0.7548776662) % 1.0) - 1.0)
+        o = (float(self.impact_origin[0]) + dx, float(self.impact_origin[1]), float(self.impact_origin[2]) + dz)
+        v = tuple(float(x) for x in self.impact_velocity)
+        if self._impact_oid is None:
+            self._impact_oid = self.sim.spawn_rigid_sphere(o, self.impact_radius, velocity=v, name="repeated_impact")
+            self._publish_geometry()
+        else:
+            i = self.sim.objects[self._impact_oid].first
+            st = self.sim.state
+            st.pos[i], st.vel[i], st.omega[i] = o, v, 0.0
+        self.impacts += 1
 
     def _publish_broken_springs(self) -> None:
         """Latched: every spring broken up to the last published frame, one SpringBreaks
@@ -373,7 +412,7 @@ class EdemNode(Node):
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
                 "rejected": dict(self.rejected), "mode": self.mode,
-                "rejoins": list(self.lockstep.rejoins)}
+                "rejoins": list(self.lockstep.rejoins), "impacts": self.impacts}
 
     def close(self) -> None:
         write_report(self.report_file, self.report())
