@@ -15,7 +15,8 @@
   quarter and over the last quarter of the run.
 ``main`` starts the run with a simulated duration of as many seconds as wall seconds
 asked and stops it with SIGINT when the wall time is up (the graph may run slower than
-real time: the realtime factor is reported). ``check(result)`` lists what fails: RSS growth above ``max(20 MiB, 10 %)`` for a node, an
+real time: the realtime factor is reported). ``check(result)`` lists what fails: RSS growth above ``max(20 MiB, 10 %)`` for a node (the
+recorder also 1.1 kB per MCAP chunk written: CHUNK_INDEX_BYTES), an
 event lost, a latency median grown by more than ``max(50 ms, 50 %)``.
 """
 from __future__ import annotations
@@ -31,6 +32,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 EVENT_TOPICS = ("/edem/spring_breaks", "/edem/element_fractures", "/dust/sources")
+# The recorder's MCAP writer keeps one chunk index per written chunk until the bag is closed
+# (the summary needs them; rosbag2's MCAP plugin does the same): its memory grows with the
+# bag, not with time. Allowed growth per chunk written: measured with tracemalloc, 1048 B
+# per chunk of ~15 messages on 6 channels (mcap 1.x Writer).
+CHUNK_INDEX_BYTES = 1100
 __all__ = ["analyze", "check", "main"]
 
 
@@ -69,6 +75,18 @@ def analyze(out: Path) -> dict:
             h = deserialize_message(m.data, Image).header
             images[(h.stamp.sec, h.stamp.nanosec)] = m.log_time
     lat = sorted((k, (images[k] - states[k]) / 1e6) for k in images if k in states)
+    chunks = 0
+    try:
+        from mcap.reader import make_reader
+        for f in sorted((out / "bag").glob("*.mcap")):
+            with open(f, "rb") as fh:
+                summ = make_reader(fh).get_summary()
+                chunks += len(summ.chunk_indexes) if summ is not None else 0
+    except Exception:  # noqa: BLE001 - an unfinalized bag: no summary, no allowance
+        pass
+    if "bag_recorder" in rss:
+        rss["bag_recorder"]["chunks_written"] = chunks
+        rss["bag_recorder"]["allowance_mb"] = round(CHUNK_INDEX_BYTES * chunks / 2**20, 1)
     n = len(lat)
     latency = {"frames": n,
                "second_quarter": _median([v for _k, v in lat[n // 4:n // 2]]),
@@ -84,7 +102,7 @@ def check(r: dict) -> list[str]:
     if r.get("failure"):  # an interruption by the soak's own SIGINT is not a failure
         bad.append(f"run failed: {r['failure']}")
     for node, m in r["rss_mb"].items():
-        if m["growth"] > max(20.0, 0.10 * m["after_warmup"]):
+        if m["growth"] > max(20.0, 0.10 * m["after_warmup"]) + m.get("allowance_mb", 0.0):
             bad.append(f"{node}: resident memory grew {m['growth']} MiB after warm-up ({m['after_warmup']} -> {m['end']})")
     for t, c in r["events"].items():
         if c["published"] != c["recorded"]:

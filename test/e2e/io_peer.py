@@ -4,7 +4,9 @@
 2. calls it with a sane kinematic sphere: must be accepted;
 3. streams PoseStamped on /edem/impactor_pose along a line and reads /edem/element_states:
    the impactor element must follow the commanded positions;
-4. sends a pose in an unknown frame: ignored (the element does not jump there).
+4. sends a pose in an unknown frame: ignored (the element does not jump there);
+5. floods the spawn service with 20 requests at once: at most 5 accepted, the rest refused
+   as rate limited, every one answered.
 Prints one line per check: "OK name" or "FAIL name why", then "DONE".
 """
 import math
@@ -93,6 +95,20 @@ def main():
     idx = np.nonzero(cv.get(s, "object_ids") == oid)[0] if s is not None and oid is not None else []
     far = len(idx) and np.linalg.norm(cv.get(s, "positions", (-1, 3))[idx[0]] - [5, 5, 5]) < 1.0
     print("OK foreign_frame_ignored" if len(idx) and not far else "FAIL foreign_frame_ignored")
+    # a flood: 20 spawn requests at once; the node accepts at most spawn_rate_limit_hz (5)
+    # per second and refuses the rest with a reason, and keeps running
+    flood = SpawnImpactor.Request(shape=0, radius=0.02, mass=0.1)
+    flood.pose.position.x, flood.pose.position.y, flood.pose.position.z = 1.5, 1.5, 0.1
+    flood.pose.orientation.w = 1.0
+    futs = [cli.call_async(flood) for _ in range(20)]
+    t0 = time.monotonic()
+    while not all(f.done() for f in futs) and time.monotonic() - t0 < timeout:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    res = [f.result() for f in futs if f.done()]
+    acc = sum(r.accepted for r in res)
+    limited = sum((not r.accepted) and "rate limited" in r.reason for r in res)
+    print("OK flood_rate_limited" if len(res) == 20 and 1 <= acc <= 5 and acc + limited == 20
+          else f"FAIL flood_rate_limited answered {len(res)} accepted {acc} rate-limited {limited}")
     r = call(good)  # the node is still up and answering
     print("OK still_serving" if r is not None else "FAIL still_serving")
     print("DONE", flush=True)

@@ -3,7 +3,8 @@
 edem_node runs realtime on a small scene in a private network namespace; a peer process
 (io_peer.py) calls the spawn service with a NaN velocity (refused, with a reason, node
 stays up), spawns a kinematic ball, drives it with a PoseStamped stream (the element
-follows), and sends a pose in an unknown frame (ignored).
+follows), sends a pose in an unknown frame (ignored) and floods the service (rate limited,
+counted).
 """
 import os
 import subprocess
@@ -32,11 +33,11 @@ def test_spawn_service_and_pose_driven_impactor(ros_domain, tmp_path):
     fails = [ln for ln in out if ln.startswith("FAIL")]
     assert not fails, "\n".join(fails) + "\n" + log[-3000:]
     assert {"OK nan_refused", "OK spawn_accepted", "OK pose_followed", "OK foreign_frame_ignored",
-            "OK still_serving"} <= set(out)
+            "OK flood_rate_limited", "OK still_serving"} <= set(out)
     assert "EDEM_RC=0" in out, log[-3000:]
     import json
     rep = json.loads(report.read_text())
-    assert rep["rejected"]["spawn"] >= 1 and rep["rejected"]["pose"] >= 1
+    assert rep["rejected"]["spawn"] >= 1 + 15 and rep["rejected"]["pose"] >= 1   # NaN + the flood
     assert rep["accepted"]["spawn"] >= 1 and rep["accepted"]["pose"] > 10
 
 
