@@ -7,6 +7,7 @@
   ``run_in_netns``: a fresh network namespace (``unshare --net``) with only ``lo`` up, so
   no DDS packet can reach any other address. (``./dsim test`` also runs the whole suite
   inside one such namespace.)
+* Scene cache: ``DSIM_CACHE_DIR`` is a fresh directory per session (unless set).
 """
 from __future__ import annotations
 
@@ -33,6 +34,11 @@ def _ensure_env() -> None:
 
 
 def pytest_sessionstart(session):  # noqa: D103
+    # the scene cache (core/cache.py) of this session only: nothing from a user's
+    # ~/.cache leaks in, and the session's own runs share it (nodes inherit the variable)
+    if "DSIM_CACHE_DIR" not in os.environ:
+        import tempfile
+        os.environ["DSIM_CACHE_DIR"] = tempfile.mkdtemp(prefix="dsim-test-cache-")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)

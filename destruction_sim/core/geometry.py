@@ -42,8 +42,12 @@ def object_geometry(sim, object_id: int) -> cells_mod.CellGeometry:
         global_ids = np.nonzero(inside)[0]
         local = pairs[inside] - sl.start
         planes = shape.planes() if getattr(shape, "is_convex", False) and hasattr(shape, "planes") else None
-        g = cells_mod.compute_cells(centres, v, t, springs=local, convex=getattr(shape, "is_convex", None),
-                                    planes=planes)
+        from . import cache
+        conv = getattr(shape, "is_convex", None)
+        ck = cache.key(centres, np.asarray(v, float), np.asarray(t), local, conv,
+                       planes, cache.source_hash(cells_mod))
+        g = cache.get_or_compute("cells", ck, lambda: cells_mod.compute_cells(centres, v, t, springs=local,
+                                                                             convex=conv, planes=planes))
         fs = g.face_springs.astype(np.int64)
         g.face_springs = np.where(fs >= 0, global_ids[np.clip(fs, 0, None)] if len(global_ids) else -1,
                                   -1).astype(np.int32)

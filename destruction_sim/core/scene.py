@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import yaml
 
-from . import packing
+from . import cache, packing
+from .edem import kernels as K
 from .edem.sim import EdemSim
 from .params import ConfigError, SceneConfig, make_material, parse_scene_dict, unflatten
 from .shapes import Box, Cylinder, Sphere, TriangleMesh
@@ -89,10 +91,14 @@ def make_shape(o, base_dir: str = "."):
         return Cylinder(c, o.radius, o.height / 2.0)
     p = o.mesh_file if os.path.isabs(o.mesh_file) else os.path.join(base_dir, o.mesh_file)
     m = TriangleMesh.from_file(p)
-    import numpy as np
-
     # mesh_file coordinates are taken relative to the object's center
     return TriangleMesh(m.vertices + np.asarray(c), m.triangles, name=p)
+
+
+def _shape_state(shape) -> dict:
+    """The public attributes of a shape (arrays, numbers, strings): what its geometry is made of."""
+    return {k: v for k, v in vars(shape).items() if not k.startswith("_") and k != "name"
+            and isinstance(v, (np.ndarray, int, float, str, bool, tuple, list))}
 
 
 def build(cfg: SceneConfig) -> EdemSim:
@@ -114,10 +120,15 @@ def build(cfg: SceneConfig) -> EdemSim:
         if o.kind == "edem":
             shape = make_shape(o, cfg.base_dir)
             seed = o.seed if o.seed is not None else cfg.seed + idx
+            kw = dict(max_iterations=pk.max_iterations, still_displacement=pk.still_displacement,
+                      still_overlap=pk.still_overlap, max_spring_length=pk.max_spring_length,
+                      segment_samples=pk.segment_samples)
             try:
-                pr = packing.fill(shape, o.elements, o.element_radius, seed, max_iterations=pk.max_iterations,
-                                  still_displacement=pk.still_displacement, still_overlap=pk.still_overlap,
-                                  max_spring_length=pk.max_spring_length, segment_samples=pk.segment_samples)
+                # deterministic for (shape, n, r, seed, packing parameters, code): cached on disk
+                ck = cache.key(type(shape).__name__, _shape_state(shape), int(o.elements), float(o.element_radius),
+                               int(seed), kw, cache.source_hash(packing, K))
+                pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, o.elements, o.element_radius,
+                                                                             seed, **kw))
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
             sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity)
