@@ -48,7 +48,7 @@ from rclpy.signals import SignalHandlerOptions
 from destruction_sim.bag.reader import BagReader
 from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
 from destruction_sim.nodes.bag_recorder import _strings, import_type
-from destruction_sim.nodes.common import ParameterError, declare
+from destruction_sim.nodes.common import ParameterError, declare, teardown_watchdog
 from destruction_sim.nodes.qos import MAX_LOCKSTEP_WINDOW
 
 __all__ = ["BagPlayer", "main", "playback_qos"]
@@ -367,6 +367,7 @@ def main(args: list[str] | None = None) -> int:
         traceback.print_exc()
         rc = 1
     finally:
+        teardown_watchdog(rc)          # the report is printed; DDS teardown must not hang us
         if ex is not None:
             ex.shutdown(timeout_sec=1.0)
         if spinner is not None:

@@ -48,7 +48,7 @@ from rclpy.signals import SignalHandlerOptions
 from destruction_sim.bag import rosbag2 as r2
 from destruction_sim.bag.rosbag2 import BagError, BagWriteError
 from destruction_sim.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
-from destruction_sim.nodes.common import ParameterError, declare, steady_clock
+from destruction_sim.nodes.common import ParameterError, declare, steady_clock, teardown_watchdog
 
 SCENE_METADATA = "destruction_sim"   # MCAP metadata record: scene_file, scene_yaml
 
@@ -365,6 +365,7 @@ def main(args: list[str] | None = None) -> int:
             except Exception:  # noqa: BLE001
                 traceback.print_exc()
                 rc = rc or 1
+            teardown_watchdog(rc)      # the bag is finalized; DDS teardown must not hang us
             node.destroy_node()
         rclpy.try_shutdown()
         for s, h in old.items():

@@ -272,6 +272,25 @@ def pin_discovery_to_loopback() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+TEARDOWN_LIMIT_S = 15.0   # s a node may take to destroy its DDS entities after its data is safe
+
+
+def teardown_watchdog(rc: int, limit_s: float = TEARDOWN_LIMIT_S) -> None:
+    """Exit with ``rc`` if the DDS teardown that follows hangs. Call it once reports, bags and
+    videos are written. Fast DDS 2.14 can spin forever at 100 % CPU in delete_participant
+    (DomainParticipant::set_listener waits for an in-flight listener callback; seen here:
+    a bag_player spun for 52 minutes after its test had gone; eProsima/Fast-DDS#6513)."""
+    import threading
+
+    def fire():
+        time.sleep(limit_s)
+        sys.stderr.write(f"{sys.argv[0].rsplit('/', 1)[-1]}: DDS teardown hung for {limit_s:.0f} s; exiting\n")
+        sys.stderr.flush()
+        os._exit(rc)
+
+    threading.Thread(target=fire, name="teardown-watchdog", daemon=True).start()
+
+
 def check_unknown_parameters(node: Node) -> None:
     """Refuse parameters given to ``node`` (params file section, ``-p``) that it does not
     declare: a typo in a YAML key is reported with the closest names, never ignored. Nodes
@@ -342,6 +361,7 @@ def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], boo
                 except Exception:  # noqa: BLE001
                     traceback.print_exc()
                     rc = rc or 1
+            teardown_watchdog(rc)
             node.destroy_node()
         rclpy.try_shutdown()
         for sg, h in old.items():

@@ -33,6 +33,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from tf2_msgs.msg import TFMessage
 
@@ -48,6 +49,9 @@ NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "start
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
                "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "use_sim_time",
                "impact_period_s", "impact_origin", "impact_velocity", "impact_radius", "impact_spread")
+
+
+SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
 
 
 def stamp_of(t: float):
@@ -139,7 +143,11 @@ class EdemNode(Node):
         self.pub_tf = self.create_publisher(TFMessage, "/tf_static", qos_for("latched"))
         self.pub_broken = self.create_publisher(SpringBreaks, "/edem/broken_springs", qos_for("latched"))
         self._break_log: list = []      # every frame's SpringBreaks (core), for /edem/broken_springs
-        self.srv = self.create_service(SpawnImpactor, "/edem/spawn_impactor", self._on_spawn)
+        # a request queue deeper than rclpy's default 10: a burst of requests is answered (most
+        # of them "rate limited") instead of being dropped unseen by DDS
+        self.srv = self.create_service(SpawnImpactor, "/edem/spawn_impactor", self._on_spawn,
+                                       qos_profile=QoSProfile(depth=SPAWN_QUEUE_DEPTH,
+                                                              reliability=ReliabilityPolicy.RELIABLE))
         self.sub_pose = self.create_subscription(PoseStamped, "/edem/impactor_pose", self._on_pose,
                                                  qos_for("input"))
         self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"))
