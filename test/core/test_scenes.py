@@ -3,6 +3,7 @@
 import copy
 import os
 
+import numba
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
@@ -97,6 +98,7 @@ def _run(sim, seconds):
 
 def test_wall_ball_ball_passes_hole_opens_rest_joined():
     sim = scene.load("wall_ball")
+    sim.threads = ALL_THREADS
     n = sim.object_elements(0).stop
     ball = sim.object_elements(1).start
     evs = _run(sim, 0.2)
@@ -119,6 +121,7 @@ def test_wall_ball_ball_passes_hole_opens_rest_joined():
 
 def test_fragile_ball_crumbles():
     sim = scene.load("fragile_wall_ball")
+    sim.threads = ALL_THREADS
     bsl = sim.object_elements(1)
     _run(sim, 0.3)
     s = sim.state
@@ -132,6 +135,7 @@ def test_fragile_ball_crumbles():
 
 def test_column_ball_breaks_at_the_impact():
     sim = scene.load("column_ball")
+    sim.threads = ALL_THREADS
     n = sim.object_elements(0).stop
     ball = sim.object_elements(1).start
     evs = _run(sim, 0.3)
@@ -161,9 +165,13 @@ def _standing_config(name):
             o.center = (1.5, 0.0, cfg.floor.height + o.radius)
         objs.append(o)
     cfg.objects = objs
+    cfg.threads = ALL_THREADS
     return cfg
 
 
+# the suite runs one test at a time: these long physics runs use every core (the kernels give
+# the same bits on any thread count, see test_edem_physics)
+ALL_THREADS = numba.config.NUMBA_NUM_THREADS
 DRIFT_TOL = 2.0e-3  # m: largest element displacement between t = 1 s and t = 5 s
 
 
