@@ -79,7 +79,8 @@ def test_killed_node_restarts_and_the_run_completes(node, baseline, ros_domain, 
     assert counts["/edem/broken_springs"] == 1
     own = {"debris_node": "/debris/states", "dust_node": "/dust/grid", "render_node": "/render/image"}[node]
     missed = gap[0]["frames_missed"]
-    assert base["messages_recorded"][own] - missed - 1 <= counts[own] <= base["messages_recorded"][own] - missed
+    # short by the gap, give or take the frame in flight at the kill (published, not yet acked)
+    assert base["messages_recorded"][own] - missed - 1 <= counts[own] <= base["messages_recorded"][own] - missed + 1
     assert (out / "reports" / f"{node}.restart1.json").is_file()
     if node == "render_node":
         # frames drawn after the restart equal the run without a fault
