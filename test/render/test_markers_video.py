@@ -52,6 +52,75 @@ def test_element_markers_are_the_eq8_triangles(scene):
                        wv[ms.owners != 5][~np.any(ms.elems[ms.owners != 5] == 5, axis=1)])
 
 
+def _roundtrip(msg):
+    from rclpy.serialization import deserialize_message, serialize_message
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
+def _broken_state(g, sp):
+    rng = np.random.default_rng(4)
+    p = g.centres + rng.normal(0, 1e-3, g.centres.shape)
+    q = np.tile([0, 0, 0, 1.0], (g.n_elements, 1))
+    intact = np.ones(len(sp), bool)
+    intact[::4] = False
+    act = np.ones(g.n_elements, bool)
+    act[[3, 11]] = False
+    return p, q, intact, act
+
+
+@pytest.mark.parametrize("cull", [False, True])
+def test_cdr_marker_array_is_the_message_rclpy_would_send(scene, cull):
+    """element_markers_cdr (numpy CDR, for Publisher.publish(bytes)) decodes to the message
+    element_markers builds, chunking, stamp and frame id included."""
+    pytest.importorskip("visualization_msgs.msg")
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+    from destruction_sim.render.markers import MeshState, element_markers, element_markers_cdr
+
+    g, sp = scene
+    ms = MeshState(g, sp)
+    p, q, intact, act = _broken_state(g, sp)
+    st = Time(sec=3, nanosec=16_666_667)
+    kw = dict(stamp=st, max_triangles=97, cull=cull, frame_id="world")
+    data, ntri = element_markers_cdr(ms, p, q, intact, act, **kw)
+    slow = _roundtrip(element_markers(ms, p, q, intact, act, **kw))
+    fast = deserialize_message(data, MarkerArray)
+    assert fast == slow
+    assert ntri == sum(len(m.points) for m in fast.markers[1:]) // 3 > 0
+    assert len(fast.markers) == 1 + -(-ntri // 97)
+    empty, n0 = element_markers_cdr(ms, p, q, intact, np.zeros(g.n_elements, bool))
+    assert n0 == 0 and len(deserialize_message(empty, MarkerArray).markers) == 1      # DELETEALL only
+
+
+def test_visible_triangles_are_the_renderers_culled_set(scene):
+    """MeshState.visible_triangles (CPU, no GL) keeps exactly the triangles the renderer draws."""
+    moderngl = pytest.importorskip("moderngl")
+    from destruction_sim.render.markers import MeshState
+    from destruction_sim.render.renderer import Renderer
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception as e:  # noqa: BLE001
+        pytest.skip(f"no EGL context: {e}")
+    g, sp = scene
+    ms = MeshState(g, sp)
+    p, q, intact, act = _broken_state(g, sp)
+    r = Renderer(64, 48, ctx=ctx)
+    try:
+        r.set_geometry(g, sp)
+        for i, a in ((np.ones(len(sp), bool), np.ones(g.n_elements, bool)), (intact, act)):
+            r.render(p, q, active=a, springs_intact=i)
+            sealed = ms.sealed_triangles(i, a)
+            assert (~sealed).sum() == r.n_drawn_triangles
+            keep = ms.visible_triangles(i, a)
+            assert np.array_equal(keep, ~sealed & a[ms.tri_owner])
+            assert 0 < keep.sum() < a[ms.tri_owner].sum()
+        assert ms.visible_triangles(intact, act) is ms.visible_triangles(intact.copy(), act.copy())   # cached
+    finally:
+        r.release()
+        ctx.release()
+
+
 def test_debris_and_dust_clouds():
     pytest.importorskip("sensor_msgs.msg")
     from destruction_sim.render.markers import debris_cloud, dust_cloud, read_cloud
