@@ -109,6 +109,14 @@ class FrameAcker:
     ``ready()`` says the node's subscriptions and publishers exist (it is sent until the
     producer's first frame arrives, since the producer may not have been discovered
     yet); ``ack(k)`` says frame k is processed and its outputs published.
+
+    Each READY carries, in ``header.frame_id``, how many peers the node's own endpoints on
+    the graph's topics (``qos.TOPICS``) have matched, as seen by this process: ``w:TOPIC=n``
+    for a publisher (matched subscriptions), ``r:TOPIC=n`` for a subscription (matched
+    publishers), comma-separated (:func:`match_report`). A producer that knows the whole
+    graph (``Lockstep``) compares it with the endpoints it sees, so that after a restart it
+    holds its frames until the newcomer's writers and readers have actually matched their
+    peers, however long Fast DDS takes after a SIGKILL.
     """
 
     def __init__(self, node: Node, enabled: bool = True):
@@ -123,7 +131,12 @@ class FrameAcker:
         if self.got_first_frame:
             self.node.destroy_timer(self._timer)
             return
-        self.pub.publish(FrameAck(kind=FrameAck.KIND_READY, node=self.name, frame=0))
+        msg = FrameAck(kind=FrameAck.KIND_READY, node=self.name, frame=0)
+        try:
+            msg.header.frame_id = match_report(self.node)
+        except Exception:  # noqa: BLE001 - a graph query must never stop the READYs
+            msg.header.frame_id = ""
+        self.pub.publish(msg)
 
     def ack(self, frame: int, stamp=None) -> None:
         self.got_first_frame = True
@@ -133,6 +146,51 @@ class FrameAcker:
         if stamp is not None:
             msg.header.stamp = stamp
         self.pub.publish(msg)
+
+
+MATCH_REPORT_PREFIX = "matched "
+
+
+def _graph_topics() -> set[str]:
+    from .qos import TOPICS
+    return {t for t in TOPICS if t != ACK_TOPIC}
+
+
+def match_report(node: Node) -> str:
+    """``"matched w:/dust/grid=2,r:/debris/states=1,..."``: the peers each of ``node``'s
+    publishers and subscriptions on the graph's topics has matched, from this process's
+    side (acks excluded: a READY that arrives proves its own writer matched)."""
+    topics = _graph_topics()
+    parts = []
+    for p in node.publishers:
+        if p.topic_name in topics:
+            parts.append(f"w:{p.topic_name}={p.get_subscription_count()}")
+    for sb in node.subscriptions:
+        if sb.topic_name in topics:
+            parts.append(f"r:{sb.topic_name}={sb.get_publisher_count()}")
+    return MATCH_REPORT_PREFIX + ",".join(sorted(set(parts)))
+
+
+def parse_match_report(text: str) -> dict[tuple[str, str], int] | None:
+    """``{("w", topic): n, ("r", topic): n}`` from a READY's ``header.frame_id``; None when
+    the READY carries no report (a peer that does not send one)."""
+    if not text.startswith(MATCH_REPORT_PREFIX):
+        return None
+    out = {}
+    for item in text[len(MATCH_REPORT_PREFIX):].split(","):
+        if not item:
+            continue
+        try:
+            kind, rest = item.split(":", 1)
+            topic, n = rest.rsplit("=", 1)
+            out[(kind, topic)] = int(n)
+        except ValueError:
+            continue
+    return out
+
+
+REJOIN_MARGIN_S = 0.5       # s after a rejoiner's endpoints matched, for the far side of each match
+REJOIN_MATCH_LIMIT_S = 30.0  # s a rejoin waits for matching at most; then it goes on with a warning
 
 
 class Lockstep:
@@ -147,22 +205,47 @@ class Lockstep:
     restarted consumer (a node killed and started again). It, and every other consumer, is
     counted as caught up to the last published frame (``published``, which the producer
     keeps current), so the run goes on without waiting for frames that will never be
-    processed; the frames it missed are
-    recorded in ``rejoins`` and ``rejoin_pending`` is set, so the producer can hold the
-    next frame until the newcomer's subscriptions have matched and republish what a
-    late joiner needs (see edem_node).
+    processed; the frames it missed are recorded in ``rejoins``. The producer then holds
+    its next frame until ``rejoin_settled()``: the newcomer's endpoints have matched their
+    peers (after a SIGKILL Fast DDS took from under a second to over 5 s here; frames sent
+    before that are lost to a volatile reader and the lockstep would wait for their acks
+    forever). Matched means, for every graph topic the newcomer's last READY reports
+    (:func:`match_report`, its own side of each match):
+
+    * each of its publishers matched at least as many subscriptions as this node sees on
+      that topic from other nodes, and each of its subscriptions at least as many
+      publishers (the dead predecessor's endpoints, which linger in discovery until their
+      lease runs out, have the newcomer's name and are not counted);
+    * each of this node's own publishers on a topic the newcomer reads matched every
+      subscription this node sees there;
+
+    then ``REJOIN_MARGIN_S`` more for the far side of each match (discovery exchanges
+    endpoints both ways at once). A READY without a report (a foreign peer) settles after
+    the margin only. After ``REJOIN_MATCH_LIMIT_S`` the rejoin goes on anyway with a
+    warning naming what had not matched (a QoS mismatch never matches; then the ack
+    timeout of the producer names the consumer that stalls). Each rejoin entry gets
+    ``match_wait_s`` (and ``unmatched`` when the limit was hit).
+
+    ``rejoin_pending`` (kept for producers written against the older fixed wait, which
+    held the next frame while ``now - rejoin_pending`` was below a settle time): None
+    when no rejoin is pending; while one is not settled it reads as the current time, and
+    once settled as minus infinity; assigning None clears it.
     """
 
     def __init__(self, node: Node, consumers: Iterable[str], window: int, enabled: bool = True):
+        self.node = node
         self.consumers = [c if c.startswith("/") else "/" + c for c in consumers if c]
         self.window = int(window)
         self.enabled = enabled and bool(self.consumers)
         self.ready: set[str] = set()
         self.acked = {c: -1 for c in self.consumers}
         self.published = -1                     # last frame the producer published
-        self.rejoins: list[dict] = []           # {node, last_acked, resumed_after, frames_missed}
-        self.rejoin_pending: float | None = None   # monotonic time of the latest rejoin not yet handled
+        self.rejoins: list[dict] = []           # {node, last_acked, resumed_after, frames_missed, match_wait_s}
         self._acked_since_ready = {c: False for c in self.consumers}
+        self._reports: dict[str, dict | None] = {}
+        self._pending: dict[str, dict] = {}     # rejoining node -> {t0, matched_at, entry}
+        self._last_check = 0.0
+        self._settled_unhandled = False         # settled, not yet cleared by the producer (rejoin_pending)
         self.sub = node.create_subscription(FrameAck, ACK_TOPIC, self._on_ack, qos_for("event"))
 
     def _on_ack(self, msg: FrameAck) -> None:
@@ -170,6 +253,7 @@ class Lockstep:
             return
         self.ready.add(msg.node)
         if msg.kind == FrameAck.KIND_READY:
+            self._reports[msg.node] = parse_match_report(msg.header.frame_id)
             if self._acked_since_ready[msg.node]:
                 last = self.acked[msg.node]
                 # every consumer, not only the newcomer: a node downstream of it (dust after
@@ -178,15 +262,92 @@ class Lockstep:
                 # 2 windows + 1 <= qos.STATE_DEPTH_OFFLINE, see MAX_LOCKSTEP_WINDOW).
                 for c in self.acked:
                     self.acked[c] = max(self.acked[c], self.published)
-                self.rejoins.append({"node": msg.node, "last_acked": last, "resumed_after": self.published,
-                                     "frames_missed": max(0, self.published - last)})
-                self.rejoin_pending = time.monotonic()
+                entry = {"node": msg.node, "last_acked": last, "resumed_after": self.published,
+                         "frames_missed": max(0, self.published - last)}
+                self.rejoins.append(entry)
+                self._pending[msg.node] = {"t0": time.monotonic(), "matched_at": None, "entry": entry}
             self._acked_since_ready[msg.node] = False
         elif msg.kind == FrameAck.KIND_FRAME:
             self._acked_since_ready[msg.node] = True
             if msg.frame > self.acked[msg.node]:
                 self.acked[msg.node] = msg.frame
 
+    # ------------------------------------------------------------------ rejoin
+    def _endpoint_counts(self, topic: str, kind: str, exclude: str) -> int:
+        infos = (self.node.get_subscriptions_info_by_topic(topic) if kind == "r"
+                 else self.node.get_publishers_info_by_topic(topic))
+        n = 0
+        for i in infos:
+            ns = i.node_namespace.rstrip("/")
+            if f"{ns}/{i.node_name}" != exclude:
+                n += 1
+        return n
+
+    def unmatched(self, name: str) -> list[str]:
+        """What of ``name``'s endpoints (as its last READY reports them) has not matched yet."""
+        report = self._reports.get(name)
+        if report is None:
+            return []
+        out = []
+        for (kind, topic), n in sorted(report.items()):
+            # the newcomer's writer must reach every reader here, its reader every writer
+            peers = self._endpoint_counts(topic, "r" if kind == "w" else "w", exclude=name)
+            if n < peers:
+                out.append(f"{topic}: its {'publisher' if kind == 'w' else 'subscription'} matched "
+                           f"{n} of {peers} {'subscriptions' if kind == 'w' else 'publishers'}")
+        reads = {topic for (kind, topic) in report if kind == "r"}
+        for p in self.node.publishers:
+            if p.topic_name in reads:
+                peers = self._endpoint_counts(p.topic_name, "r", exclude="")
+                if p.get_subscription_count() < peers:
+                    out.append(f"{p.topic_name}: our publisher matched {p.get_subscription_count()} "
+                               f"of {peers} subscriptions")
+        return out
+
+    def rejoin_settled(self) -> bool:
+        """True when no rejoin is pending, or every pending one has settled (see class doc)."""
+        if not self._pending:
+            return True
+        now = time.monotonic()
+        if now - self._last_check < 0.05:
+            return False
+        self._last_check = now
+        for name, st in list(self._pending.items()):
+            waited = now - st["t0"]
+            if st["matched_at"] is None:
+                missing = self.unmatched(name)
+                if not missing:
+                    st["matched_at"] = now
+                elif waited > REJOIN_MATCH_LIMIT_S:
+                    st["matched_at"] = now - REJOIN_MARGIN_S
+                    st["entry"]["unmatched"] = missing
+                    self.node.get_logger().warning(
+                        f"{name} rejoined but its endpoints had not matched after {REJOIN_MATCH_LIMIT_S:.0f} s "
+                        f"({'; '.join(missing)}); going on: frames may be lost and the lockstep may stall")
+            if st["matched_at"] is not None and now - st["matched_at"] >= REJOIN_MARGIN_S:
+                st["entry"]["match_wait_s"] = round(st["matched_at"] - st["t0"], 3)
+                del self._pending[name]
+                rep = self._reports.get(name)
+                self.node.get_logger().info(
+                    f"{name} rejoined: endpoints matched {st['entry']['match_wait_s']:.2f} s after its READY "
+                    f"({', '.join(f'{k}:{t}={n}' for (k, t), n in sorted(rep.items())) if rep else 'no report'})")
+        return not self._pending
+
+    @property
+    def rejoin_pending(self) -> float | None:
+        if self._pending:
+            if not self.rejoin_settled():
+                return time.monotonic()
+            self._settled_unhandled = True
+        return float("-inf") if self._settled_unhandled else None
+
+    @rejoin_pending.setter
+    def rejoin_pending(self, value) -> None:
+        if value is None:
+            self._pending.clear()
+            self._settled_unhandled = False
+
+    # ------------------------------------------------------------------ frames
     def all_ready(self) -> bool:
         return (not self.enabled) or len(self.ready) == len(self.consumers)
 
