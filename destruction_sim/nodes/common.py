@@ -191,6 +191,7 @@ def parse_match_report(text: str) -> dict[tuple[str, str], int] | None:
 
 REJOIN_MARGIN_S = 0.5       # s after a rejoiner's endpoints matched, for the far side of each match
 REJOIN_MATCH_LIMIT_S = 30.0  # s a rejoin waits for matching at most; then it goes on with a warning
+REJOIN_STALL_S = 20.0        # s without any ack after a rejoin before the stalled consumer is skipped
 
 
 class Lockstep:
@@ -226,6 +227,14 @@ class Lockstep:
     timeout of the producer names the consumer that stalls). Each rejoin entry gets
     ``match_wait_s`` (and ``unmatched`` when the limit was hit).
 
+    Stall after a rejoin: should a frame still be lost (a match complete on this side
+    but not yet on the far one), the consumer that waits for it never acks. Until every
+    consumer has acked a frame published after the rejoin, a lockstep whose slowest ack
+    has not moved for ``REJOIN_STALL_S`` counts the stalled consumers as caught up, logs
+    which frames they skip and records each as a ``rejoins`` entry with ``skipped: True``
+    (summary.json ``gaps``), instead of waiting for the producer's ack timeout to end the
+    run.
+
     ``rejoin_pending`` (kept for producers written against the older fixed wait, which
     held the next frame while ``now - rejoin_pending`` was below a settle time): None
     when no rejoin is pending; while one is not settled it reads as the current time, and
@@ -246,6 +255,7 @@ class Lockstep:
         self._pending: dict[str, dict] = {}     # rejoining node -> {t0, matched_at, entry}
         self._last_check = 0.0
         self._settled_unhandled = False         # settled, not yet cleared by the producer (rejoin_pending)
+        self._probation: dict | None = None      # after a rejoin: {frame, min, t} (see _check_stall)
         self.sub = node.create_subscription(FrameAck, ACK_TOPIC, self._on_ack, qos_for("event"))
 
     def _on_ack(self, msg: FrameAck) -> None:
@@ -327,6 +337,8 @@ class Lockstep:
             if st["matched_at"] is not None and now - st["matched_at"] >= REJOIN_MARGIN_S:
                 st["entry"]["match_wait_s"] = round(st["matched_at"] - st["t0"], 3)
                 del self._pending[name]
+                self._probation = {"frame": self.published + 1, "min": min(self.acked.values()), "t": now}
+                self._settled_unhandled = True
                 rep = self._reports.get(name)
                 self.node.get_logger().info(
                     f"{name} rejoined: endpoints matched {st['entry']['match_wait_s']:.2f} s after its READY "
@@ -335,10 +347,8 @@ class Lockstep:
 
     @property
     def rejoin_pending(self) -> float | None:
-        if self._pending:
-            if not self.rejoin_settled():
-                return time.monotonic()
-            self._settled_unhandled = True
+        if self._pending and not self.rejoin_settled():
+            return time.monotonic()
         return float("-inf") if self._settled_unhandled else None
 
     @rejoin_pending.setter
@@ -357,7 +367,36 @@ class Lockstep:
     def may_publish(self, frame: int) -> bool:
         if not self.enabled:
             return True
-        return self.all_ready() and min(self.acked.values()) >= frame - self.window
+        ok = self.all_ready() and min(self.acked.values()) >= frame - self.window
+        if not ok and self._probation is not None:
+            ok = self._check_stall(frame)
+        return ok
+
+    def _check_stall(self, frame: int) -> bool:
+        """After a rejoin, until every consumer acked a frame published after it: a consumer
+        whose acks stop for REJOIN_STALL_S lost its inputs to a match that was not complete
+        on the far side. It is counted as caught up (a ``skipped`` gap) and the run goes on."""
+        pr = self._probation
+        now = time.monotonic()
+        m = min(self.acked.values())
+        if m >= pr["frame"]:
+            self._probation = None
+            return False
+        if m > pr["min"]:
+            pr["min"], pr["t"] = m, now
+            return False
+        if now - pr["t"] < REJOIN_STALL_S:
+            return False
+        for c, k in self.acked.items():
+            if k < self.published:
+                self.rejoins.append({"node": c, "last_acked": k, "resumed_after": self.published,
+                                     "frames_missed": self.published - k, "skipped": True})
+                self.node.get_logger().warning(
+                    f"{c} acked nothing for {REJOIN_STALL_S:.0f} s after a rejoin (it acked frame {k}): its "
+                    f"inputs were lost; frames {k + 1}..{self.published} skipped for it, going on")
+                self.acked[c] = self.published
+        pr["min"], pr["t"] = min(self.acked.values()), now
+        return min(self.acked.values()) >= frame - self.window
 
     def slowest(self) -> tuple[str, int]:
         name = min(self.acked, key=self.acked.get)
