@@ -26,7 +26,10 @@ Contract
 * At the end the player waits up to ``ack_timeout_s`` for reliable subscribers to
   acknowledge, prints a JSON line ``{"published": {topic: n}, "skipped": {...},
   "problems": [...]}``, and exits (``exit_at_end``) or keeps serving latched data until
-  SIGINT/SIGTERM. :func:`main` returns 0, or 2 for a bad parameter or an unreadable bag.
+  SIGINT/SIGTERM. :func:`main` returns 0, or 2 for a bad parameter or an unreadable bag:
+  one from which not a single message can be read and the reader says why (empty file,
+  not MCAP, cut or damaged before its first complete chunk), refused with one line
+  ``bag_player: error: nothing to play: <each problem>``.
 """
 from __future__ import annotations
 
@@ -150,6 +153,9 @@ class BagPlayer(Node):
         info = self.reader.info()
         self.info = info
         self._drain_problems()
+        if info.message_count == 0 and self.reader.problems:
+            # nothing readable and a reason: refuse (exit 2) rather than "play" an empty bag
+            raise BagError("nothing to play: " + "; ".join(f"{type(e).__name__}: {e}" for e in self.reader.problems))
         names = [t.name for t in info.topics]
         for want in self.topic_filter:
             if want not in names:
