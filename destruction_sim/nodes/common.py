@@ -328,7 +328,12 @@ class Lockstep:
                 missing = self.unmatched(name)
                 if not missing:
                     st["matched_at"] = now
-                elif waited > REJOIN_MATCH_LIMIT_S:
+                elif waited <= REJOIN_MATCH_LIMIT_S:
+                    if not st.get("told"):
+                        st["told"] = True
+                        self.node.get_logger().info(f"{name} rejoining: holding the next frame until its "
+                                                    f"endpoints match ({'; '.join(missing)})")
+                else:
                     st["matched_at"] = now - REJOIN_MARGIN_S
                     st["entry"]["unmatched"] = missing
                     self.node.get_logger().warning(
