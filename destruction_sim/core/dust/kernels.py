@@ -428,3 +428,273 @@ def splat_sources(rho, u, v, w, pos, vel, amount, splat):
                     v[k, j + 1, i] += a * (vel[s_, 1] - v[k, j + 1, i])
                     w[k, j, i] += a * (vel[s_, 2] - w[k, j, i])
                     w[k + 1, j, i] += a * (vel[s_, 2] - w[k + 1, j, i])
+
+
+# ----------------------------------------------------------------------------- fused / flux-form kernels
+FLUX_CFL = 0.6   # 1, largest sum of outgoing Courant numbers of a cell per flux substep (positivity: <= 2/3)
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def advect_velocity_fused(u, v, w, u_out, v_out, w_out, s):
+    """``advect_velocity`` in one parallel loop over z-slabs (same arithmetic, one launch)."""
+    nz, ny, nxp = u.shape
+    nx = nxp - 1
+    for kq in prange(nz + 1):
+        k = np.int64(kq)
+        if k < nz:
+            for j in range(ny):
+                for i in range(nx + 1):
+                    ia = max(i - 1, 0)
+                    ib = min(i, nx - 1)
+                    vx = u[k, j, i]
+                    vy = 0.25 * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
+                    vz = 0.25 * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
+                    a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx + 1, ny, nz)
+                    u_out[k, j, i] = _lerp3(u, a0, b0, c0, fx, fy, fz)
+            for j in range(ny + 1):
+                ja = max(j - 1, 0)
+                jb = min(j, ny - 1)
+                for i in range(nx):
+                    vy = v[k, j, i]
+                    vx = 0.25 * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
+                    vz = 0.25 * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
+                    a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny + 1, nz)
+                    v_out[k, j, i] = _lerp3(v, a0, b0, c0, fx, fy, fz)
+        ka = max(k - 1, 0)
+        kb = min(k, nz - 1)
+        for j in range(ny):
+            for i in range(nx):
+                vz = w[k, j, i]
+                vx = 0.25 * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
+                vy = 0.25 * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
+                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny, nz + 1)
+                w_out[k, j, i] = _lerp3(w, a0, b0, c0, fx, fy, fz)
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def divergence_max(u, v, w, inv_h, div, slab_max):
+    """``divergence`` into div and its max |div| (1/s), returned; slab_max: (nz,) float64 scratch."""
+    nz, ny, nx = div.shape
+    for k in prange(nz):
+        m = 0.0
+        for j in range(ny):
+            for i in range(nx):
+                d = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
+                     + w[k + 1, j, i] - w[k, j, i]) * inv_h
+                div[k, j, i] = d
+                m = max(m, abs(d))
+        slab_max[k] = m
+    r = 0.0
+    for k in range(nz):
+        r = max(r, slab_max[k])
+    return r
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def settle_rows(rho, c, deposited_per_column):
+    """``settle`` with the z loop outside the x loop (same result; rows stream through cache)."""
+    nz, ny, nx = rho.shape
+    g = 1.0 - c
+    for j in prange(ny):
+        for i in range(nx):
+            deposited_per_column[j, i] += c * rho[0, j, i]
+        for k in range(nz - 1):
+            for i in range(nx):
+                rho[k, j, i] = rho[k, j, i] * g + c * rho[k + 1, j, i]
+        for i in range(nx):
+            rho[nz - 1, j, i] *= g
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def max_outgoing_courant(u, v, w, s, ws, slab_max):
+    """max over cells of the sum of outgoing Courant numbers s * (face speed), m/s -> cells,
+    with the settling speed ws (m/s, downward) added to every z-face; slab_max: (>= nz,) scratch."""
+    nz = u.shape[0]
+    ny = u.shape[1]
+    nx = u.shape[2] - 1
+    for k in prange(nz):
+        m = 0.0
+        for j in range(ny):
+            for i in range(nx):
+                o = (max(u[k, j, i + 1], 0.0) + max(-u[k, j, i], 0.0)
+                     + max(v[k, j + 1, i], 0.0) + max(-v[k, j, i], 0.0)
+                     + max(w[k + 1, j, i] - ws, 0.0) + max(ws - w[k, j, i], 0.0))
+                m = max(m, o)
+        slab_max[k] = m * s
+    r = 0.0
+    for k in range(nz):
+        r = max(r, slab_max[k])
+    return r
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _minmod(a, b):
+    """0 if a and b differ in sign, else the one nearer 0 (branch-free)."""
+    return 0.5 * (math.copysign(1.0, a) + math.copysign(1.0, b)) * min(abs(a), abs(b))
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _face_flux(c, r_ll, r_l, r_r, r_rr, h_ll, h_rr):
+    """Flux (density * cells) through the face between cells l and r in one substep: Courant
+    number c (> 0: from l to r); the donor's value plus its minmod-limited slope times
+    (1 - |c|) / 2 (second-order upwind, van Leer / Fromm); h_ll, h_rr: 1.0 if the cell beyond
+    the donor exists, else 0.0 (slope 0 for a donor on the boundary).  Branch-free: both
+    upwind candidates are formed.  The face value lies in [rho/2, 3 rho/2] of the donor."""
+    cp = max(c, 0.0)
+    cm = min(c, 0.0)
+    sl = _minmod(r_r - r_l, r_l - r_ll) * h_ll
+    sr = _minmod(r_rr - r_r, r_r - r_l) * h_rr
+    return cp * (r_l + 0.5 * (1.0 - cp) * sl) + cm * (r_r - 0.5 * (1.0 + cm) * sr)
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def flux_z_faces(rho, w, s, ws, open_z_top, fz):
+    """Face fluxes (density * cells, + upward) of the z-faces for ``flux_update``: fz (nz+1, ny, nx).
+    Settling ws (m/s, downward) is added to every z-face; the floor face (k = 0) only lets
+    dust settle out; the top face lets it out if open_z_top; inflow brings clean air."""
+    nz, ny, nx = rho.shape
+    for kq in prange(nz + 1):
+        k = np.int64(kq)
+        if k == 0 or k == nz:
+            kc = 0 if k == 0 else nz - 1
+            for j in range(ny):
+                for i in range(nx):
+                    c = s * (w[k, j, i] - ws)
+                    if k == 0:
+                        fz[k, j, i] = min(c, 0.0) * rho[kc, j, i]
+                    else:
+                        fz[k, j, i] = max(c, 0.0) * rho[kc, j, i] if open_z_top else 0.0
+            continue
+        kll = max(k - 2, 0)
+        krr = min(k + 1, nz - 1)
+        h_ll = 1.0 if k >= 2 else 0.0
+        h_rr = 1.0 if k + 1 <= nz - 1 else 0.0
+        for j in range(ny):
+            for i in range(nx):
+                fz[k, j, i] = _face_flux(s * (w[k, j, i] - ws), rho[kll, j, i], rho[k - 1, j, i], rho[k, j, i],
+                                         rho[krr, j, i], h_ll, h_rr)
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def flux_update(rho, out, u, v, fz, s, open_x, open_y, deposited_per_column, slab_out):
+    """One conservative finite-volume substep of the cell density (kg/m^3) with the MAC face
+    velocities u, v (m/s) and the z-face fluxes fz of ``flux_z_faces``; s = dt_sub / h.
+
+    out = rho - (sum of the 6 face fluxes, each computed once: x faces per row, y faces
+    carried from row to row, z faces from fz), so the total changes only by what crosses the
+    domain faces: outflow through open faces (upwind value of the boundary cell; summed per
+    slab into slab_out[k], density * cells; the top face's share is in fz) and settling
+    through the floor (added per column to deposited_per_column).  Inflow through open faces
+    brings clean air (density 0).  Non-negative if every cell's outgoing Courant sum is
+    <= 2/3 (a face value is at most 3/2 of its donor's density); the caller substeps to
+    FLUX_CFL.  A uniform density stays uniform to s * h * max|div u| per substep.
+    """
+    nz, ny, nx = rho.shape
+    for kq in prange(nz):
+        k = np.int64(kq)
+        fxr = np.empty(nx + 1, np.float32)
+        lo = np.empty(nx, np.float32)
+        hi = np.empty(nx, np.float32)
+        lost = 0.0
+        if k == nz - 1:
+            for j in range(ny):
+                for i in range(nx):
+                    lost += fz[nz, j, i]
+        if k == 0:
+            for j in range(ny):
+                for i in range(nx):
+                    deposited_per_column[j, i] -= fz[0, j, i]
+        # y faces of row j = 0 (the boundary)
+        for i in range(nx):
+            c = s * v[k, 0, i]
+            lo[i] = min(c, 0.0) * rho[k, 0, i] if open_y else 0.0
+            lost -= lo[i]
+        for j in range(ny):
+            # x faces of the row; boundary faces 0 and nx
+            c = s * u[k, j, 0]
+            fxr[0] = min(c, 0.0) * rho[k, j, 0] if open_x else 0.0
+            c = s * u[k, j, nx]
+            fxr[nx] = max(c, 0.0) * rho[k, j, nx - 1] if open_x else 0.0
+            lost += fxr[nx] - fxr[0]
+            for i in (1, nx - 1):
+                if i >= 1 and i <= nx - 1:
+                    fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, max(i - 2, 0)], rho[k, j, i - 1], rho[k, j, i],
+                                        rho[k, j, min(i + 1, nx - 1)], 1.0 if i >= 2 else 0.0,
+                                        1.0 if i + 1 <= nx - 1 else 0.0)
+            for i in range(2, nx - 1):
+                fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, i - 2], rho[k, j, i - 1], rho[k, j, i],
+                                    rho[k, j, i + 1], 1.0, 1.0)
+            # y faces j + 1
+            if j == ny - 1:
+                for i in range(nx):
+                    c = s * v[k, ny, i]
+                    hi[i] = max(c, 0.0) * rho[k, ny - 1, i] if open_y else 0.0
+                    lost += hi[i]
+            else:
+                jll = max(j - 1, 0)
+                jrr = min(j + 2, ny - 1)
+                h_ll = 1.0 if j >= 1 else 0.0
+                h_rr = 1.0 if j + 2 <= ny - 1 else 0.0
+                for i in range(nx):
+                    hi[i] = _face_flux(s * v[k, j + 1, i], rho[k, jll, i], rho[k, j, i], rho[k, j + 1, i],
+                                       rho[k, jrr, i], h_ll, h_rr)
+            for i in range(nx):
+                out[k, j, i] = rho[k, j, i] + ((fxr[i] - fxr[i + 1]) + (lo[i] - hi[i]) + (fz[k, j, i] - fz[k + 1, j, i]))
+            lo, hi = hi, lo
+        slab_out[k] = lost
+
+
+# ----------------------------------------------------------------------------- z tridiagonal solve
+# After the x and y transforms the MAC Poisson equation decouples into one tridiagonal system
+# along z per (ky, kx) mode; solving it directly (Thomas) replaces the forward and the inverse
+# z-transforms: two streaming passes over contiguous (y, x) rows instead of two strided FFTs.
+
+def tridiag_factors(lam_xy_h2, nz, top_dirichlet):
+    """Thomas factors of the z systems, in float64: (cp, piv), each (nz, ny, nx).
+
+    System per mode (times h^2): phi[k-1] + (lam_xy_h2 - 2) phi[k] + phi[k+1] = h^2 rhs[k],
+    floor k = 0 free-slip (ghost phi[-1] = phi[0]: diagonal lam - 1); top k = nz-1 closed
+    (ghost = phi: lam - 1) or open (phi = 0 on the face, ghost = -phi: lam - 3).
+    piv[k] = 1 / (b[k] - cp[k-1]), cp[k] = piv[k] (super-diagonal 1).  A singular mode (lam 0
+    with a closed top: the constant) gets piv = cp = 0 everywhere; the caller fills it."""
+    lam = np.asarray(lam_xy_h2, dtype=np.float64)
+    ny, nx = lam.shape
+    cp = np.zeros((nz, ny, nx))
+    piv = np.zeros((nz, ny, nx))
+    singular = (lam == 0.0) & (not top_dirichlet)
+    lam_s = np.where(singular, -1.0, lam)   # any regular value; overwritten below
+    prev = np.zeros((ny, nx))
+    for k in range(nz):
+        b = lam_s - 2.0
+        if k == 0:
+            b = b + 1.0
+        if k == nz - 1:
+            b = b + (-1.0 if top_dirichlet else 1.0)
+        p_ = 1.0 / (b - prev)
+        piv[k] = p_
+        cp[k] = p_
+        prev = p_
+    piv[:, singular] = 0.0
+    cp[:, singular] = 0.0
+    return cp, piv
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def tridiag_solve_z(rhs, h2, cp, piv, out, scratch):
+    """out = solution of the z systems of ``tridiag_factors`` for right-hand side rhs (1/s),
+    times h2 = h^2 (m^2); scratch: (nz, ny, nx) float64.  Parallel over y rows; in each, the
+    forward and back substitution run over z with contiguous x rows inside."""
+    nz, ny, nx = rhs.shape
+    for j in prange(ny):
+        for i in range(nx):
+            scratch[0, j, i] = h2 * rhs[0, j, i] * piv[0, j, i]
+        for k in range(1, nz):
+            for i in range(nx):
+                scratch[k, j, i] = (h2 * rhs[k, j, i] - scratch[k - 1, j, i]) * piv[k, j, i]
+        for i in range(nx):
+            out[nz - 1, j, i] = scratch[nz - 1, j, i]
+        for k in range(nz - 2, -1, -1):
+            for i in range(nx):
+                x = scratch[k, j, i] - cp[k, j, i] * scratch[k + 1, j, i]
+                scratch[k, j, i] = x
+                out[k, j, i] = x

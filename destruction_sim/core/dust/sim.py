@@ -9,30 +9,49 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
 * Step order (Stam): forces (dust buoyancy, vorticity confinement) -> velocity
   self-advection -> projection -> density advection with the projected velocity
   -> settling -> dissipation -> detail field.
-* Advection: semi-Lagrangian, one Euler backtrace, trilinear (Crane et al.);
-  ``advection='maccormack'`` uses MacCormack with min/max clamping for the cell
-  fields (density, detail).  Cell fields use an RK2 (midpoint) backtrace.
-  Semi-Lagrangian advection is not conservative: trilinear interpolation error
+* Advection: velocity and detail coordinates semi-Lagrangian (Crane et al.):
+  velocity one Euler backtrace from each face, trilinear; cell fields an RK2
+  (midpoint) backtrace; ``advection='maccormack'`` uses MacCormack with min/max
+  clamping for the semi-Lagrangian cell fields.
+* Density (``density_advection``): 'flux' (default) is a conservative
+  finite-volume scheme on the MAC faces: per face the donor cell's value plus
+  its minmod-limited slope times (1 - |c|)/2 (second-order upwind, van Leer),
+  each face flux computed once and applied to both cells, so mass changes only
+  through the domain faces, by construction (closed box, 200 steps, 24^3, 30
+  sources: -3e-8 relative, float32 rounding).  Substeps: every cell's outgoing
+  Courant sum <= 0.6 (``kernels.FLUX_CFL``); since a limited face value is at
+  most 3/2 of its donor's density the density stays >= 0 for sums <= 2/3.  A
+  uniform density stays uniform to dt * max|div| (the projection residual).
+  The settling velocity is added to the z-face fluxes (what crosses the floor
+  is deposited), open faces let dust out (counted exactly in
+  ``mass_outflow``) and bring clean air in.  Cost grows with the Courant
+  number (substeps; 1-5 in the benchmarks).
+  'semi_lagrangian' advects the density like the detail fields (trilinear, or
+  MacCormack).  That is not conservative: trilinear interpolation error
   ~ h^2 f(1-f) q''/8 does not integrate to zero when the fractional offset f
   varies over a blob (shear, jets), so under-resolved dust loses or gains mass:
   measured without correction, 24^3 closed box, 30 one-cell sources at 2 m/s,
   200 steps of 1/60 s: -50 % (no buoyancy), -19 %..-34 % (buoyancy -8);
   a smooth blob (sigma = 2 cells) in a box vortex: -11 % per revolution; a
-  uniform translation: exact.  With ``conserve_mass`` (default) the total dust
-  mass after advection is therefore reset to the mass before it minus the
-  upwind outflow through open faces (closed box: exactly the mass before).
-  A flux-form (conservative) scheme would fix the cause; not done yet.  Sources, settling onto the floor, dissipation and
+  uniform translation: exact.  With ``conserve_mass`` (default) that path resets
+  the total dust mass after advection to the mass before it minus the upwind
+  outflow through open faces (closed box: exactly the mass before), and settles
+  in a separate upwind pass.  Sources, settling onto the floor, dissipation and
   outflow are accounted for separately (``mass_added``, ``mass_deposited``,
   ``mass_dissipated``, ``mass_outflow``).
-* Pressure: direct spectral Poisson solver.  The MAC Laplacian on a box is
-  diagonalised by fast trigonometric transforms per axis: DCT-II for closed
-  (Neumann) walls, DST-II for open faces (phi = 0 on the face), DCT-IV for the
-  open-top / free-slip-floor z axis.  One forward and one inverse transform
-  solve the projection to rounding error (float32), no iteration count to tune;
-  ``max_divergence`` (1/s) and ``residual`` (max |div| * dt, dimensionless, the
-  fraction of a cell volume created per step) are measured after every step.
-  The dust grid has no internal obstacles (the paper's dust does not collide
-  with the debris or the walls), which is what makes the direct solver exact.
+* Pressure: direct Poisson solver.  The MAC Laplacian on a box is diagonalised
+  by fast trigonometric transforms per axis: DCT-II for closed (Neumann)
+  walls, DST-II for open faces (phi = 0 on the face), DCT-IV for the open-top /
+  free-slip-floor z axis.  ``pressure_solver='fft_tridiagonal'`` (default)
+  transforms x and y only and solves the tridiagonal system along z per mode
+  (Thomas, float64 factors); 'fft3' transforms all three axes.  Both solve the
+  projection to float32 rounding, no iteration count to tune; random velocity
+  fields at 24^3: max|div| after / before 2.4e-7..4.4e-7 (tridiagonal),
+  2.8e-7..4.5e-7 (fft3).  ``max_divergence`` (1/s) and ``residual`` (max |div|
+  * dt, dimensionless, the fraction of a cell volume created per step) are
+  measured after every step.  The dust grid has no internal obstacles (the
+  paper's dust does not collide with the debris or the walls), which is what
+  makes the direct solver exact.
 * Boundaries: ``boundary='closed'``: all six walls free-slip (zero normal
   velocity).  ``'open'``: the floor (z = grid bottom) stays free-slip, the
   other five faces are open (phi = 0, clean air flows in, dust flows out).
@@ -79,16 +98,22 @@ class DustParams:
     settling_velocity: float = 3.15e-4     # m/s, downward (Stokes, 1 um granite grain)
     density_dissipation: float = 0.0       # 1/s
     velocity_dissipation: float = 0.0      # 1/s
-    conserve_mass: bool = True
+    conserve_mass: bool = True             # semi-Lagrangian density only: rescale to the mass before
     detail: bool = True
     detail_period: float = 1.0             # s
-    workers: int = 2                       # FFT threads
+    workers: int = 1                       # FFT threads (pocketfft; 2 ran slower than 1 on 2 cores)
+    density_advection: str = "flux"        # 'flux' (conservative, default) or 'semi_lagrangian'
+    pressure_solver: str = "fft_tridiagonal"  # or 'fft3': transforms on all three axes
 
     def __post_init__(self):
         if self.boundary not in ("open", "closed"):
             raise ValueError("boundary must be 'open' or 'closed'")
         if self.advection not in ("semi_lagrangian", "maccormack"):
             raise ValueError("advection must be 'semi_lagrangian' or 'maccormack'")
+        if self.density_advection not in ("flux", "semi_lagrangian"):
+            raise ValueError("density_advection must be 'flux' or 'semi_lagrangian'")
+        if self.pressure_solver not in ("fft_tridiagonal", "fft3"):
+            raise ValueError("pressure_solver must be 'fft_tridiagonal' or 'fft3'")
         if self.settling_velocity < 0:
             raise ValueError("settling_velocity is a downward speed, >= 0")
         if self.detail_period <= 0:
@@ -150,6 +175,21 @@ class DustSim:
         with np.errstate(divide="ignore"):
             inv = np.where(lam != 0.0, 1.0 / lam, 0.0)  # all-Neumann: drop the constant mode
         self._inv_lam = inv.astype(f32)
+        # z direct (Thomas) after the x, y transforms: factors per (ky, kx) mode
+        lam_xy_h2 = _eigs(ny, self._kinds[1])[:, None] + _eigs(nx, self._kinds[2])[None, :]
+        self._tri_cp, self._tri_piv = K.tridiag_factors(lam_xy_h2, nz, top_dirichlet=opn)
+        self._tri_singular = (not opn)            # the (0, 0) mode of the closed box: the constant
+        self._tri_scratch = np.zeros((nz, ny, nx), np.float64)
+        ez = _eigs(nz, self._kinds[0])
+        with np.errstate(divide="ignore"):
+            self._inv_ez = np.where(ez != 0.0, 1.0 / ez, 0.0) * h * h   # 1-D solve of that mode
+        self._pbuf = (np.zeros((nz, ny, nx), f32), np.zeros((nz, ny, nx), f32))
+        self._slab = np.zeros(max(nz, 1) + 1, np.float64)   # per-slab reductions
+        self._rho_tmp = np.zeros((nz, ny, nx), f32)           # flux substep double buffer
+        self._fz = np.zeros((nz + 1, ny, nx), f32)            # z-face fluxes of a flux substep
+        self._mc_fwd = np.zeros((nz, ny, nx), f32) if self.params.advection == "maccormack" else None
+        self.flux_substeps = 0       # substeps of the last flux-form density advection
+        self.courant = 0.0           # largest outgoing Courant sum of a cell in the last step (cells)
         n_fields = 7 if self.params.detail else 1
         self._fields = np.zeros((n_fields, nz, ny, nx), f32)  # [rho, detail a xyz, detail b xyz]
         self._fields_out = np.zeros_like(self._fields)
@@ -248,20 +288,35 @@ class DustSim:
             self.w[-1] = 0.0
 
     def project(self):
-        """Make the velocity discretely divergence-free (spectral solve of L phi = div)."""
+        """Make the velocity discretely divergence-free: direct solve of L phi = div, then
+        u -= grad phi.  'fft_tridiagonal' (default): trigonometric transforms along x and y
+        (module docstring), a tridiagonal (Thomas, float64) solve per mode along z, inverse
+        transforms; 'fft3': transforms along all three axes.  Both are exact up to float32
+        rounding.  Sets ``max_divergence`` (1/s), measured after the projection."""
         h = self.grid.cell_size
-        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), self._div)
-        a = self._div.copy()
+        a, b = self._pbuf
         wk = self.params.workers
-        for ax in (2, 1, 0):
-            a = _fwd(a, ax, self._kinds[ax], wk)
-        a *= self._inv_lam
-        for ax in (0, 1, 2):
-            a = _inv(a, ax, self._kinds[ax], wk)
-        phi = np.ascontiguousarray(a, dtype=np.float32)
+        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), a)
+        if self.params.pressure_solver == "fft3":
+            for ax in (2, 1, 0):
+                a = _fwd(a, ax, self._kinds[ax], wk)
+            a *= self._inv_lam
+            for ax in (0, 1, 2):
+                a = _inv(a, ax, self._kinds[ax], wk)
+            phi = np.ascontiguousarray(a, dtype=np.float32)
+        else:
+            for ax in (2, 1):
+                a = _fwd(a, ax, self._kinds[ax], wk)
+            K.tridiag_solve_z(a, np.float32(h * h), self._tri_cp, self._tri_piv, b, self._tri_scratch)
+            if self._tri_singular:
+                col = _fwd(a[:, 0, 0].astype(np.float64), 0, self._kinds[0], 1) * self._inv_ez
+                b[:, 0, 0] = _inv(col, 0, self._kinds[0], 1)
+            for ax in (1, 2):
+                b = _inv(b, ax, self._kinds[ax], wk)
+            phi = b if b.dtype == np.float32 and b.flags.c_contiguous else np.ascontiguousarray(b, np.float32)
         K.subtract_gradient(self.u, self.v, self.w, phi, np.float32(1.0 / h), self._open, self._open, self._open)
-        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), self._div)
-        self.max_divergence = float(K.max_abs(self._div))
+        self.max_divergence = float(K.divergence_max(self.u, self.v, self.w, np.float32(1.0 / h), self._div,
+                                                     self._slab))
         return phi
 
     def step(self, dt: float):
@@ -284,7 +339,7 @@ class DustSim:
         self._enforce_walls()
         t1 = _t.perf_counter()
         # velocity self-advection
-        K.advect_velocity(self.u, self.v, self.w, self._u2, self._v2, self._w2, s)
+        K.advect_velocity_fused(self.u, self.v, self.w, self._u2, self._v2, self._w2, s)
         self.u, self._u2 = self._u2, self.u
         self.v, self._v2 = self._v2, self.v
         self.w, self._w2 = self._w2, self.w
@@ -298,43 +353,52 @@ class DustSim:
         self.project()
         self.residual = self.max_divergence * dt
         t3 = _t.perf_counter()
-        # density (+ detail) advection with the projected velocity
-        m_before = float(np.sum(rho, dtype=np.float64))
-        out_flow = 0.0
-        if self._open:
-            out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
-        uc, vc, wc, px, py, pz = self._scratch[:6]
-        K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
-        K.departure_points(uc, vc, wc, s, np.float32(0.0), px, py, pz)
-        for f in range(len(self._fields)):
-            K.sample_at(self._fields[f], px, py, pz, self._fields_out[f], bool(self._zero_outside[f]))
-        if p.advection == "maccormack":
-            bx, by, bz = self._mc_scratch
-            K.departure_points(uc, vc, wc, -s, np.float32(0.0), bx, by, bz)
-            back = self._scratch[6]
-            for f in range(len(self._fields)):
-                K.sample_at(self._fields_out[f], bx, by, bz, back, bool(self._zero_outside[f]))
-                fwd = self._fields_out[f].copy()
-                K.maccormack_correct(self._fields[f], fwd, back, px, py, pz, self._fields_out[f])
-        self._fields, self._fields_out = self._fields_out, self._fields
-        rho = self._fields[0]
-        out_flow = min(out_flow, m_before)
-        self.mass_outflow += out_flow * g.cell_volume
-        if p.conserve_mass:
-            m_after = float(np.sum(rho, dtype=np.float64))
-            target = m_before - out_flow
-            if m_after > 0 and target > 0:
-                f = target / m_after
-                rho *= np.float32(f)
-                self.mass_correction += abs(f - 1.0)
+        flux = p.density_advection == "flux"
+        if flux:
+            self._advect_density_flux(dt, s)
         t4 = _t.perf_counter()
-        # settling (conservative, substepped for CFL <= 1)
-        if p.settling_velocity > 0:
+        # cell fields by semi-Lagrangian advection: the detail layers, and the density unless flux
+        first = 1 if flux else 0
+        m_before = out_flow = 0.0
+        if not flux:
+            m_before = float(np.sum(rho, dtype=np.float64))
+            if self._open:
+                out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
+        if first < len(self._fields):
+            uc, vc, wc, px, py, pz = self._scratch[:6]
+            K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
+            K.departure_points(uc, vc, wc, s, np.float32(0.0), px, py, pz)
+            for f in range(first, len(self._fields)):
+                K.sample_at(self._fields[f], px, py, pz, self._fields_out[f], bool(self._zero_outside[f]))
+            if p.advection == "maccormack":
+                bx, by, bz = self._mc_scratch
+                K.departure_points(uc, vc, wc, -s, np.float32(0.0), bx, by, bz)
+                back = self._scratch[6]
+                fwd = self._mc_fwd
+                for f in range(first, len(self._fields)):
+                    K.sample_at(self._fields_out[f], bx, by, bz, back, bool(self._zero_outside[f]))
+                    fwd[...] = self._fields_out[f]
+                    K.maccormack_correct(self._fields[f], fwd, back, px, py, pz, self._fields_out[f])
+        self._fields, self._fields_out = self._fields_out, self._fields   # every field was written
+        rho = self._fields[0]
+        if not flux:
+            out_flow = min(out_flow, m_before)
+            self.mass_outflow += out_flow * g.cell_volume
+            if p.conserve_mass:
+                m_after = float(np.sum(rho, dtype=np.float64))
+                target = m_before - out_flow
+                if m_after > 0 and target > 0:
+                    f = target / m_after
+                    rho *= np.float32(f)
+                    self.mass_correction += abs(f - 1.0)
+        t5 = _t.perf_counter()
+        # settling (semi-Lagrangian path; the flux path settles inside its fluxes)
+        if p.settling_velocity > 0 and not flux:
             c_tot = p.settling_velocity * dt / h
             n_sub = int(np.ceil(c_tot))
             before = self.deposited.sum()
             for _ in range(n_sub):
-                K.settle(rho, c_tot / n_sub, self.deposited)
+                K.settle_rows(rho, c_tot / n_sub, self.deposited)
             self.mass_deposited += float(self.deposited.sum() - before) * g.cell_volume
         if p.density_dissipation > 0:
             m0 = self.total_mass()
@@ -347,11 +411,43 @@ class DustSim:
                 if self._detail_phase[layer] >= p.detail_period:
                     self._detail_phase[layer] %= p.detail_period
                     self._fields[1 + 3 * layer:4 + 3 * layer] = self._rest
-        t5 = _t.perf_counter()
+        t6 = _t.perf_counter()
         self.timings = {"forces": t1 - t0, "advect_velocity": t2 - t1, "project": t3 - t2,
-                        "advect_scalars": t4 - t3, "settle_detail": t5 - t4, "total": t5 - t0}
+                        "advect_scalars": (t4 - t3) + (t5 - t4), "advect_density_flux": t4 - t3,
+                        "advect_semi_lagrangian": t5 - t4, "settle_detail": t6 - t5, "total": t6 - t0}
         self.time += dt
         self.steps += 1
+
+    def _advect_density_flux(self, dt, s):
+        """Conservative density advection (``kernels.flux_z_faces`` + ``flux_update``) with the projected face
+        velocities and the settling speed, substepped so that every cell's outgoing Courant sum
+        is <= ``kernels.FLUX_CFL`` (density stays >= 0); the result goes to ``_fields_out[0]``
+        (swapped in with the semi-Lagrangian fields)."""
+        p = self.params
+        ws = np.float32(p.settling_velocity)
+        c = float(K.max_outgoing_courant(self.u, self.v, self.w, np.float32(s), ws, self._slab))
+        n_sub = max(1, int(np.ceil(c / K.FLUX_CFL)))
+        self.courant = c
+        self.flux_substeps = n_sub
+        s_sub = np.float32(dt / n_sub / self.grid.cell_size)
+        # ping-pong so that the last substep writes _fields_out[0]: odd counts alternate
+        # rho -> out -> rho ..., even counts start with rho -> tmp, then tmp -> out -> tmp ...
+        src, dst, other = self._fields[0], self._fields_out[0], self._rho_tmp
+        if n_sub % 2 == 0:
+            seq = [src, other] + [dst, other] * ((n_sub - 2) // 2) + [dst]
+        else:
+            seq = [src] + [dst, src] * ((n_sub - 1) // 2) + [dst]
+        dep0 = float(self.deposited.sum())
+        lost = 0.0
+        nz = src.shape[0]
+        for i in range(n_sub):
+            K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, self._fz)
+            K.flux_update(seq[i], seq[i + 1], self.u, self.v, self._fz, s_sub, self._open, self._open,
+                          self.deposited, self._slab)
+            lost += float(self._slab[:nz].sum())
+        vol = self.grid.cell_volume
+        self.mass_outflow += lost * vol
+        self.mass_deposited += (float(self.deposited.sum()) - dep0) * vol
 
     # ---------------------------------------------------------------- encodings
     def encode(self, encoding="float32"):
