@@ -204,7 +204,7 @@ class ObjectParams:
     angular_velocity: tuple = (0.0, 0.0, 0.0)  # rad/s, initial angular velocity (rigid)
     orientation: tuple = (0.0, 0.0, 0.0, 1.0)  # quaternion x y z w (rigid)
     mass: float | None = None       # kg (rigid); default density * volume
-    kinematic: bool = False         # rigid only: pose and velocity set from outside
+    kinematic: bool = False         # pose and velocity set from outside (rigid, or edem: moved rigidly, unbreakable)
     seed: int | None = None         # packing seed; default scene seed + object index
 
 
@@ -287,9 +287,10 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
                 raise ConfigError(key + k, "an edem object needs 'elements' and 'element_radius'")
         o.elements = _num(d["elements"], key + "elements", integer=True, lo=2)
         o.element_radius = _num(d["element_radius"], key + "element_radius", positive=True)
-        for k in ("mass", "kinematic", "angular_velocity", "orientation"):
+        for k in ("mass", "angular_velocity", "orientation"):
             if k in d:
                 raise ConfigError(key + k, "only for kind: rigid")
+        o.kinematic = _bool(d.get("kinematic", False), key + "kinematic")
     else:
         for k in ("elements", "element_radius"):
             if k in d:

@@ -131,7 +131,7 @@ def build(cfg: SceneConfig) -> EdemSim:
                                                                              seed, **kw))
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
-            sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity)
+            sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity, kinematic=o.kinematic)
         elif o.shape == "sphere":
             sim.spawn_rigid_sphere(o.center, o.radius, mass=o.mass, velocity=o.velocity,
                                    angular_velocity=o.angular_velocity, material=mat, name=o.name,

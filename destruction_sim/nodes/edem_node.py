@@ -95,6 +95,8 @@ class EdemNode(Node):
                                   "spawn requests accepted per second at most", 0.01, 1000.0)
         self.max_speed = declare(self, "max_impactor_speed", 500.0,
                                  "m/s, fastest impactor a request may ask for", 0.0, 1e5)
+        self.max_spin = declare(self, "max_impactor_spin", 100.0, "rad/s, fastest rotation taken from "
+                                "successive impactor poses (clamped above)", 0.0, 1e5)
         self.impact_period = declare(self, "impact_period_s", 0.0, "s of simulated time between repeated "
                                      "impacts (0 = none): a steel ball is (re)launched from impact_origin with "
                                      "impact_velocity every period (soak runs)", 0.0, 1e6)
@@ -259,34 +261,40 @@ class EdemNode(Node):
             return
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         pos = np.array([p.x, p.y, p.z])
+        quat = _unit_quat(q)
         vel = np.zeros(3)
+        spin = np.zeros(3)
         if self._last_pose is not None and t > self._last_pose[0]:
-            vel = (pos - self._last_pose[1]) / (t - self._last_pose[0])
+            dt = t - self._last_pose[0]
+            vel = (pos - self._last_pose[1]) / dt
             sp = float(np.linalg.norm(vel))
             if sp > self.max_speed:
                 vel *= self.max_speed / sp
-        self._last_pose = (t, pos)
-        self._pose_target = (pos, _unit_quat(q), vel)
+            spin = pose_angular_velocity(self._last_pose[2], quat, dt)
+            ws = float(np.linalg.norm(spin))
+            if ws > self.max_spin:
+                spin *= self.max_spin / ws
+        self._last_pose = (t, pos, quat)
+        self._pose_target = (pos, quat, vel, spin)
         self.accepted["pose"] += 1
 
     def _apply_pose(self) -> None:
         if self._pose_target is None:
             return
-        pos, quat, vel = self._pose_target
+        pos, quat, vel, spin = self._pose_target
         oid = self._impactor_id()
         if oid is None:
             oid = self.sim.spawn_rigid_sphere(tuple(pos), self.impactor_radius, mass=self.impactor_mass,
                                               kinematic=True, name=self.impactor_name or "impactor")
             self._publish_geometry()
-        self.sim.set_kinematic_pose(oid, pos, quat, vel, (0.0, 0.0, 0.0))
+        self.sim.set_kinematic_pose(oid, pos, quat, vel, spin)
 
     def _impactor_id(self):
         names = list(self.sim.object_names)
         if self.impactor_name:
             return names.index(self.impactor_name) if self.impactor_name in names else None
-        kin = self.sim.state.kinematic
         for i, ob in enumerate(self.sim.objects):
-            if kin[ob.first]:
+            if ob.kinematic:
                 return i
         return None
 
@@ -548,6 +556,25 @@ def validate_spawn(req, max_speed: float):
     if len(req.name) > 64 or any(not (c.isalnum() or c in "_-") for c in req.name):
         return "name must be at most 64 characters of [A-Za-z0-9_-]"
     return None
+
+
+def pose_angular_velocity(q0, q1, dt: float) -> np.ndarray:
+    """World-axes angular velocity (rad/s) turning unit quaternion q0 into q1 (x y z w,
+    body -> world) in dt seconds at a constant rate: dq = q1 q0^-1 = exp(dt w / 2); the
+    shorter of the two rotations (q and -q are the same orientation)."""
+    ax, ay, az, aw = q1
+    bx, by, bz, bw = -q0[0], -q0[1], -q0[2], q0[3]
+    dx = aw * bx + ax * bw + ay * bz - az * by
+    dy = aw * by - ax * bz + ay * bw + az * bx
+    dz = aw * bz + ax * by - ay * bx + az * bw
+    dw = aw * bw - ax * bx - ay * by - az * bz
+    if dw < 0.0:
+        dx, dy, dz, dw = -dx, -dy, -dz, -dw
+    s = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if s < 1e-15 or dt <= 0.0:
+        return np.zeros(3)
+    ang = 2.0 * math.atan2(s, dw)
+    return np.array([dx, dy, dz]) * (ang / (s * dt))
 
 
 def _unit_quat(q) -> tuple:

@@ -347,8 +347,117 @@ def test_kinematic_body_follows_its_pose_and_pushes(block):
     assert sim.state.pos[j] == pytest.approx([0, -0.25 + 2.0 * sim.sim_time, 0.3], abs=1e-9)
     assert sim.state.vel[j] == pytest.approx([0, 2.0, 0])
     assert sim.state.vel[:len(pr.positions), 1].mean() > 0.05  # it pushed the block
-    with pytest.raises(ValueError, match="not a kinematic"):
+    with pytest.raises(ValueError, match="is not kinematic"):
         sim.set_kinematic_pose(0, [0, 0, 0], [0, 0, 0, 1])
+
+
+def _quat_mul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _rotate(q, v):
+    qv = np.asarray(q[:3])
+    return v + 2.0 * np.cross(qv, np.cross(qv, v) + q[3] * v)
+
+
+def test_kinematic_edem_object_moves_rigidly_with_its_pose(block):
+    # a tool made of elements: translated and spun by its set velocities, every element
+    # where the rigid motion puts it (gravity and the block's contacts do not move it)
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, -9.81))
+    tool = sim.add_edem_object("tool", shape, pr, _mat(), kinematic=True)
+    n = len(pr.positions)
+    assert sim.state.n_springs == 0 and sim.objects[tool].kinematic
+    c0, q0, _, _ = sim.kinematic_pose(tool)
+    assert c0 == pytest.approx(pr.positions.mean(axis=0)) and q0 == pytest.approx([0, 0, 0, 1])
+    local = pr.positions - c0
+    v = np.array([0.4, -0.2, 0.1])
+    w = np.array([0.0, 3.0, 1.0])
+    sim.set_kinematic_pose(tool, c0, [0, 0, 0, 1], v, w)
+    for _ in range(6):
+        sim.advance_frame()
+    t = sim.sim_time
+    c, q, v1, w1 = sim.kinematic_pose(tool)
+    ang = np.linalg.norm(w) * t
+    q_exact = np.concatenate([np.sin(ang / 2) * w / np.linalg.norm(w), [np.cos(ang / 2)]])
+    assert c == pytest.approx(c0 + v * t, abs=1e-12)
+    assert np.abs(q - q_exact).max() < 1e-9 and v1 == pytest.approx(v) and w1 == pytest.approx(w)
+    s = sim.state
+    want = c + np.array([_rotate(q, b) for b in local])
+    assert np.abs(s.pos[:n] - want).max() < 1e-12
+    assert np.abs(s.vel[:n] - (v + np.cross(w, want - c))).max() < 1e-12
+    assert np.abs(s.quat[:n] - q).max() < 1e-15 and np.abs(s.omega[:n] - w).max() == 0.0
+    # distances between elements kept exactly (rigid)
+    d0 = np.linalg.norm(local[:, None] - local[None], axis=2)
+    d1 = np.linalg.norm(s.pos[:n, None] - s.pos[None, :n], axis=2)
+    assert np.abs(d1 - d0).max() < 1e-12
+    # a new pose jumps there; position and orientation are checked
+    qn = np.array([0.0, 0.0, np.sin(0.3), np.cos(0.3)])
+    sim.set_kinematic_pose(tool, [1, 2, 3], qn)
+    assert np.abs(s.pos[:n] - ([1, 2, 3] + np.array([_rotate(qn, b) for b in local]))).max() < 1e-12
+    with pytest.raises(ValueError, match="non-zero"):
+        sim.set_kinematic_pose(tool, [0, 0, 0], [0, 0, 0, 0])
+    with pytest.raises(ValueError, match="position"):
+        sim.set_kinematic_pose(tool, [np.nan, 0, 0], [0, 0, 0, 1])
+
+
+def test_kinematic_edem_tool_breaks_a_block_and_carries_a_load(block):
+    shape, pr = block
+    # 1. a kinematic slab of elements swept through a bonded block breaks springs there
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat())
+    slab = Box([0, -0.2, 0.3], [0.2, 0.05, 0.2])
+    tool = sim.add_edem_object("tool", slab, packing.fill(slab, 120, R, seed=5), _mat(), kinematic=True)
+    c0 = sim.kinematic_pose(tool)[0]
+    sim.set_kinematic_pose(tool, c0, [0, 0, 0, 1], [0, 6.0, 0])
+    nb = len(pr.positions)
+    for _ in range(8):
+        sim.advance_frame()
+    assert sim.springs_broken > 10
+    assert sim.state.vel[:nb, 1].mean() > 0.3                      # pushed along +y
+    assert sim.kinematic_pose(tool)[2] == pytest.approx([0, 6.0, 0])  # not slowed by the block
+    # 2. at rest, under gravity, a rigid ball dropped on it bounces off it; it does not move
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, -9.81))
+    plate = Box([0, 0, 0.1], [0.2, 0.2, 0.05])
+    sim.add_edem_object("plate", plate, packing.fill(plate, 150, R, seed=6), _mat(), kinematic=True)
+    ball = sim.spawn_rigid_sphere([0, 0, 0.25], 0.05, density=500.0, name="ball")
+    j = sim.object_elements(ball).start
+    before = sim.state.pos[:150].copy()
+    top = before[:, 2].max() + R
+    z, vz = [], []
+    for _ in range(10):
+        sim.advance_frame()
+        z.append(sim.state.pos[j, 2])
+        vz.append(sim.state.vel[j, 2])
+    assert min(z) > top + 0.05 - 0.01        # overlap with the plate's elements stays small
+    assert vz[5] < -0.9 and max(vz[5:]) > 0.3  # fell (0.1 s at g), then bounced up
+    assert np.abs(sim.state.pos[:150] - before).max() < 1e-15  # c + R (x - c): round-off only
+
+
+def test_kinematic_edem_object_from_a_scene_file(tmp_path):
+    from destruction_sim.core import scene
+
+    f = tmp_path / "tool.yaml"
+    f.write_text("""edem_node:
+  ros__parameters:
+    objects: [tool, block]
+    tool: {shape: sphere, radius: 0.08, center: [0, 0, 0.5], elements: 40, element_radius: 0.02,
+           kinematic: true, velocity: [1.0, 0, 0]}
+    block: {shape: box, size: [0.2, 0.2, 0.2], center: [0.4, 0, 0.5], elements: 60, element_radius: 0.02}
+""")
+    sim = scene.build(scene.load_scene_file(str(f)))
+    assert [ob.kinematic for ob in sim.objects] == [True, False]
+    assert sim.state.kinematic[:40].all() and not sim.state.kinematic[40:].any()
+    c0 = sim.kinematic_pose(0)[0].copy()
+    sim.advance_frame()
+    assert sim.kinematic_pose(0)[0] == pytest.approx(c0 + [sim.sim_time, 0, 0], abs=1e-12)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f.read_text().replace("kinematic: true", "kinematic: 3"))
+    with pytest.raises(params.ConfigError, match="kinematic"):
+        scene.load_scene_file(str(bad))
 
 
 def test_rigid_box_rests_on_the_floor():

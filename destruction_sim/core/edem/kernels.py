@@ -635,6 +635,7 @@ def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active
 # ------------------------------------------------------------------ element forces and integration
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+                 kinematic, kin_body, kin_local, kin_next,
                  ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
                  nbr_ptr, nbr_idx, nbr_spring,
                  large_idx, large_kind, large_half,
@@ -646,7 +647,10 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     pore springs, contacts with other objects (elements and large bodies), floor/wall
     polygons (the polygon's own k_n, eta_n, eta_t from poly_mat (P, 3)). Contacts between two elements joined by an intact pore spring are skipped
     (the pore spring, linear in tension and compression, already resists approach; the
-    contact acts once the spring is broken). Elements that are not small are copied."""
+    contact acts once the spring is broken). Elements that are not small are copied.
+    Elements of kinematic EDEM objects take the pose of their body at the end of the
+    substep, kin_next[kin_body[i]] (see kinematic_advance): x' = c' + R(q') kin_local[i],
+    v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them."""
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
@@ -660,6 +664,31 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                 omega_o[i, c] = omega[i, c]
             for c in range(4):
                 quat_o[i, c] = quat[i, c]
+            continue
+        if kinematic[i]:
+            b = kin_body[i]
+            bqx = kin_next[b, 3]
+            bqy = kin_next[b, 4]
+            bqz = kin_next[b, 5]
+            bqw = kin_next[b, 6]
+            rx, ry, rz = _qrot(bqx, bqy, bqz, bqw, kin_local[i, 0], kin_local[i, 1], kin_local[i, 2])
+            bwx = kin_next[b, 10]
+            bwy = kin_next[b, 11]
+            bwz = kin_next[b, 12]
+            ux, uy, uz = _cross(bwx, bwy, bwz, rx, ry, rz)
+            pos_o[i, 0] = kin_next[b, 0] + rx
+            pos_o[i, 1] = kin_next[b, 1] + ry
+            pos_o[i, 2] = kin_next[b, 2] + rz
+            vel_o[i, 0] = kin_next[b, 7] + ux
+            vel_o[i, 1] = kin_next[b, 8] + uy
+            vel_o[i, 2] = kin_next[b, 9] + uz
+            omega_o[i, 0] = bwx
+            omega_o[i, 1] = bwy
+            omega_o[i, 2] = bwz
+            quat_o[i, 0] = bqx
+            quat_o[i, 1] = bqy
+            quat_o[i, 2] = bqz
+            quat_o[i, 3] = bqw
             continue
         oi = obj[i]
         m = mass[i]
@@ -1087,6 +1116,24 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
 
 # ------------------------------------------------------------------ driver
 @njit(cache=True)
+def kinematic_advance(dt, kin_pose, kin_next):
+    """Pose of each kinematic EDEM body (K, 13: centre, quaternion x y z w, velocity,
+    angular velocity) one substep on with its set velocities: c' = c + dt v,
+    q' = exp(dt w / 2) q; velocities unchanged."""
+    for b in range(kin_pose.shape[0]):
+        for c in range(3):
+            kin_next[b, c] = kin_pose[b, c] + dt * kin_pose[b, 7 + c]
+        q0, q1, q2, q3 = _qintegrate(kin_pose[b, 3], kin_pose[b, 4], kin_pose[b, 5], kin_pose[b, 6],
+                                     kin_pose[b, 10], kin_pose[b, 11], kin_pose[b, 12], dt)
+        kin_next[b, 3] = q0
+        kin_next[b, 4] = q1
+        kin_next[b, 5] = q2
+        kin_next[b, 6] = q3
+        for c in range(6):
+            kin_next[b, 7 + c] = kin_pose[b, 7 + c]
+
+
+@njit(cache=True)
 def _grow1(a, n):
     b = np.empty(max(n, 2 * a.shape[0]), a.dtype)
     b[:a.shape[0]] = a
@@ -1103,8 +1150,8 @@ def _grow2(a, n):
 @njit(cache=True)
 def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_min, rmax_small, skin,
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
-                 radius, mass, inertia, obj, active, small, edem, kinematic, ext_force, mat,
-                 pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
+                 radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
+                 ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
                  sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
@@ -1118,9 +1165,11 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     of each call and whenever an element has moved more than skin/2 since the last build, so
     no contact is missed. The large-body pass searches the same grid with the body's
     radius + largest element radius + skin/2.
+    Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds) with status 0 ok,
     1 non-finite state."""
     n = pos.shape[0]
+    kin_next = np.empty_like(kin_pose)
     nb_tot = 0
     nf_tot = 0
     cell_start = np.zeros(65, np.int64)
@@ -1265,8 +1314,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     pos_ref[i, c] = pos[i, c]
             rebuild = False
             n_rebuilds += 1
+        kinematic_advance(dt, kin_pose, kin_next)
         element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
                      nbr_ptr, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
                      poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
@@ -1277,6 +1327,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         vel, vel_o = vel_o, vel
         quat, quat_o = quat_o, quat
         omega, omega_o = omega_o, omega
+        kin_pose[:] = kin_next
         done += 1
     return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
             ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds)

@@ -109,6 +109,8 @@ class ObjectInfo:
     first: int              # element ids first .. first + count - 1
     count: int
     pack_stats: dict = field(default_factory=dict)
+    kinematic: bool = False  # pose and velocity set from outside (set_kinematic_pose)
+    kin_row: int = -1        # kinematic EDEM object: its row of state.kin_pose
 
 
 MAX_RIGID_SIZE = 1.0e3   # m, largest rigid-body radius / half extent accepted (1 km; its mass must stay finite)
@@ -219,9 +221,13 @@ class EdemSim:
         self.substeps_per_frame = n
         self.dt = period / n
 
-    def _append_elements(self, pos, vel, quat, omega, radius, mass, inertia, oid, small, edem, kinematic):
+    def _append_elements(self, pos, vel, quat, omega, radius, mass, inertia, oid, small, edem, kinematic,
+                         kin_row=-1, kin_local=None):
         s = self.state
         n = len(pos)
+        s.kin_body = np.concatenate([s.kin_body, np.full(n, kin_row, np.int64)])
+        s.kin_local = np.ascontiguousarray(np.concatenate([s.kin_local, np.zeros((n, 3)) if kin_local is None
+                                                           else kin_local]))
         s.pos = np.ascontiguousarray(np.concatenate([s.pos, pos]))
         s.vel = np.ascontiguousarray(np.concatenate([s.vel, vel]))
         s.quat = np.ascontiguousarray(np.concatenate([s.quat, quat]))
@@ -241,10 +247,17 @@ class EdemSim:
         self._mat = np.ascontiguousarray(np.vstack([self._mat, _mat_row(material)]))
         return len(self.objects) - 1
 
-    def add_edem_object(self, name: str, shape, pack, material, velocity=(0.0, 0.0, 0.0)) -> int:
+    def add_edem_object(self, name: str, shape, pack, material, velocity=(0.0, 0.0, 0.0),
+                        kinematic: bool = False) -> int:
         """Add an object of bonded elements from a ``packing.PackResult``. Element mass =
         density * shape.volume / N (the object's mass is right whatever the packing
-        fraction); inertia 2/5 m r^2. Returns the object id."""
+        fraction); inertia 2/5 m r^2. Returns the object id.
+
+        ``kinematic=True``: the elements move rigidly with a body pose set from outside
+        (``set_kinematic_pose``; at creation: centre = mean of the element centres,
+        identity orientation, ``velocity``), e.g. a tool or gripper of any closed shape.
+        Such an object gets no pore springs (nothing can stretch them), never fractures,
+        and pushes other objects by contact only."""
         pos = np.ascontiguousarray(pack.positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0:
             raise ValueError(f"{name}: pack positions must be (N, 3), N > 0")
@@ -255,9 +268,21 @@ class EdemSim:
         m = material.density * shape.volume / n
         first = self.state.n_elements
         oid = len(self.objects)
+        kin_row = -1
+        kin_local = None
+        if kinematic:
+            s = self.state
+            kin_row = len(s.kin_pose)
+            c = pos.mean(axis=0)
+            kin_local = pos - c
+            s.kin_pose = np.ascontiguousarray(np.vstack([s.kin_pose, np.concatenate([c, [0, 0, 0, 1.0], vel,
+                                                                                      [0, 0, 0]])[None]]))
         self._append_elements(pos, np.tile(vel, (n, 1)), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3)),
-                              np.full(n, r), np.full(n, m), np.full(n, 0.4 * m * r * r), oid, 1, 1, 0)
+                              np.full(n, r), np.full(n, m), np.full(n, 0.4 * m * r * r), oid, 1, 1,
+                              1 if kinematic else 0, kin_row, kin_local)
         sp = np.asarray(pack.springs, dtype=np.int64).reshape(-1, 2)
+        if kinematic:
+            sp = sp[:0]
         if len(sp) and (sp.min() < 0 or sp.max() >= n or np.any(sp[:, 0] == sp[:, 1])):
             raise ValueError(f"{name}: spring indices out of range or self-springs")
         sp = np.sort(sp, axis=1) + first
@@ -268,7 +293,8 @@ class EdemSim:
         s.rest_len = np.concatenate([s.rest_len, np.linalg.norm(rest, axis=1)])
         s.intact = np.concatenate([s.intact, np.ones(len(sp), np.uint8)])
         s.rebuild_csr()
-        return self._add_object(ObjectInfo(name, "edem", material, shape, first, n, dict(pack.stats)), material)
+        return self._add_object(ObjectInfo(name, "edem", material, shape, first, n, dict(pack.stats),
+                                           bool(kinematic), kin_row), material)
 
     def _spawn_rigid(self, kind, name, center, radius, mass, density, velocity, angular_velocity, orientation,
                      material, kinematic, half, inertia_b, volume):
@@ -307,7 +333,7 @@ class EdemSim:
         s.large_half = np.ascontiguousarray(np.concatenate([s.large_half, [half]]))
         s.large_inertia = np.ascontiguousarray(np.concatenate([s.large_inertia, [np.asarray(inertia_b) * mass]]))
         kname = "rigid_sphere" if kind == K.LARGE_SPHERE else "rigid_box"
-        return self._add_object(ObjectInfo(name, kname, material, None, idx, 1), material)
+        return self._add_object(ObjectInfo(name, kname, material, None, idx, 1, {}, bool(kinematic)), material)
 
     def spawn_rigid_sphere(self, center, radius, mass=None, density=None, velocity=(0.0, 0.0, 0.0),
                            angular_velocity=(0.0, 0.0, 0.0), material=None, name=None, kinematic=False) -> int:
@@ -511,8 +537,8 @@ class EdemSim:
         return K.run_substeps(
             int(nsteps), int(self.substeps), self.dt, g[0], g[1], g[2], self.linear_damping, self.max_cells_factor,
             h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, self.external_force,
-            self._mat,
+            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body,
+            s.kin_local, s.kin_pose, self.external_force, self._mat,
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
             sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
@@ -562,22 +588,49 @@ class EdemSim:
     # ------------------------------------------------------------ kinematic bodies
     def set_kinematic_pose(self, object_id: int, position, orientation, linear_velocity=(0.0, 0.0, 0.0),
                            angular_velocity=(0.0, 0.0, 0.0)) -> None:
-        """Set pose and velocity of a kinematic rigid body; it moves with these velocities
-        during the following substeps until set again."""
+        """Set pose and velocity of a kinematic body (a kinematic rigid body, or a
+        kinematic EDEM object: position = its body centre, the mean of its element centres
+        at creation); it moves with these velocities during the following substeps until
+        set again. Angular velocity in world axes (rad/s)."""
         ob = self._object(object_id)
-        if ob.kind == "edem" or not self.state.kinematic[ob.first]:
-            raise ValueError(f"object {object_id} ('{ob.name}') is not a kinematic rigid body")
+        if not ob.kinematic:
+            raise ValueError(f"object {object_id} ('{ob.name}') is not kinematic")
         p = _finite(position, "position", 3)
         q = _finite(orientation, "orientation", 4)
         nq = np.linalg.norm(q)
         if nq < 1e-12:
             raise ValueError("orientation quaternion must be non-zero")
-        i = ob.first
+        q = q / nq
+        v = _finite(linear_velocity, "linear_velocity", 3)
+        w = _finite(angular_velocity, "angular_velocity", 3)
         s = self.state
+        if ob.kind == "edem":
+            s.kin_pose[ob.kin_row] = np.concatenate([p, q, v, w])
+            sl = slice(ob.first, ob.first + ob.count)
+            r = np.array([K._qrot(q[0], q[1], q[2], q[3], *b) for b in s.kin_local[sl]]).reshape(-1, 3)
+            s.pos[sl] = p + r
+            s.vel[sl] = v + np.cross(w, r)
+            s.quat[sl] = q
+            s.omega[sl] = w
+            return
+        i = ob.first
         s.pos[i] = p
-        s.quat[i] = q / nq
-        s.vel[i] = _finite(linear_velocity, "linear_velocity", 3)
-        s.omega[i] = _finite(angular_velocity, "angular_velocity", 3)
+        s.quat[i] = q
+        s.vel[i] = v
+        s.omega[i] = w
+
+    def kinematic_pose(self, object_id: int):
+        """(position (3,), orientation x y z w (4,), linear velocity (3,), angular velocity (3,))
+        of a kinematic body now."""
+        ob = self._object(object_id)
+        if not ob.kinematic:
+            raise ValueError(f"object {object_id} ('{ob.name}') is not kinematic")
+        s = self.state
+        if ob.kind == "edem":
+            k = s.kin_pose[ob.kin_row]
+            return k[0:3].copy(), k[3:7].copy(), k[7:10].copy(), k[10:13].copy()
+        i = ob.first
+        return s.pos[i].copy(), s.quat[i].copy(), s.vel[i].copy(), s.omega[i].copy()
 
     def _object(self, object_id):
         if not (0 <= int(object_id) < len(self.objects)):

@@ -21,8 +21,15 @@ object_id      (N,)       int32    owning object
 active         (N,)       uint8    1 = simulated; 0 = left EDEM (fractured)
 small          (N,)       uint8    1 = EDEM element in the uniform grid; 0 = large rigid body
 edem           (N,)       uint8    1 = may fracture (eq. 4)
-kinematic      (N,)       uint8    1 = pose/velocity set from outside (rigid bodies only)
+kinematic      (N,)       uint8    1 = pose/velocity set from outside (rigid bodies, kinematic EDEM objects)
+kin_body       (N,)       int64    row of kin_pose moving this element (kinematic EDEM objects), else -1
+kin_local      (N, 3)     float64  element centre in its kinematic body's frame (m)
 =============  =========  =======  ==================================================
+
+Kinematic EDEM objects (K): kin_pose (K, 13) float64, the body pose and velocity moving
+all of an object's elements rigidly: centre x y z (m), orientation quaternion x y z w
+(body -> world), linear velocity (m/s), angular velocity (rad/s, world axes). Such an
+object has no pore springs and never fractures; its elements push the others by contact.
 
 Pore springs (S springs; pairs sorted, a < b, both in the same object):
 
@@ -75,6 +82,9 @@ class EdemState:
     small: np.ndarray
     edem: np.ndarray
     kinematic: np.ndarray
+    kin_body: np.ndarray
+    kin_local: np.ndarray
+    kin_pose: np.ndarray
     pairs: np.ndarray
     rest: np.ndarray
     rest_len: np.ndarray
@@ -98,7 +108,8 @@ class EdemState:
         return cls(
             pos=_z((0, 3)), vel=_z((0, 3)), quat=_z((0, 4)), omega=_z((0, 3)), radius=_z(0), mass=_z(0),
             inertia=_z(0), object_id=_z(0, np.int32), active=_z(0, np.uint8), small=_z(0, np.uint8),
-            edem=_z(0, np.uint8), kinematic=_z(0, np.uint8), pairs=_z((0, 2), np.int64), rest=_z((0, 3)),
+            edem=_z(0, np.uint8), kinematic=_z(0, np.uint8), kin_body=_z(0, np.int64),
+            kin_local=_z((0, 3)), kin_pose=_z((0, 13)), pairs=_z((0, 2), np.int64), rest=_z((0, 3)),
             rest_len=_z(0), intact=_z(0, np.uint8), sp_ptr=_z(1, np.int64), sp_idx=_z(0, np.int64),
             sp_sign=_z(0), sp_other=_z(0, np.int64), large_idx=_z(0, np.int64), large_kind=_z(0, np.int8),
             large_half=_z((0, 3)), large_inertia=_z((0, 3)), poly_n=_z((0, 3)), poly_d=_z(0),
