@@ -49,7 +49,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, cKDTree
+
+
+def _spatial():
+    """scipy.spatial, imported on first use: a node that finds the cells in the scene cache
+    never pays its import (~0.5-1 s here)."""
+    import scipy.spatial
+
+    return scipy.spatial
+
 
 NO_ELEMENT = np.uint32(0xFFFFFFFF)
 _SURFACE_ID_BASE = 1 << 24  # Manifold keeps face ids as 32-bit ints
@@ -174,7 +182,7 @@ def _surface_planes(v, t, tol):
 def _delaunay_neighbours(centres):
     n = len(centres)
     try:
-        tri = Delaunay(centres, qhull_options="Qbb Qc Qz Q12 Qt")
+        tri = _spatial().Delaunay(centres, qhull_options="Qbb Qc Qz Q12 Qt")
         s = tri.simplices
         e = np.concatenate([s[:, [a, b]] for a in range(4) for b in range(a + 1, 4)])
     except Exception:  # too few or coplanar centres: every pair is a candidate
@@ -225,7 +233,7 @@ def _merge_points(p, tol):
     """Merge points closer than tol; returns (unique points, map old -> new)."""
     if len(p) == 0:
         return p, np.zeros(0, dtype=np.int64)
-    tree = cKDTree(p)
+    tree = _spatial().cKDTree(p)
     pairs = tree.query_pairs(tol, output_type="ndarray")
     parent = np.arange(len(p))
     for a, b in pairs:  # tiny union-find, pairs are rare
@@ -261,7 +269,7 @@ def _interior_point(A, b, guess):
 def _convex_cell(c, A, b, labels, tol, area_tol):
     """Polytope {x : A x + b <= 0} as (vertices, [(local ids, normal, label)])."""
     ip = _interior_point(A, b, c)
-    hs = HalfspaceIntersection(np.hstack([A, b[:, None]]), ip)
+    hs = _spatial().HalfspaceIntersection(np.hstack([A, b[:, None]]), ip)
     verts, _ = _merge_points(hs.intersections, tol)
     dist = verts @ A.T + b  # (v, k)
     faces = []
@@ -354,7 +362,7 @@ def _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol):
     # Triangulate the convex cell by its convex hull (always a closed, consistently
     # oriented mesh, even where tiny faces were dropped or near-coincident vertices
     # merged) and give every triangle the id of the cell face whose plane holds it.
-    hull = ConvexHull(verts)
+    hull = _spatial().ConvexHull(verts)
     tv = hull.simplices.copy()
     a, b, cc = verts[tv[:, 0]], verts[tv[:, 1]], verts[tv[:, 2]]
     flip = np.einsum("ij,ij->i", _cross(b - a, cc - a), hull.equations[:, :3]) < 0
@@ -443,7 +451,7 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
     if mesh_vol <= 0:
         raise ValueError("surface volume is not positive: triangles must be closed and outward")
     if convex is None:
-        convex = abs(ConvexHull(sv).volume - mesh_vol) <= 1e-9 * mesh_vol
+        convex = abs(_spatial().ConvexHull(sv).volume - mesh_vol) <= 1e-9 * mesh_vol
     if len(np.unique(np.round(c / max(tol, 1e-300)), axis=0)) < n:
         raise ValueError("coincident element centres")
 
@@ -546,7 +554,7 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
     face_owner = np.repeat(np.arange(n), nf)
 
     # ---- vertex sharing (eq. 8)
-    tree = cKDTree(c)
+    tree = _spatial().cKDTree(c)
     kq = min(n, 16)
     dq, iq = tree.query(world, k=kq)
     dq = dq.reshape(len(world), kq)

@@ -66,7 +66,9 @@ def object_geometry(sim, object_id: int) -> cells_mod.CellGeometry:
         v, t = shape.triangle_mesh(resolution=SPHERE_RESOLUTION)
     except TypeError:
         v, t = shape.triangle_mesh()
-    g = cells_mod.compute_cells(centres, v, t, springs=None, convex=True)
+    from . import cache
+    ck = cache.key(centres, np.asarray(v, float), np.asarray(t), "rigid", cache.source_hash(cells_mod))
+    g = cache.get_or_compute("cells", ck, lambda: cells_mod.compute_cells(centres, v, t, springs=None, convex=True))
     g.stats["spring_count"] = 0
     return g
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import Delaunay
 
 from .edem import kernels as K
 
@@ -95,6 +94,8 @@ def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):
     if len(pos) < 5:
         e = np.array([(i, j) for i in range(len(pos)) for j in range(i + 1, len(pos))], np.int64)
     else:
+        from scipy.spatial import Delaunay  # here: a cached scene never needs scipy
+
         tri = Delaunay(pos, qhull_options="QJ Qbb Qc")
         s = tri.simplices
         e = np.concatenate([s[:, [a, b]] for a in range(4) for b in range(a + 1, 4)])
