@@ -292,4 +292,5 @@ def read_cloud(msg) -> dict:
     return {nm: a[:, i] for i, nm in enumerate(names)}
 
 
-__all__ = ["MeshState", "element_markers", "element_markers_cdr", "debris_cloud", "dust_cloud", "pack_rgb", "read_cloud", "NO_ELEMENT"]
+__all__ = ["MeshState", "element_markers", "element_markers_cdr", "debris_cloud", "dust_cloud", "pack_rgb",
+           "read_cloud", "NO_ELEMENT"]
