@@ -1,7 +1,7 @@
 """dsim: run scenes through the node graph, replay and inspect bags.
 
     dsim run [SCENE|FILE.yaml] [--out DIR] [--mode offline|realtime] [--frames N | --duration S]
-             [--no-render] [--domain-id D]
+             [--no-render] [--viz] [--domain-id D]
     dsim play BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--remap FROM:=TO ...]
     dsim info BAG
     dsim render BAG [--out DIR] [--scene FILE.yaml] [--png-every N] [--compare]
@@ -10,7 +10,8 @@
 ``dsim run`` with no scene runs ``wall_ball``. It starts one process per node (the
 recorder first), waits until the graph is connected, prints progress, stops cleanly and
 writes into the output directory the bag (``bag/``: metadata.yaml + .mcap),
-``summary.json`` and the node logs (``logs/``).
+``summary.json`` and the node logs (``logs/``). ``--viz`` adds viz_node (RViz / Foxglove
+markers and point clouds, outside the lockstep) and records its /viz topics.
 """
 from __future__ import annotations
 
@@ -175,6 +176,9 @@ def cmd_run(args) -> int:
           f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
     t_start = time.monotonic()
     topics = recorded_topics(["edem_node"] + nodes)
+    if args.viz:
+        from destruction_sim.nodes.viz_node import VIZ_TOPICS
+        topics += list(VIZ_TOPICS)
     common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
     launcher.add("bag_recorder", "bag_recorder", pfile + [
         "-p", f"output:={out / 'bag'}", "-p", f"scene_file:={scene_file}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
@@ -187,6 +191,11 @@ def cmd_run(args) -> int:
                       "-p", f"with_debris:={str('debris_node' in nodes).lower()}",
                       "-p", f"with_dust:={str('dust_node' in nodes).lower()}"]
         launcher.add(n, n, pfile + common + extra, netns=where(n))
+    if args.viz:      # not a consumer: it acks nothing and its state inputs are best effort
+        launcher.add("viz_node", "viz_node", pfile + [
+            "-p", "use_sim_time:=true", "-p", f"report_file:={reports / 'viz_node.json'}",
+            "-p", f"with_debris:={str('debris_node' in nodes).lower()}",
+            "-p", f"with_dust:={str('dust_node' in nodes).lower()}"])
     edem = launcher.add("edem_node", "edem_node", pfile + [
         "-p", f"mode:={mode}", "-p", f"frames:={frames}",
         "-p", "consumers:=[" + ",".join(f"'{c}'" for c in consumers) + "]",
@@ -249,6 +258,10 @@ def cmd_run(args) -> int:
             dead = launcher.poll()
             for p in dead:
                 if p.name == "edem_node" and p.returncode == 0:
+                    continue
+                if p.name == "viz_node":       # a viewer aid: its death does not stop the run
+                    print(f"dsim: viz_node died ({describe_exit(p.returncode)}); the run goes on without it",
+                          file=sys.stderr, flush=True)
                     continue
                 how = f"node {p.name} died ({describe_exit(p.returncode)})"
                 if args.restart and p.name in RESTARTABLE and p.restarts < args.max_restarts:
@@ -336,6 +349,7 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
                       "dust_node": dust.get("published", {}), "render_node": render.get("published", {})},
         "video": render.get("video") or None,
         "render_ms_median": render.get("render_ms_median"),
+        "viz": _read_json(out / "reports" / "viz_node.json") or None,
         "messages_recorded": rec.get("counts", {}),
         "bag_finalized": rec.get("finalized", False),
         "exit": {n: describe_exit(c) for n, c in codes.items()},
@@ -363,6 +377,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--frames", type=int, help="frames to simulate (1/frame_rate s each)")
     g.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--no-render", action="store_true", help="do not start the render node")
+    r.add_argument("--viz", action="store_true",
+                   help="also start viz_node (/viz/elements MarkerArray, /viz/debris and /viz/dust PointCloud2 "
+                        "for RViz2 / Foxglove; outside the lockstep) and record its topics")
     r.add_argument("--restart", action="store_true",
                    help="restart a debris, dust or render node that dies; it re-reads the latched data and "
                         "resumes (offline: the frames it missed are reported as gaps in summary.json)")
