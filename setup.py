@@ -16,6 +16,7 @@ NODES = {
     "debris_node": "destruction_sim.nodes.debris_node:main",
     "dust_node": "destruction_sim.nodes.dust_node:main",
     "render_node": "destruction_sim.nodes.render_node:main",
+    "viz_node": "destruction_sim.nodes.viz_node:main",
     "bag_recorder": "destruction_sim.nodes.bag_recorder:main",
     "bag_player": "destruction_sim.nodes.bag_player:main",
 }

@@ -27,7 +27,7 @@ def test_package_xml_parses_with_catkin_pkg():
 
 def test_every_declared_node_is_installed_as_executable():
     scripts = declared_scripts()
-    assert {"edem_node", "bag_recorder", "bag_player", "dsim"} <= set(scripts)
+    assert {"edem_node", "render_node", "viz_node", "bag_recorder", "bag_player", "dsim"} <= set(scripts)
     libdir = INSTALL / "destruction_sim" / "lib" / "destruction_sim"
     for s in scripts:
         exe = libdir / s
