@@ -1,0 +1,90 @@
+"""Issue 6: a bag replayed through render_node gives the same images as the live run.
+
+A short `dsim run` of the small wall scene records every input of render_node and the
+images it drew live (/render/image). bag_player, as `dsim play --lockstep render_node`
+starts it plus ``wait_for_subscribers_s`` (see below), then plays the inputs only (not the
+recorded images) into a fresh render_node with the scene's parameters; a recorder takes
+the images it publishes.
+
+Why not `dsim play` itself: the player holds only the frame topic (/edem/element_states)
+for the lockstep; the messages before frame 0's in the file (/debris/states of frame 0
+among them: equal log times) go out at once, before render_node's subscriptions have
+matched, and are lost (volatile); render_node then waits for frame 0's debris forever.
+`dsim play` has no option for the player's ``wait_for_subscribers_s``. Every live frame must come back,
+byte for byte (same messages, same drawing code: render/msg_frames.Drawer, same llvmpipe).
+"""
+import json
+import os
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from harness import ROOT, netns_cmd
+
+pytestmark = [pytest.mark.ros, pytest.mark.netns]
+SCENE = ROOT / "test" / "e2e" / "small_wall_ball.yaml"   # 128 elements hit by a ball, 160 x 90 images
+FRAMES = 20
+LIB = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim"
+# render_node's subscriptions (the player waits for a subscriber on each; no /clock: it does
+# not use sim time)
+INPUTS = ["/edem/element_geometry", "/edem/element_states", "/edem/spring_breaks", "/edem/broken_springs",
+          "/debris/states", "/dust/grid"]
+
+
+def images(bag):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    from destruction_sim.bag.reader import BagReader
+    out = {}
+    for m in BagReader(bag).messages(topics=["/render/image"]):
+        im = deserialize_message(m.data, Image)
+        t = im.header.stamp.sec * 10**9 + im.header.stamp.nanosec
+        assert t not in out, f"two images of stamp {t}"
+        assert im.encoding == "rgb8" and im.step == 3 * im.width
+        out[t] = np.frombuffer(bytes(im.data), np.uint8).reshape(im.height, im.width, 3)
+    return out
+
+
+def test_a_replayed_bag_gives_the_live_images(tmp_path):
+    from conftest import next_domain_id
+    t0 = time.monotonic()
+    live = tmp_path / "live"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    res = subprocess.run(netns_cmd([str(LIB / "dsim"), "run", str(SCENE), "--frames", str(FRAMES),
+                                    "--out", str(live)]), env=env, capture_output=True, text=True, timeout=300,
+                         cwd=ROOT)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    s = json.loads((live / "summary.json").read_text())
+    assert s["springs_broken"] > 0 and s["elements_fractured"] > 0 and s["debris_spawned"] > 0
+
+    rep = tmp_path / "replay"
+    rep.mkdir()
+    topics = "[" + ",".join(f"'{t}'" for t in INPUTS) + "]"
+    # the recorder is subscribed to /render/image before the player starts; render_node is
+    # lockstepped by the player (nothing dropped however slow it draws)
+    script = (
+        f'"{LIB / "render_node"}" --ros-args --params-file {SCENE} -p report_file:={rep / "render.json"} '
+        f'> {rep / "render.log"} 2>&1 & N=$!; '
+        f'"{LIB / "bag_recorder"}" --ros-args -p output:={rep / "bag"} -p "topics:=[\'/render/image\']" '
+        f'> {rep / "rec.log"} 2>&1 & R=$!; '
+        f'for i in $(seq 200); do grep -q "recording /render/image" {rep / "rec.log"} && break; sleep 0.1; done; '
+        f'"{LIB / "bag_player"}" --ros-args -p bag:={live / "bag"} -p rate:=2.0 '
+        f'-p "lockstep_consumers:=[\'/render_node\']" -p "topics:={topics}" -p wait_for_subscribers_s:=30.0 '
+        f'-p lockstep_timeout_s:=30.0 > {rep / "play.log"} 2>&1; P=$?; '
+        f'sleep 1; kill -INT $N $R; wait $N $R; exit $P')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
+    res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=180)
+    logs = "".join(f"--- {f}\n" + (rep / f).read_text()[-1500:] for f in ("render.log", "rec.log", "play.log"))
+    assert res.returncode == 0, res.stderr[-2000:] + logs
+
+    a, b = images(live / "bag"), images(rep / "bag")
+    assert len(a) == FRAMES + 1 == s["messages_recorded"]["/render/image"]
+    assert sorted(b) == sorted(a), f"replay drew frames {sorted(b)}, live {sorted(a)}\n{logs}"
+    differ = [t for t in a if not np.array_equal(a[t], b[t])]
+    assert not differ, f"{len(differ)} of {len(a)} frames differ (first at stamp {differ[0]} ns, " \
+                       f"max |diff| {np.abs(a[differ[0]].astype(int) - b[differ[0]]).max()})"
+    r = json.loads((rep / "render.json").read_text())
+    assert r["frames_drawn"] == FRAMES + 1
+    assert time.monotonic() - t0 < 90
