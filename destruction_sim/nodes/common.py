@@ -235,10 +235,10 @@ class Lockstep:
     (summary.json ``gaps``), instead of waiting for the producer's ack timeout to end the
     run.
 
-    ``rejoin_pending`` (kept for producers written against the older fixed wait, which
-    held the next frame while ``now - rejoin_pending`` was below a settle time): None
-    when no rejoin is pending; while one is not settled it reads as the current time, and
-    once settled as minus infinity; assigning None clears it.
+    ``rejoin_pending``: None when no rejoin is pending or the producer has handled it
+    (assigned None, e.g. after republishing its latched data); not None from a rejoining
+    READY until then. The producer holds frames while it is not None and
+    ``rejoin_settled()`` is False.
     """
 
     def __init__(self, node: Node, consumers: Iterable[str], window: int, enabled: bool = True):
@@ -351,10 +351,8 @@ class Lockstep:
         return not self._pending
 
     @property
-    def rejoin_pending(self) -> float | None:
-        if self._pending and not self.rejoin_settled():
-            return time.monotonic()
-        return float("-inf") if self._settled_unhandled else None
+    def rejoin_pending(self) -> bool | None:
+        return True if (self._pending or self._settled_unhandled) else None
 
     @rejoin_pending.setter
     def rejoin_pending(self, value) -> None:

@@ -51,13 +51,6 @@ NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "start
                "impact_period_s", "impact_origin", "impact_velocity", "impact_radius", "impact_spread")
 
 
-# s to wait after a consumer rejoins before the next frame: the restarted node's endpoints
-# must match every peer, its publishers included (dust reads the new debris_node's states).
-# After a SIGKILL that took seconds here: with 0.5 s and 2 s the new debris_node published
-# frames dust never got (its writer not yet matched) and the lockstep waited for dust
-# forever (test_restart, 2 of 4 failed at 2 s, all passed at 5 s). A late match can still
-# stall a run: then the ack timeout names the node.
-REJOIN_SETTLE_S = 5.0
 SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
 
 
@@ -314,9 +307,10 @@ class EdemNode(Node):
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
         if self.lockstep.rejoin_pending is not None:
-            # a consumer came back (restarted): let its subscriptions match, as at start,
-            # then give it what it missed that it cannot rebuild (the springs broken so far)
-            if now - self.lockstep.rejoin_pending < REJOIN_SETTLE_S:
+            # a consumer came back (restarted): hold the next frame until its endpoints have
+            # matched (Lockstep.rejoin_settled), then give it what it missed that it cannot
+            # rebuild (the springs broken so far)
+            if not self.lockstep.rejoin_settled():
                 return 0.05
             self.lockstep.rejoin_pending = None
             self._publish_broken_springs()

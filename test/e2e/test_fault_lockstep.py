@@ -102,14 +102,14 @@ def test_rejoin_waits_for_the_newcomers_matches_then_the_margin(clock):
     ls = common.Lockstep(node, ["/debris_node", "/dust_node"], 2)
     _rejoin(ls, clock)
     # its writer matched 2 of the 3 readers of /debris/states: held
-    assert ls.rejoin_pending is not None and clock.t - ls.rejoin_pending < 1
+    assert ls.rejoin_pending is not None
     assert any("matched 2 of 3" in u for u in ls.unmatched("/debris_node"))
     clock.t += 1.0
     ls._on_ack(_ack(FrameAck.KIND_READY, "/debris_node", report="matched r:/edem/element_states=1,w:/debris/states=3"))
     assert not ls.rejoin_settled()             # matched now; the margin follows
     clock.t += common.REJOIN_MARGIN_S + 0.01
     assert ls.rejoin_settled()
-    assert ls.rejoin_pending == float("-inf")  # edem_node's `now - pending < settle` goes on
+    assert ls.rejoin_pending is not None       # settled, until the producer has handled it
     ls.rejoin_pending = None
     assert ls.rejoin_pending is None
     assert ls.rejoins[-1]["match_wait_s"] == pytest.approx(1.0, abs=0.06)
