@@ -57,6 +57,8 @@ from destruction_sim.nodes.qos import MAX_LOCKSTEP_WINDOW
 __all__ = ["BagPlayer", "main", "playback_qos"]
 
 CLOCK_TOPIC = "/clock"
+LOCKSTEP_SUBSCRIBER_WAIT_S = 10.0   # s, lockstep replay: longest wait for the consumers' subscriptions to match
+LOCKSTEP_MATCH_MARGIN_S = 0.5       # s, then this long for the far side of each match (as edem_node at start)
 
 
 def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
@@ -265,12 +267,48 @@ class BagPlayer(Node):
         if missing:
             self.get_logger().warning(f"no subscriber yet on {missing}; playing anyway")
 
+    def _wait_for_consumers(self) -> None:
+        """Lockstep replay: nothing goes out before every consumer said READY and our
+        publishers matched subscriptions (frame 0's other topics come before its frame
+        message in the file; sent to unmatched volatile readers they would be lost and the
+        consumer would wait for them forever), then LOCKSTEP_MATCH_MARGIN_S for the far side."""
+        t0 = time.monotonic()
+        while not self.lockstep.all_ready():
+            if self._stop_flag():
+                raise _Stop
+            if time.monotonic() - t0 > self.lockstep_timeout_s:
+                raise RuntimeError(f"lockstep: no READY from {', '.join(self.lockstep.missing())} "
+                                   f"in {self.lockstep_timeout_s} s")
+            time.sleep(0.02)
+        # the topics we play that the consumers read (from the graph), each matched here
+        reads = set()
+        for c in self.lockstep.consumers:
+            ns, _, name = c.rpartition("/")
+            try:
+                reads |= {t for t, _ in self.get_subscriber_names_and_types_by_node(name, ns or "/")}
+            except Exception:  # noqa: BLE001 - node gone or not yet in the graph: wait below anyway
+                pass
+        want = [t for t in self.pubs if t in reads]
+        deadline = time.monotonic() + max(self.wait_subs_s, LOCKSTEP_SUBSCRIBER_WAIT_S)
+        while any(self.pubs[t].get_subscription_count() == 0 for t in want):
+            if self._stop_flag():
+                raise _Stop
+            if time.monotonic() > deadline:
+                self.get_logger().warning("lockstep consumers' subscriptions not matched on "
+                                          f"{[t for t in want if self.pubs[t].get_subscription_count() == 0]}; "
+                                          "playing anyway")
+                break
+            time.sleep(0.02)
+        time.sleep(LOCKSTEP_MATCH_MARGIN_S)
+
     def play(self) -> dict:
         """Run the playback (blocking); return the report."""
         try:
             if self.delay_s:
                 self._sleep_until(time.monotonic() + self.delay_s, lambda: self.info.start_ns)
-            if self.wait_subs_s:
+            if self.lockstep is not None:
+                self._wait_for_consumers()
+            elif self.wait_subs_s:
                 self._wait_for_subscribers()
             if self.pubs:
                 self._passes()

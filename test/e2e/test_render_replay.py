@@ -1,17 +1,12 @@
 """Issue 6: a bag replayed through render_node gives the same images as the live run.
 
 A short `dsim run` of the small wall scene records every input of render_node and the
-images it drew live (/render/image). bag_player, as `dsim play --lockstep render_node`
-starts it plus ``wait_for_subscribers_s`` (see below), then plays the inputs only (not the
-recorded images) into a fresh render_node with the scene's parameters; a recorder takes
-the images it publishes.
-
-Why not `dsim play` itself: the player holds only the frame topic (/edem/element_states)
-for the lockstep; the messages before frame 0's in the file (/debris/states of frame 0
-among them: equal log times) go out at once, before render_node's subscriptions have
-matched, and are lost (volatile); render_node then waits for frame 0's debris forever.
-`dsim play` has no option for the player's ``wait_for_subscribers_s``. Every live frame must come back,
-byte for byte (same messages, same drawing code: render/msg_frames.Drawer, same llvmpipe).
+images it drew live (/render/image). `dsim play --lockstep render_node` then plays the
+inputs only (not the recorded images) into a fresh render_node with the scene's
+parameters (the player waits for its READY and its subscriptions before the first
+message, then holds each frame for its ack); a recorder takes the images it publishes.
+Every live frame must come back, byte for byte (same messages, same drawing code:
+render/msg_frames.Drawer, same llvmpipe).
 """
 import json
 import os
@@ -61,7 +56,6 @@ def test_a_replayed_bag_gives_the_live_images(tmp_path):
 
     rep = tmp_path / "replay"
     rep.mkdir()
-    topics = "[" + ",".join(f"'{t}'" for t in INPUTS) + "]"
     # the recorder is subscribed to /render/image before the player starts; render_node is
     # lockstepped by the player (nothing dropped however slow it draws)
     script = (
@@ -70,9 +64,8 @@ def test_a_replayed_bag_gives_the_live_images(tmp_path):
         f'"{LIB / "bag_recorder"}" --ros-args -p output:={rep / "bag"} -p "topics:=[\'/render/image\']" '
         f'> {rep / "rec.log"} 2>&1 & R=$!; '
         f'for i in $(seq 200); do grep -q "recording /render/image" {rep / "rec.log"} && break; sleep 0.1; done; '
-        f'"{LIB / "bag_player"}" --ros-args -p bag:={live / "bag"} -p rate:=2.0 '
-        f'-p "lockstep_consumers:=[\'/render_node\']" -p "topics:={topics}" -p wait_for_subscribers_s:=30.0 '
-        f'-p lockstep_timeout_s:=30.0 > {rep / "play.log"} 2>&1; P=$?; '
+        f'"{ROOT / "dsim"}" play {live / "bag"} --rate 2.0 --lockstep render_node --topics {" ".join(INPUTS)} '
+        f'> {rep / "play.log"} 2>&1; P=$?; '
         f'sleep 1; kill -INT $N $R; wait $N $R; exit $P')
     env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()))
     res = subprocess.run(netns_cmd(["bash", "-c", script]), env=env, capture_output=True, text=True, timeout=180)
