@@ -47,7 +47,7 @@ from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 
 NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
-               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "use_sim_time",
+               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin", "use_sim_time",
                "impact_period_s", "impact_origin", "impact_velocity", "impact_radius", "impact_spread")
 
 

@@ -32,3 +32,16 @@ def test_typo_in_params_file_is_named(node, section, hint, tmp_path, ros_domain)
 def test_typo_with_dash_p_is_named(ros_domain):
     r = run_in_netns(f'"{LIB / "debris_node"}" --ros-args -p speed_factr:=2.0', timeout=120)
     assert r.returncode == 2 and "'speed_factr'" in r.stderr, r.stdout + r.stderr
+
+
+def test_every_edem_node_parameter_may_sit_in_its_scene_section():
+    # edem_node's params-file section is the scene: the scene parser skips NODE_PARAMS, so a
+    # parameter declared but missing there would be refused as an unknown scene key
+    import re
+
+    from destruction_sim.nodes.edem_node import NODE_PARAMS
+
+    src = (ROOT / "destruction_sim" / "nodes" / "edem_node.py").read_text()
+    declared = set(re.findall(r'(?:declare|_strings)\(self, "([a-z_0-9]+)"', src))
+    assert len(declared) > 15
+    assert declared <= set(NODE_PARAMS), sorted(declared - set(NODE_PARAMS))
