@@ -13,6 +13,9 @@ import numpy as np
 from numba import njit, prange
 
 
+F32 = np.float32
+
+
 @njit(cache=True, fastmath=True, error_model="numpy")
 def _clampf(x, lo, hi):
     if x < lo:
@@ -22,105 +25,29 @@ def _clampf(x, lo, hi):
     return x
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _trilinear(f, x, y, z):
-    """Sample f at continuous array index (x, y, z), clamped to the array."""
-    nz, ny, nx = f.shape
-    x = _clampf(x, 0.0, nx - 1.0)
-    y = _clampf(y, 0.0, ny - 1.0)
-    z = _clampf(z, 0.0, nz - 1.0)
-    i = min(int(x), nx - 2) if nx > 1 else 0
-    j = min(int(y), ny - 2) if ny > 1 else 0
-    k = min(int(z), nz - 2) if nz > 1 else 0
-    fx = x - i
-    fy = y - j
-    fz = z - k
-    c00 = f[k, j, i] * (1 - fx) + f[k, j, i + 1] * fx
-    c10 = f[k, j + 1, i] * (1 - fx) + f[k, j + 1, i + 1] * fx
-    c01 = f[k + 1, j, i] * (1 - fx) + f[k + 1, j, i + 1] * fx
-    c11 = f[k + 1, j + 1, i] * (1 - fx) + f[k + 1, j + 1, i + 1] * fx
-    c0 = c00 * (1 - fy) + c10 * fy
-    c1 = c01 * (1 - fy) + c11 * fy
-    return c0 * (1 - fz) + c1 * fz
-
-
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _vel_at(u, v, w, x, y, z):
-    """Velocity (cells/s scaled as stored) at position (x, y, z) in cell units."""
-    return (_trilinear(u, x, y - 0.5, z - 0.5),
-            _trilinear(v, x - 0.5, y, z - 0.5),
-            _trilinear(w, x - 0.5, y - 0.5, z))
-
-
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def _cell_weights(x, y, z, nx, ny, nz):
-    """Clamped trilinear base index and fractions for cell-centred arrays (index coords)."""
-    x = _clampf(x, 0.0, nx - 1.0)
-    y = _clampf(y, 0.0, ny - 1.0)
-    z = _clampf(z, 0.0, nz - 1.0)
-    i0 = min(int(x), nx - 2)
-    j0 = min(int(y), ny - 2)
-    k0 = min(int(z), nz - 2)
-    return i0, j0, k0, x - i0, y - j0, z - k0
+    """Clamped trilinear base index and fractions for an (nz, ny, nx) array at continuous
+    index (x, y, z); float32 arithmetic throughout (float64 promotion cost ~20 %)."""
+    x = min(max(F32(x), F32(0.0)), F32(nx - 1))
+    y = min(max(F32(y), F32(0.0)), F32(ny - 1))
+    z = min(max(F32(z), F32(0.0)), F32(nz - 1))
+    i0 = min(np.int32(x), np.int32(nx - 2))
+    j0 = min(np.int32(y), np.int32(ny - 2))
+    k0 = min(np.int32(z), np.int32(nz - 2))
+    return i0, j0, k0, x - F32(i0), y - F32(j0), z - F32(k0)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def _lerp3(f, i0, j0, k0, fx, fy, fz):
-    gx = 1.0 - fx
-    c00 = f[k0, j0, i0] * gx + f[k0, j0, i0 + 1] * fx
-    c10 = f[k0, j0 + 1, i0] * gx + f[k0, j0 + 1, i0 + 1] * fx
-    c01 = f[k0 + 1, j0, i0] * gx + f[k0 + 1, j0, i0 + 1] * fx
-    c11 = f[k0 + 1, j0 + 1, i0] * gx + f[k0 + 1, j0 + 1, i0 + 1] * fx
-    return (c00 * (1.0 - fy) + c10 * fy) * (1.0 - fz) + (c01 * (1.0 - fy) + c11 * fy) * fz
-
-
-@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def _advect_u(u, v, w, u_out, s):
-    nz, ny, nxp = u.shape
-    nx = nxp - 1
-    for k in prange(nz):
-        for j in range(ny):
-            for i in range(nx + 1):
-                ia = max(i - 1, 0)
-                ib = min(i, nx - 1)
-                vx = u[k, j, i]
-                vy = 0.25 * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
-                vz = 0.25 * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
-                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx + 1, ny, nz)
-                u_out[k, j, i] = _lerp3(u, a0, b0, c0, fx, fy, fz)
-
-
-@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def _advect_v(u, v, w, v_out, s):
-    nz, nyp, nx = v.shape
-    ny = nyp - 1
-    for k in prange(nz):
-        for j in range(ny + 1):
-            ja = max(j - 1, 0)
-            jb = min(j, ny - 1)
-            for i in range(nx):
-                vy = v[k, j, i]
-                vx = 0.25 * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
-                vz = 0.25 * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
-                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny + 1, nz)
-                v_out[k, j, i] = _lerp3(v, a0, b0, c0, fx, fy, fz)
-
-
-@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def _advect_w(u, v, w, w_out, s):
-    nzp, ny, nx = w.shape
-    nz = nzp - 1
-    for kq in prange(nz + 1):
-        k = np.int64(kq)  # prange indices may be unsigned; keep index arithmetic signed
-        ka = max(k - 1, 0)
-        kb = min(k, nz - 1)
-        for j in range(ny):
-            for i in range(nx):
-                vz = w[k, j, i]
-                vx = 0.25 * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
-                vy = 0.25 * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
-                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny, nz + 1)
-                w_out[k, j, i] = _lerp3(w, a0, b0, c0, fx, fy, fz)
+    """Trilinear interpolation of f (float32 arithmetic) with ``_cell_weights``' output."""
+    c00 = f[k0, j0, i0] + fx * (f[k0, j0, i0 + 1] - f[k0, j0, i0])
+    c10 = f[k0, j0 + 1, i0] + fx * (f[k0, j0 + 1, i0 + 1] - f[k0, j0 + 1, i0])
+    c01 = f[k0 + 1, j0, i0] + fx * (f[k0 + 1, j0, i0 + 1] - f[k0 + 1, j0, i0])
+    c11 = f[k0 + 1, j0 + 1, i0] + fx * (f[k0 + 1, j0 + 1, i0 + 1] - f[k0 + 1, j0 + 1, i0])
+    c0 = c00 + fy * (c10 - c00)
+    c1 = c01 + fy * (c11 - c01)
+    return c0 + fz * (c1 - c0)
 
 
 def advect_velocity(u, v, w, u_out, v_out, w_out, s):
@@ -129,10 +56,9 @@ def advect_velocity(u, v, w, u_out, v_out, w_out, s):
     Euler backtrace x - s u(x) from each face centre (in the face array's own
     index space, where the face (i, j, k) sits at integer coordinates), trilinear
     sampling with clamping (outside values are the nearest boundary values).
+    One parallel loop over z-slabs (``advect_velocity_fused``).
     """
-    _advect_u(u, v, w, u_out, s)
-    _advect_v(u, v, w, v_out, s)
-    _advect_w(u, v, w, w_out, s)
+    advect_velocity_fused(u, v, w, u_out, v_out, w_out, F32(s))
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -163,13 +89,14 @@ def departure_points(uc, vc, wc, s, w_extra, px, py, pz):
     for k in prange(nz):
         for j in range(ny):
             for i in range(nx):
-                mx = i - 0.5 * s * uc[k, j, i]
-                my = j - 0.5 * s * vc[k, j, i]
-                mz = k - 0.5 * s * (wc[k, j, i] + w_extra)
+                hs = F32(0.5) * s
+                mx = F32(i) - hs * uc[k, j, i]
+                my = F32(j) - hs * vc[k, j, i]
+                mz = F32(k) - hs * (wc[k, j, i] + w_extra)
                 i0, j0, k0, fx, fy, fz = _cell_weights(mx, my, mz, nx, ny, nz)
-                px[k, j, i] = i - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
-                py[k, j, i] = j - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
-                pz[k, j, i] = k - s * (_lerp3(wc, i0, j0, k0, fx, fy, fz) + w_extra)
+                px[k, j, i] = F32(i) - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
+                py[k, j, i] = F32(j) - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
+                pz[k, j, i] = F32(k) - s * (_lerp3(wc, i0, j0, k0, fx, fy, fz) + w_extra)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -436,58 +363,74 @@ FLUX_CFL = 0.6   # 1, largest sum of outgoing Courant numbers of a cell per flux
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def advect_velocity_fused(u, v, w, u_out, v_out, w_out, s):
-    """``advect_velocity`` in one parallel loop over z-slabs (same arithmetic, one launch)."""
+    """``advect_velocity``: one parallel loop over z-slabs, float32 arithmetic."""
     nz, ny, nxp = u.shape
     nx = nxp - 1
+    q = F32(0.25)
     for kq in prange(nz + 1):
         k = np.int64(kq)
+        fk = F32(k)
         if k < nz:
             for j in range(ny):
+                fj = F32(j)
                 for i in range(nx + 1):
                     ia = max(i - 1, 0)
                     ib = min(i, nx - 1)
                     vx = u[k, j, i]
-                    vy = 0.25 * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
-                    vz = 0.25 * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
-                    a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx + 1, ny, nz)
+                    vy = q * (v[k, j, ia] + v[k, j, ib] + v[k, j + 1, ia] + v[k, j + 1, ib])
+                    vz = q * (w[k, j, ia] + w[k, j, ib] + w[k + 1, j, ia] + w[k + 1, j, ib])
+                    a0, b0, c0, fx, fy, fz = _cell_weights(F32(i) - s * vx, fj - s * vy, fk - s * vz, nx + 1, ny, nz)
                     u_out[k, j, i] = _lerp3(u, a0, b0, c0, fx, fy, fz)
             for j in range(ny + 1):
+                fj = F32(j)
                 ja = max(j - 1, 0)
                 jb = min(j, ny - 1)
                 for i in range(nx):
                     vy = v[k, j, i]
-                    vx = 0.25 * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
-                    vz = 0.25 * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
-                    a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny + 1, nz)
+                    vx = q * (u[k, ja, i] + u[k, ja, i + 1] + u[k, jb, i] + u[k, jb, i + 1])
+                    vz = q * (w[k, ja, i] + w[k + 1, ja, i] + w[k, jb, i] + w[k + 1, jb, i])
+                    a0, b0, c0, fx, fy, fz = _cell_weights(F32(i) - s * vx, fj - s * vy, fk - s * vz, nx, ny + 1, nz)
                     v_out[k, j, i] = _lerp3(v, a0, b0, c0, fx, fy, fz)
         ka = max(k - 1, 0)
         kb = min(k, nz - 1)
         for j in range(ny):
+            fj = F32(j)
             for i in range(nx):
                 vz = w[k, j, i]
-                vx = 0.25 * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
-                vy = 0.25 * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
-                a0, b0, c0, fx, fy, fz = _cell_weights(i - s * vx, j - s * vy, k - s * vz, nx, ny, nz + 1)
+                vx = q * (u[ka, j, i] + u[ka, j, i + 1] + u[kb, j, i] + u[kb, j, i + 1])
+                vy = q * (v[ka, j, i] + v[ka, j + 1, i] + v[kb, j, i] + v[kb, j + 1, i])
+                a0, b0, c0, fx, fy, fz = _cell_weights(F32(i) - s * vx, fj - s * vy, fk - s * vz, nx, ny, nz + 1)
                 w_out[k, j, i] = _lerp3(w, a0, b0, c0, fx, fy, fz)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def divergence_max(u, v, w, inv_h, div, slab_max):
-    """``divergence`` into div and its max |div| (1/s), returned; slab_max: (nz,) float64 scratch."""
+def divergence_max(u, v, w, inv_h, ws, div, slab_max, slab_out):
+    """``divergence`` into div; returns (max |div| (1/s), max over cells of the sum of the
+    outgoing face speeds (m/s), with the settling speed ws (m/s, downward) added to every
+    z-face: times dt / h, the largest outgoing Courant sum of the dust flux).  slab_max,
+    slab_out: (>= nz,) float64 scratch."""
     nz, ny, nx = div.shape
     for k in prange(nz):
         m = 0.0
+        mo = 0.0
         for j in range(ny):
             for i in range(nx):
                 d = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
                      + w[k + 1, j, i] - w[k, j, i]) * inv_h
                 div[k, j, i] = d
                 m = max(m, abs(d))
+                o = (max(u[k, j, i + 1], F32(0.0)) + max(-u[k, j, i], F32(0.0))
+                     + max(v[k, j + 1, i], F32(0.0)) + max(-v[k, j, i], F32(0.0))
+                     + max(w[k + 1, j, i] - ws, F32(0.0)) + max(ws - w[k, j, i], F32(0.0)))
+                mo = max(mo, o)
         slab_max[k] = m
+        slab_out[k] = mo
     r = 0.0
+    ro = 0.0
     for k in range(nz):
         r = max(r, slab_max[k])
-    return r
+        ro = max(ro, slab_out[k])
+    return r, ro
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -503,28 +446,6 @@ def settle_rows(rho, c, deposited_per_column):
                 rho[k, j, i] = rho[k, j, i] * g + c * rho[k + 1, j, i]
         for i in range(nx):
             rho[nz - 1, j, i] *= g
-
-
-@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def max_outgoing_courant(u, v, w, s, ws, slab_max):
-    """max over cells of the sum of outgoing Courant numbers s * (face speed), m/s -> cells,
-    with the settling speed ws (m/s, downward) added to every z-face; slab_max: (>= nz,) scratch."""
-    nz = u.shape[0]
-    ny = u.shape[1]
-    nx = u.shape[2] - 1
-    for k in prange(nz):
-        m = 0.0
-        for j in range(ny):
-            for i in range(nx):
-                o = (max(u[k, j, i + 1], 0.0) + max(-u[k, j, i], 0.0)
-                     + max(v[k, j + 1, i], 0.0) + max(-v[k, j, i], 0.0)
-                     + max(w[k + 1, j, i] - ws, 0.0) + max(ws - w[k, j, i], 0.0))
-                m = max(m, o)
-        slab_max[k] = m * s
-    r = 0.0
-    for k in range(nz):
-        r = max(r, slab_max[k])
-    return r
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
@@ -548,10 +469,24 @@ def _face_flux(c, r_ll, r_l, r_r, r_rr, h_ll, h_rr):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def flux_z_faces(rho, w, s, ws, open_z_top, fz):
+def row_occupancy(rho, occ):
+    """occ[k, j] = 1 if the row rho[k, j, :] has a non-zero value, else 0 (uint8)."""
+    nz, ny, nx = rho.shape
+    for k in prange(nz):
+        for j in range(ny):
+            any_ = False
+            for i in range(nx):
+                any_ |= rho[k, j, i] != 0.0
+            occ[k, j] = 1 if any_ else 0
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def flux_z_faces(rho, w, s, ws, open_z_top, occ, fz):
     """Face fluxes (density * cells, + upward) of the z-faces for ``flux_update``: fz (nz+1, ny, nx).
     Settling ws (m/s, downward) is added to every z-face; the floor face (k = 0) only lets
-    dust settle out; the top face lets it out if open_z_top; inflow brings clean air."""
+    dust settle out; the top face lets it out if open_z_top; inflow brings clean air.
+    occ: ``row_occupancy`` of rho; a face between two empty rows carries nothing (its donor,
+    whichever it is, is 0 and so is its limited slope) and is set to 0 without computing."""
     nz, ny, nx = rho.shape
     for kq in prange(nz + 1):
         k = np.int64(kq)
@@ -561,22 +496,26 @@ def flux_z_faces(rho, w, s, ws, open_z_top, fz):
                 for i in range(nx):
                     c = s * (w[k, j, i] - ws)
                     if k == 0:
-                        fz[k, j, i] = min(c, 0.0) * rho[kc, j, i]
+                        fz[k, j, i] = min(c, F32(0.0)) * rho[kc, j, i]
                     else:
-                        fz[k, j, i] = max(c, 0.0) * rho[kc, j, i] if open_z_top else 0.0
+                        fz[k, j, i] = max(c, F32(0.0)) * rho[kc, j, i] if open_z_top else F32(0.0)
             continue
         kll = max(k - 2, 0)
         krr = min(k + 1, nz - 1)
-        h_ll = 1.0 if k >= 2 else 0.0
-        h_rr = 1.0 if k + 1 <= nz - 1 else 0.0
+        h_ll = F32(1.0) if k >= 2 else F32(0.0)
+        h_rr = F32(1.0) if k + 1 <= nz - 1 else F32(0.0)
         for j in range(ny):
+            if occ[k - 1, j] == 0 and occ[k, j] == 0:
+                for i in range(nx):
+                    fz[k, j, i] = 0.0
+                continue
             for i in range(nx):
                 fz[k, j, i] = _face_flux(s * (w[k, j, i] - ws), rho[kll, j, i], rho[k - 1, j, i], rho[k, j, i],
                                          rho[krr, j, i], h_ll, h_rr)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def flux_update(rho, out, u, v, fz, s, open_x, open_y, deposited_per_column, slab_out):
+def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_per_column, slab_out):
     """One conservative finite-volume substep of the cell density (kg/m^3) with the MAC face
     velocities u, v (m/s) and the z-face fluxes fz of ``flux_z_faces``; s = dt_sub / h.
 
@@ -588,8 +527,13 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, deposited_per_column, sla
     brings clean air (density 0).  Non-negative if every cell's outgoing Courant sum is
     <= 2/3 (a face value is at most 3/2 of its donor's density); the caller substeps to
     FLUX_CFL.  A uniform density stays uniform to s * h * max|div u| per substep.
+    occ: ``row_occupancy`` of rho; a row whose own and 4 neighbouring rows (y +-1, z +-1) are
+    empty receives nothing and is written as zeros without computing (the same result);
+    occ_out: the occupancy of out.
     """
     nz, ny, nx = rho.shape
+    zero = F32(0.0)
+    one = F32(1.0)
     for kq in prange(nz):
         k = np.int64(kq)
         fxr = np.empty(nx + 1, np.float32)
@@ -607,39 +551,52 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, deposited_per_column, sla
         # y faces of row j = 0 (the boundary)
         for i in range(nx):
             c = s * v[k, 0, i]
-            lo[i] = min(c, 0.0) * rho[k, 0, i] if open_y else 0.0
+            lo[i] = min(c, zero) * rho[k, 0, i] if open_y else zero
             lost -= lo[i]
         for j in range(ny):
+            active = (occ[k, j] != 0 or (j > 0 and occ[k, j - 1] != 0) or (j < ny - 1 and occ[k, j + 1] != 0)
+                      or (k > 0 and occ[k - 1, j] != 0) or (k < nz - 1 and occ[k + 1, j] != 0))
+            if not active:
+                # rows j-1, j, j+1 of this slab are empty: face j+1 carries nothing either
+                for i in range(nx):
+                    out[k, j, i] = zero
+                    lo[i] = zero
+                occ_out[k, j] = 0
+                continue
             # x faces of the row; boundary faces 0 and nx
             c = s * u[k, j, 0]
-            fxr[0] = min(c, 0.0) * rho[k, j, 0] if open_x else 0.0
+            fxr[0] = min(c, zero) * rho[k, j, 0] if open_x else zero
             c = s * u[k, j, nx]
-            fxr[nx] = max(c, 0.0) * rho[k, j, nx - 1] if open_x else 0.0
+            fxr[nx] = max(c, zero) * rho[k, j, nx - 1] if open_x else zero
             lost += fxr[nx] - fxr[0]
             for i in (1, nx - 1):
                 if i >= 1 and i <= nx - 1:
                     fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, max(i - 2, 0)], rho[k, j, i - 1], rho[k, j, i],
-                                        rho[k, j, min(i + 1, nx - 1)], 1.0 if i >= 2 else 0.0,
-                                        1.0 if i + 1 <= nx - 1 else 0.0)
+                                        rho[k, j, min(i + 1, nx - 1)], one if i >= 2 else zero,
+                                        one if i + 1 <= nx - 1 else zero)
             for i in range(2, nx - 1):
                 fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, i - 2], rho[k, j, i - 1], rho[k, j, i],
-                                    rho[k, j, i + 1], 1.0, 1.0)
+                                    rho[k, j, i + 1], one, one)
             # y faces j + 1
             if j == ny - 1:
                 for i in range(nx):
                     c = s * v[k, ny, i]
-                    hi[i] = max(c, 0.0) * rho[k, ny - 1, i] if open_y else 0.0
+                    hi[i] = max(c, zero) * rho[k, ny - 1, i] if open_y else zero
                     lost += hi[i]
             else:
                 jll = max(j - 1, 0)
                 jrr = min(j + 2, ny - 1)
-                h_ll = 1.0 if j >= 1 else 0.0
-                h_rr = 1.0 if j + 2 <= ny - 1 else 0.0
+                h_ll = one if j >= 1 else zero
+                h_rr = one if j + 2 <= ny - 1 else zero
                 for i in range(nx):
                     hi[i] = _face_flux(s * v[k, j + 1, i], rho[k, jll, i], rho[k, j, i], rho[k, j + 1, i],
                                        rho[k, jrr, i], h_ll, h_rr)
+            any_ = False
             for i in range(nx):
-                out[k, j, i] = rho[k, j, i] + ((fxr[i] - fxr[i + 1]) + (lo[i] - hi[i]) + (fz[k, j, i] - fz[k + 1, j, i]))
+                val = rho[k, j, i] + ((fxr[i] - fxr[i + 1]) + (lo[i] - hi[i]) + (fz[k, j, i] - fz[k + 1, j, i]))
+                out[k, j, i] = val
+                any_ |= val != zero
+            occ_out[k, j] = 1 if any_ else 0
             lo, hi = hi, lo
         slab_out[k] = lost
 
@@ -698,3 +655,15 @@ def tridiag_solve_z(rhs, h2, cp, piv, out, scratch):
                 x = scratch[k, j, i] - cp[k, j, i] * scratch[k + 1, j, i]
                 scratch[k, j, i] = x
                 out[k, j, i] = x
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def transform_xy(a, out, left, right):
+    """out[k] = left @ a[k] @ right for every z-slab k: the x and y trigonometric transforms of
+    the pressure solve as two small matrix products per slab (BLAS, one slab per thread).
+    Forward: left = M_y, right = M_x^T; inverse: left = M_y^T, right = M_x (orthonormal).
+    The products run in the matrices' precision (float64: a float32 product's rounding
+    tripled the projection residual against pocketfft's float32 transforms)."""
+    nz = a.shape[0]
+    for k in prange(nz):
+        out[k] = np.dot(left, np.dot(a[k].astype(left.dtype), right))

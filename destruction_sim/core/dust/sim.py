@@ -104,6 +104,7 @@ class DustParams:
     workers: int = 1                       # FFT threads (pocketfft; 2 ran slower than 1 on 2 cores)
     density_advection: str = "flux"        # 'flux' (conservative, default) or 'semi_lagrangian'
     pressure_solver: str = "fft_tridiagonal"  # or 'fft3': transforms on all three axes
+    dense_transform_max: int = 64          # cells: x, y transforms as matrix products up to this size
 
     def __post_init__(self):
         if self.boundary not in ("open", "closed"):
@@ -179,14 +180,22 @@ class DustSim:
         lam_xy_h2 = _eigs(ny, self._kinds[1])[:, None] + _eigs(nx, self._kinds[2])[None, :]
         self._tri_cp, self._tri_piv = K.tridiag_factors(lam_xy_h2, nz, top_dirichlet=opn)
         self._tri_singular = (not opn)            # the (0, 0) mode of the closed box: the constant
+        self._dense_xy = None
+        if max(nx, ny) <= self.params.dense_transform_max:
+            mx = np.ascontiguousarray(_fwd(np.eye(nx), 0, self._kinds[2], 1))   # M @ a == _fwd(a), float64
+            my = np.ascontiguousarray(_fwd(np.eye(ny), 0, self._kinds[1], 1))
+            self._dense_xy = ((my, np.ascontiguousarray(mx.T)), (np.ascontiguousarray(my.T), mx))
         self._tri_scratch = np.zeros((nz, ny, nx), np.float64)
         ez = _eigs(nz, self._kinds[0])
         with np.errstate(divide="ignore"):
             self._inv_ez = np.where(ez != 0.0, 1.0 / ez, 0.0) * h * h   # 1-D solve of that mode
         self._pbuf = (np.zeros((nz, ny, nx), f32), np.zeros((nz, ny, nx), f32))
-        self._slab = np.zeros(max(nz, 1) + 1, np.float64)   # per-slab reductions
+        self._slab = np.zeros(nz + 1, np.float64)            # per-slab reductions
+        self._slab2 = np.zeros(nz + 1, np.float64)
+        self._out_speed = 0.0
         self._rho_tmp = np.zeros((nz, ny, nx), f32)           # flux substep double buffer
         self._fz = np.zeros((nz + 1, ny, nx), f32)            # z-face fluxes of a flux substep
+        self._occ = (np.zeros((nz, ny), np.uint8), np.zeros((nz, ny), np.uint8))   # rows with dust
         self._mc_fwd = np.zeros((nz, ny, nx), f32) if self.params.advection == "maccormack" else None
         self.flux_substeps = 0       # substeps of the last flux-form density advection
         self.courant = 0.0           # largest outgoing Courant sum of a cell in the last step (cells)
@@ -305,18 +314,30 @@ class DustSim:
                 a = _inv(a, ax, self._kinds[ax], wk)
             phi = np.ascontiguousarray(a, dtype=np.float32)
         else:
-            for ax in (2, 1):
-                a = _fwd(a, ax, self._kinds[ax], wk)
+            if self._dense_xy is not None:
+                K.transform_xy(a, b, *self._dense_xy[0])
+                a, b = b, a
+            else:
+                for ax in (2, 1):
+                    a = _fwd(a, ax, self._kinds[ax], wk)
+                # pocketfft may return a's own memory under a new array object
+                b = self._pbuf[0] if np.shares_memory(a, self._pbuf[1]) else self._pbuf[1]
             K.tridiag_solve_z(a, np.float32(h * h), self._tri_cp, self._tri_piv, b, self._tri_scratch)
             if self._tri_singular:
                 col = _fwd(a[:, 0, 0].astype(np.float64), 0, self._kinds[0], 1) * self._inv_ez
                 b[:, 0, 0] = _inv(col, 0, self._kinds[0], 1)
-            for ax in (1, 2):
-                b = _inv(b, ax, self._kinds[ax], wk)
-            phi = b if b.dtype == np.float32 and b.flags.c_contiguous else np.ascontiguousarray(b, np.float32)
+            if self._dense_xy is not None:
+                K.transform_xy(b, a, *self._dense_xy[1])
+                phi = a
+            else:
+                for ax in (1, 2):
+                    b = _inv(b, ax, self._kinds[ax], wk)
+                phi = np.ascontiguousarray(b, np.float32)
         K.subtract_gradient(self.u, self.v, self.w, phi, np.float32(1.0 / h), self._open, self._open, self._open)
-        self.max_divergence = float(K.divergence_max(self.u, self.v, self.w, np.float32(1.0 / h), self._div,
-                                                     self._slab))
+        md, so = K.divergence_max(self.u, self.v, self.w, np.float32(1.0 / h),
+                                  np.float32(self.params.settling_velocity), self._div, self._slab, self._slab2)
+        self.max_divergence = float(md)
+        self._out_speed = float(so)   # m/s, largest outgoing face-speed sum of a cell (flux substeps)
         return phi
 
     def step(self, dt: float):
@@ -425,7 +446,7 @@ class DustSim:
         (swapped in with the semi-Lagrangian fields)."""
         p = self.params
         ws = np.float32(p.settling_velocity)
-        c = float(K.max_outgoing_courant(self.u, self.v, self.w, np.float32(s), ws, self._slab))
+        c = self._out_speed * dt / self.grid.cell_size   # of the projected velocity (``project``)
         n_sub = max(1, int(np.ceil(c / K.FLUX_CFL)))
         self.courant = c
         self.flux_substeps = n_sub
@@ -440,10 +461,13 @@ class DustSim:
         dep0 = float(self.deposited.sum())
         lost = 0.0
         nz = src.shape[0]
+        occ, occ_out = self._occ
+        K.row_occupancy(seq[0], occ)
         for i in range(n_sub):
-            K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, self._fz)
+            K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, occ, self._fz)
             K.flux_update(seq[i], seq[i + 1], self.u, self.v, self._fz, s_sub, self._open, self._open,
-                          self.deposited, self._slab)
+                          occ, occ_out, self.deposited, self._slab)
+            occ, occ_out = occ_out, occ
             lost += float(self._slab[:nz].sum())
         vol = self.grid.cell_volume
         self.mass_outflow += lost * vol
