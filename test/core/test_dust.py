@@ -26,9 +26,14 @@ def centre_of_mass_z(sim):
     return float((r.sum(axis=(1, 2)) * z).sum() / r.sum())
 
 
+SOLVERS = [dict(pressure_solver="fft_tridiagonal"), dict(pressure_solver="fft_tridiagonal", dense_transform_max=0),
+           dict(pressure_solver="fft3")]
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=["tridiagonal_dense_xy", "tridiagonal_pocketfft_xy", "fft3"])
 @pytest.mark.parametrize("boundary", ["closed", "open"])
-def test_projection_removes_divergence(boundary):
-    sim = DustSim(grid(), DustParams(boundary=boundary, detail=False))
+def test_projection_removes_divergence(boundary, solver):
+    sim = DustSim(grid(), DustParams(boundary=boundary, detail=False, **solver))
     random_velocity(sim)
     from destruction_sim.core.dust import kernels as K
     div = np.zeros_like(sim.density_zyx)
@@ -81,10 +86,24 @@ def test_uniform_velocity_stays_uniform_in_open_box():
     np.testing.assert_allclose(sim.v, -0.2, atol=1e-5)
 
 
+@pytest.mark.parametrize("solver", SOLVERS, ids=["tridiagonal_dense_xy", "tridiagonal_pocketfft_xy", "fft3"])
+@pytest.mark.parametrize("boundary", ["closed", "open"])
+def test_projection_solvers_agree(boundary, solver):
+    """The three direct solves give the same projected velocity (float32 rounding)."""
+    out = []
+    for kw in (solver, dict(pressure_solver="fft3")):
+        sim = DustSim(Grid(origin=(0, 0, 0), cell_size=0.05, dims=(20, 16, 12)),
+                      DustParams(boundary=boundary, detail=False, **kw))
+        random_velocity(sim, seed=5)
+        sim.project()
+        out.append(sim.u.copy())
+    assert np.abs(out[0] - out[1]).max() < 2e-6 * np.abs(out[1]).max()
+
+
 @pytest.mark.parametrize("advection", ["semi_lagrangian", "maccormack"])
 def test_mass_conserved_in_closed_box(advection):
     sim = DustSim(grid(), DustParams(boundary="closed", settling_velocity=0.0, density_dissipation=0.0,
-                                     advection=advection, buoyancy=-8.0))
+                                     advection=advection, buoyancy=-8.0, density_advection="semi_lagrangian"))
     rng = np.random.default_rng(1)
     sim.add_sources(rng.uniform(0.3, 0.7, (30, 3)), rng.normal(size=(30, 3)) * 2.0, np.full(30, 1e-3),
                     splat=True)
@@ -97,9 +116,69 @@ def test_mass_conserved_in_closed_box(advection):
     assert sim.mass_deposited == 0 and sim.mass_outflow == 0
 
 
-def _puff(buoyancy, settling, boundary="closed"):
+def _jets(boundary="closed", speed=2.0, **kw):
+    sim = DustSim(grid(), DustParams(boundary=boundary, settling_velocity=0.0, density_dissipation=0.0,
+                                     buoyancy=-8.0, **kw))
+    rng = np.random.default_rng(1)
+    sim.add_sources(rng.uniform(0.3, 0.7, (30, 3)), rng.normal(size=(30, 3)) * speed, np.full(30, 1e-3),
+                    splat=True)
+    return sim
+
+
+@pytest.mark.parametrize("advection", ["semi_lagrangian", "maccormack"])
+def test_flux_density_conserves_mass_by_construction(advection):
+    """The issue's test without any global correction: the flux form keeps the total to float32
+    rounding (measured -3e-8 over the 200 steps), and the density stays >= 0."""
+    sim = _jets(advection=advection, density_advection="flux", conserve_mass=True)
+    m0 = sim.total_mass()
+    assert m0 == pytest.approx(0.03, rel=1e-6)
+    subs = []
+    for _ in range(200):
+        sim.step(1 / 60)
+        assert sim.density_zyx.min() >= 0.0
+        subs.append(sim.flux_substeps)
+    assert abs(sim.total_mass() - m0) / m0 < 1e-6
+    assert sim.mass_correction == 0.0   # conserve_mass only ever touches the semi-Lagrangian density
+    assert sim.mass_deposited == 0 and sim.mass_outflow == 0
+    assert max(subs) > 1   # the jets needed substeps
+
+
+def test_semi_lagrangian_density_without_correction_loses_mass():
+    """Why the flux form is the default: the same run, semi-Lagrangian, no correction."""
+    sim = _jets(density_advection="semi_lagrangian", conserve_mass=False)
+    m0 = sim.total_mass()
+    for _ in range(200):
+        sim.step(1 / 60)
+    assert (sim.total_mass() - m0) / m0 < -0.1
+
+
+def test_flux_density_stays_non_negative_at_high_courant():
+    sim = _jets(boundary="open", speed=20.0)   # ~20 cells per step at the sources
+    m0 = sim.total_mass()
+    for _ in range(30):
+        sim.step(1 / 60)
+        assert sim.density_zyx.min() >= 0.0
+        assert sim.courant <= sim.flux_substeps * 0.66 + 1e-9
+    assert max(sim.flux_substeps, 1) >= 1
+    # what left through the open faces is counted exactly
+    assert sim.total_mass() + sim.mass_outflow == pytest.approx(m0, rel=1e-5)
+
+
+@pytest.mark.parametrize("density_advection", ["flux", "semi_lagrangian"])
+def test_uniform_density_stays_uniform_either_scheme(density_advection):
+    sim = DustSim(grid(), DustParams(boundary="closed", buoyancy=0.0, settling_velocity=0.0, conserve_mass=False,
+                                     vorticity=2.0, density_advection=density_advection))
+    random_velocity(sim, seed=4)
+    sim.project()
+    sim.density_zyx[:] = 0.25
+    for _ in range(20):
+        sim.step(1 / 60)
+    assert np.abs(sim.density_zyx - 0.25).max() < 1e-5
+
+
+def _puff(buoyancy, settling, boundary="closed", **kw):
     sim = DustSim(grid(), DustParams(boundary=boundary, buoyancy=buoyancy, settling_velocity=settling,
-                                     vorticity=0.0, detail=False))
+                                     vorticity=0.0, detail=False, **kw))
     sim.add_sources([[0.5, 0.5, 0.5]], [[0, 0, 0]], [1e-3], splat=True)
     z0 = centre_of_mass_z(sim)
     for _ in range(60):
@@ -114,9 +193,10 @@ def test_puff_rises_or_sinks_with_its_buoyancy_sign():
     assert z_down < z0 - 0.05
 
 
-def test_settling_moves_dust_down_at_the_settling_speed_and_deposits_it():
+@pytest.mark.parametrize("density_advection", ["flux", "semi_lagrangian"])
+def test_settling_moves_dust_down_at_the_settling_speed_and_deposits_it(density_advection):
     ws = 0.2
-    sim, z0, z1 = _puff(0.0, ws)
+    sim, z0, z1 = _puff(0.0, ws, density_advection=density_advection)
     assert z1 - z0 == pytest.approx(-ws * 1.0, rel=0.05)   # 60 steps of 1/60 s
     assert sim.mass_deposited < 0.01 * 1e-3  # only the upwind scheme's numerical spread has landed
     for _ in range(240):
@@ -133,7 +213,7 @@ def test_open_box_lets_dust_out_and_counts_it():
     for _ in range(40):
         sim.step(1 / 60)
     assert sim.total_mass() < 0.2e-3
-    assert sim.total_mass() + sim.mass_outflow == pytest.approx(1e-3, rel=1e-3)
+    assert sim.total_mass() + sim.mass_outflow == pytest.approx(1e-3, rel=1e-5)   # flux form: exact
 
 
 def test_sources_go_into_the_nearest_cell_and_set_its_velocity():

@@ -68,9 +68,9 @@ def cell_velocity(u, v, w, uc, vc, wc):
     for k in prange(nz):
         for j in range(ny):
             for i in range(nx):
-                uc[k, j, i] = 0.5 * (u[k, j, i] + u[k, j, i + 1])
-                vc[k, j, i] = 0.5 * (v[k, j, i] + v[k, j + 1, i])
-                wc[k, j, i] = 0.5 * (w[k, j, i] + w[k + 1, j, i])
+                uc[k, j, i] = F32(0.5) * (u[k, j, i] + u[k, j, i + 1])
+                vc[k, j, i] = F32(0.5) * (v[k, j, i] + v[k, j + 1, i])
+                wc[k, j, i] = F32(0.5) * (w[k, j, i] + w[k + 1, j, i])
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -196,60 +196,67 @@ def add_buoyancy(w, rho, coef_dt):
     for k in prange(1, nz1 - 1):
         for j in range(ny):
             for i in range(nx):
-                w[k, j, i] += coef_dt * 0.5 * (rho[k - 1, j, i] + rho[k, j, i])
+                w[k, j, i] += coef_dt * F32(0.5) * (rho[k - 1, j, i] + rho[k, j, i])
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
     """Vorticity confinement (Fedkiw et al. 2001): f = eps h (N x omega), N = grad|omega| / |grad|omega||.
-    Writes the cell-centred force times dt into fx, fy, fz (scratch wx, wy, wz, wmag)."""
+    Writes the cell-centred force times dt into fx, fy, fz (scratch wx, wy, wz, wmag).
+    Central differences of the cell-centred velocity (one-sided at the walls); float32."""
     nz, ny, nx = fx.shape
+    hf = F32(0.5)
+    one = F32(1.0)
     for kq in prange(nz):
         k = np.int64(kq)
+        kp = min(k + 1, nz - 1)
+        km = max(k - 1, 0)
+        sk = one / F32(max(kp - km, 1)) * inv_h
         for j in range(ny):
+            jp = min(j + 1, ny - 1)
+            jm = max(j - 1, 0)
+            sj = one / F32(max(jp - jm, 1)) * inv_h
             for i in range(nx):
                 ip = min(i + 1, nx - 1)
                 im = max(i - 1, 0)
-                jp = min(j + 1, ny - 1)
-                jm = max(j - 1, 0)
-                kp = min(k + 1, nz - 1)
-                km = max(k - 1, 0)
-                # cell-centred velocities of the neighbours
-                dwdy = (0.5 * (w[k, jp, i] + w[k + 1, jp, i]) - 0.5 * (w[k, jm, i] + w[k + 1, jm, i])) / max(jp - jm, 1)
-                dvdz = (0.5 * (v[kp, j, i] + v[kp, j + 1, i]) - 0.5 * (v[km, j, i] + v[km, j + 1, i])) / max(kp - km, 1)
-                dudz = (0.5 * (u[kp, j, i] + u[kp, j, i + 1]) - 0.5 * (u[km, j, i] + u[km, j, i + 1])) / max(kp - km, 1)
-                dwdx = (0.5 * (w[k, j, ip] + w[k + 1, j, ip]) - 0.5 * (w[k, j, im] + w[k + 1, j, im])) / max(ip - im, 1)
-                dvdx = (0.5 * (v[k, j, ip] + v[k, j + 1, ip]) - 0.5 * (v[k, j, im] + v[k, j + 1, im])) / max(ip - im, 1)
-                dudy = (0.5 * (u[k, jp, i] + u[k, jp, i + 1]) - 0.5 * (u[k, jm, i] + u[k, jm, i + 1])) / max(jp - jm, 1)
-                a = (dwdy - dvdz) * inv_h
-                b = (dudz - dwdx) * inv_h
-                c = (dvdx - dudy) * inv_h
+                si = one / F32(max(ip - im, 1)) * inv_h
+                dwdy = hf * ((w[k, jp, i] + w[k + 1, jp, i]) - (w[k, jm, i] + w[k + 1, jm, i])) * sj
+                dvdz = hf * ((v[kp, j, i] + v[kp, j + 1, i]) - (v[km, j, i] + v[km, j + 1, i])) * sk
+                dudz = hf * ((u[kp, j, i] + u[kp, j, i + 1]) - (u[km, j, i] + u[km, j, i + 1])) * sk
+                dwdx = hf * ((w[k, j, ip] + w[k + 1, j, ip]) - (w[k, j, im] + w[k + 1, j, im])) * si
+                dvdx = hf * ((v[k, j, ip] + v[k, j + 1, ip]) - (v[k, j, im] + v[k, j + 1, im])) * si
+                dudy = hf * ((u[k, jp, i] + u[k, jp, i + 1]) - (u[k, jm, i] + u[k, jm, i + 1])) * sj
+                a = dwdy - dvdz
+                b = dudz - dwdx
+                c = dvdx - dudy
                 wx[k, j, i] = a
                 wy[k, j, i] = b
                 wz[k, j, i] = c
                 wmag[k, j, i] = math.sqrt(a * a + b * b + c * c)
-    for k in prange(nz):
+    tiny = F32(1e-20)
+    for kq in prange(nz):
+        k = np.int64(kq)
+        kp = min(k + 1, nz - 1)
+        km = max(k - 1, 0)
+        sk = one / F32(max(kp - km, 1))
         for j in range(ny):
+            jp = min(j + 1, ny - 1)
+            jm = max(j - 1, 0)
+            sj = one / F32(max(jp - jm, 1))
             for i in range(nx):
                 ip = min(i + 1, nx - 1)
                 im = max(i - 1, 0)
-                jp = min(j + 1, ny - 1)
-                jm = max(j - 1, 0)
-                kp = min(k + 1, nz - 1)
-                km = max(k - 1, 0)
-                gx = (wmag[k, j, ip] - wmag[k, j, im]) / max(ip - im, 1)
-                gy = (wmag[k, jp, i] - wmag[k, jm, i]) / max(jp - jm, 1)
-                gz = (wmag[kp, j, i] - wmag[km, j, i]) / max(kp - km, 1)
-                gl = math.sqrt(gx * gx + gy * gy + gz * gz) + 1e-20
-                nx_ = gx / gl
-                ny_ = gy / gl
-                nz_ = gz / gl
+                si = one / F32(max(ip - im, 1))
+                gx = (wmag[k, j, ip] - wmag[k, j, im]) * si
+                gy = (wmag[k, jp, i] - wmag[k, jm, i]) * sj
+                gz = (wmag[kp, j, i] - wmag[km, j, i]) * sk
+                gl = eps_h_dt / (math.sqrt(gx * gx + gy * gy + gz * gz) + tiny)
                 a = wx[k, j, i]
                 b = wy[k, j, i]
                 c = wz[k, j, i]
-                fx[k, j, i] = eps_h_dt * (ny_ * c - nz_ * b)
-                fy[k, j, i] = eps_h_dt * (nz_ * a - nx_ * c)
-                fz[k, j, i] = eps_h_dt * (nx_ * b - ny_ * a)
+                fx[k, j, i] = gl * (gy * c - gz * b)
+                fy[k, j, i] = gl * (gz * a - gx * c)
+                fz[k, j, i] = gl * (gx * b - gy * a)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -259,14 +266,14 @@ def add_cell_force_to_faces(u, v, w, fx, fy, fz):
     for k in prange(nz):
         for j in range(ny):
             for i in range(1, nx):
-                u[k, j, i] += 0.5 * (fx[k, j, i - 1] + fx[k, j, i])
+                u[k, j, i] += F32(0.5) * (fx[k, j, i - 1] + fx[k, j, i])
         for j in range(1, ny):
             for i in range(nx):
-                v[k, j, i] += 0.5 * (fy[k, j - 1, i] + fy[k, j, i])
+                v[k, j, i] += F32(0.5) * (fy[k, j - 1, i] + fy[k, j, i])
         if k > 0:
             for j in range(ny):
                 for i in range(nx):
-                    w[k, j, i] += 0.5 * (fz[k - 1, j, i] + fz[k, j, i])
+                    w[k, j, i] += F32(0.5) * (fz[k - 1, j, i] + fz[k, j, i])
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -358,7 +365,7 @@ def splat_sources(rho, u, v, w, pos, vel, amount, splat):
 
 
 # ----------------------------------------------------------------------------- fused / flux-form kernels
-FLUX_CFL = 0.6   # 1, largest sum of outgoing Courant numbers of a cell per flux substep (positivity: <= 2/3)
+FLUX_CFL = 0.66  # 1, largest sum of outgoing Courant numbers of a cell per flux substep (positivity: <= 2/3)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")

@@ -19,7 +19,7 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   each face flux computed once and applied to both cells, so mass changes only
   through the domain faces, by construction (closed box, 200 steps, 24^3, 30
   sources: -3e-8 relative, float32 rounding).  Substeps: every cell's outgoing
-  Courant sum <= 0.6 (``kernels.FLUX_CFL``); since a limited face value is at
+  Courant sum <= 0.66 (``kernels.FLUX_CFL``); since a limited face value is at
   most 3/2 of its donor's density the density stays >= 0 for sums <= 2/3.  A
   uniform density stays uniform to dt * max|div| (the projection residual).
   The settling velocity is added to the z-face fluxes (what crosses the floor
