@@ -155,11 +155,13 @@ def test_semi_lagrangian_density_without_correction_loses_mass():
 def test_flux_density_stays_non_negative_at_high_courant():
     sim = _jets(boundary="open", speed=20.0)   # ~20 cells per step at the sources
     m0 = sim.total_mass()
+    subs = 0
     for _ in range(30):
         sim.step(1 / 60)
         assert sim.density_zyx.min() >= 0.0
-        assert sim.courant <= sim.flux_substeps * 0.66 + 1e-9
-    assert max(sim.flux_substeps, 1) >= 1
+        assert sim.courant <= sim.flux_substeps * 0.99 + 1e-9
+        subs = max(subs, sim.flux_substeps)
+    assert subs > 3
     # what left through the open faces is counted exactly
     assert sim.total_mass() + sim.mass_outflow == pytest.approx(m0, rel=1e-5)
 

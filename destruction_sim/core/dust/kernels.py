@@ -151,15 +151,6 @@ def divergence(u, v, w, inv_h, div):
                                 + w[k + 1, j, i] - w[k, j, i]) * inv_h
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def max_abs(a):
-    r = 0.0
-    for x in a.ravel():
-        if abs(x) > r:
-            r = abs(x)
-    return r
-
-
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def subtract_gradient(u, v, w, phi, inv_h, open_x, open_y, open_z_top):
     """u -= grad(phi) on interior faces and on open boundary faces (ghost phi = -phi:
@@ -276,19 +267,6 @@ def add_cell_force_to_faces(u, v, w, fx, fy, fz):
                     w[k, j, i] += F32(0.5) * (fz[k - 1, j, i] + fz[k, j, i])
 
 
-@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def settle(rho, c, deposited_per_column):
-    """Conservative upwind settling: a fraction c = w_s dt / h (<= 1) of each cell moves
-    one cell down; what leaves the bottom cell lands on the floor (per column, kg/m^3 * cell)."""
-    nz, ny, nx = rho.shape
-    for j in prange(ny):
-        for i in range(nx):
-            deposited_per_column[j, i] += c * rho[0, j, i]
-            for k in range(nz - 1):
-                rho[k, j, i] = rho[k, j, i] * (1.0 - c) + c * rho[k + 1, j, i]
-            rho[nz - 1, j, i] *= (1.0 - c)
-
-
 @njit(cache=True, fastmath=True, error_model="numpy")
 def outflow_mass(u, v, w, rho, s, open_x, open_y, open_z_top):
     """Upwind estimate of the density (x cell volume / h^3) leaving through open faces in one step."""
@@ -365,7 +343,12 @@ def splat_sources(rho, u, v, w, pos, vel, amount, splat):
 
 
 # ----------------------------------------------------------------------------- fused / flux-form kernels
-FLUX_CFL = 0.66  # 1, largest sum of outgoing Courant numbers of a cell per flux substep (positivity: <= 2/3)
+FLUX_CFL = 0.99    # 1, largest sum of outgoing Courant numbers of a cell per flux substep (donor-cell: <= 1)
+FLUX_CAP = 0.999   # 1, a donor gives at most this fraction of its density per substep (positivity margin)
+MIN_COURANT = 1e-6  # 1, floor of a cell's outgoing Courant sum in its cap (keeps the cap finite)
+DENSITY_FLOOR = 1e-30  # kg/m^3: the flux update sets smaller densities to 0 and counts them
+# (the upwind tails of a front decay geometrically into float32 subnormals, ~100x slower to
+# compute with: measured 3x slower flux substeps at 64^3 with 11 % of the dusty cells subnormal)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -411,11 +394,11 @@ def advect_velocity_fused(u, v, w, u_out, v_out, w_out, s):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def divergence_max(u, v, w, inv_h, ws, div, slab_max, slab_out):
+def divergence_max(u, v, w, inv_h, ws, div, speed, slab_max, slab_out):
     """``divergence`` into div; returns (max |div| (1/s), max over cells of the sum of the
     outgoing face speeds (m/s), with the settling speed ws (m/s, downward) added to every
-    z-face: times dt / h, the largest outgoing Courant sum of the dust flux).  slab_max,
-    slab_out: (>= nz,) float64 scratch."""
+    z-face: times dt / h, the largest outgoing Courant sum of the dust flux); that sum per cell
+    into speed (m/s, for the flux caps).  slab_max, slab_out: (>= nz,) float64 scratch."""
     nz, ny, nx = div.shape
     for k in prange(nz):
         m = 0.0
@@ -429,6 +412,7 @@ def divergence_max(u, v, w, inv_h, ws, div, slab_max, slab_out):
                 o = (max(u[k, j, i + 1], F32(0.0)) + max(-u[k, j, i], F32(0.0))
                      + max(v[k, j + 1, i], F32(0.0)) + max(-v[k, j, i], F32(0.0))
                      + max(w[k + 1, j, i] - ws, F32(0.0)) + max(ws - w[k, j, i], F32(0.0)))
+                speed[k, j, i] = o
                 mo = max(mo, o)
         slab_max[k] = m
         slab_out[k] = mo
@@ -441,8 +425,10 @@ def divergence_max(u, v, w, inv_h, ws, div, slab_max, slab_out):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def settle_rows(rho, c, deposited_per_column):
-    """``settle`` with the z loop outside the x loop (same result; rows stream through cache)."""
+def settle(rho, c, deposited_per_column):
+    """Conservative upwind settling (semi-Lagrangian density path): a fraction c = w_s dt / h
+    (<= 1) of each cell moves one cell down; what leaves the bottom cell lands on the floor
+    (per column, kg/m^3 * cell).  Parallel over y; z outside the contiguous x loop."""
     nz, ny, nx = rho.shape
     g = 1.0 - c
     for j in prange(ny):
@@ -457,22 +443,33 @@ def settle_rows(rho, c, deposited_per_column):
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def _minmod(a, b):
-    """0 if a and b differ in sign, else the one nearer 0 (branch-free)."""
-    return 0.5 * (math.copysign(1.0, a) + math.copysign(1.0, b)) * min(abs(a), abs(b))
+    """0 if a and b differ in sign, else the one nearer 0 (branch-free, float32)."""
+    return F32(0.5) * (math.copysign(F32(1.0), a) + math.copysign(F32(1.0), b)) * min(abs(a), abs(b))
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def _face_flux(c, r_ll, r_l, r_r, r_rr, h_ll, h_rr):
+def _cap(r, c_out):
+    """Largest face value a donor of density r with outgoing Courant sum c_out may give on every
+    outgoing face, FLUX_CAP * r / c_out: then all its outflow together is <= FLUX_CAP * r."""
+    return F32(FLUX_CAP) * r / max(c_out, F32(MIN_COURANT))
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _face_flux(c, r_ll, r_l, r_r, r_rr, h_ll, h_rr, cap_l, cap_r):
     """Flux (density * cells) through the face between cells l and r in one substep: Courant
     number c (> 0: from l to r); the donor's value plus its minmod-limited slope times
-    (1 - |c|) / 2 (second-order upwind, van Leer / Fromm); h_ll, h_rr: 1.0 if the cell beyond
-    the donor exists, else 0.0 (slope 0 for a donor on the boundary).  Branch-free: both
-    upwind candidates are formed.  The face value lies in [rho/2, 3 rho/2] of the donor."""
-    cp = max(c, 0.0)
-    cm = min(c, 0.0)
+    (1 - |c|) / 2 (second-order upwind, van Leer / Fromm), at most the donor's cap (``_cap``);
+    h_ll, h_rr: 1.0 if the cell beyond the donor exists, else 0.0 (slope 0 for a donor on the
+    boundary).  Branch-free: both upwind candidates are formed.  The face value lies in
+    [0, 3/2 rho] of the donor (minmod) and below its cap, so a donor whose outgoing Courant sum
+    is <= 1 keeps >= (1 - FLUX_CAP) of its density: non-negative by construction."""
+    one = F32(1.0)
+    hf = F32(0.5)
+    cp = max(c, F32(0.0))
+    cm = min(c, F32(0.0))
     sl = _minmod(r_r - r_l, r_l - r_ll) * h_ll
     sr = _minmod(r_rr - r_r, r_r - r_l) * h_rr
-    return cp * (r_l + 0.5 * (1.0 - cp) * sl) + cm * (r_r - 0.5 * (1.0 + cm) * sr)
+    return cp * min(r_l + hf * (one - cp) * sl, cap_l) + cm * min(r_r - hf * (one + cm) * sr, cap_r)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -488,12 +485,13 @@ def row_occupancy(rho, occ):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def flux_z_faces(rho, w, s, ws, open_z_top, occ, fz):
+def flux_z_faces(rho, w, s, ws, open_z_top, occ, speed, fz):
     """Face fluxes (density * cells, + upward) of the z-faces for ``flux_update``: fz (nz+1, ny, nx).
     Settling ws (m/s, downward) is added to every z-face; the floor face (k = 0) only lets
     dust settle out; the top face lets it out if open_z_top; inflow brings clean air.
     occ: ``row_occupancy`` of rho; a face between two empty rows carries nothing (its donor,
-    whichever it is, is 0 and so is its limited slope) and is set to 0 without computing."""
+    whichever it is, is 0 and so is its limited slope) and is set to 0 without computing.
+    speed: per cell, the sum of its outgoing face speeds (m/s, ``divergence_max``), for the caps."""
     nz, ny, nx = rho.shape
     for kq in prange(nz + 1):
         k = np.int64(kq)
@@ -517,12 +515,15 @@ def flux_z_faces(rho, w, s, ws, open_z_top, occ, fz):
                     fz[k, j, i] = 0.0
                 continue
             for i in range(nx):
-                fz[k, j, i] = _face_flux(s * (w[k, j, i] - ws), rho[kll, j, i], rho[k - 1, j, i], rho[k, j, i],
-                                         rho[krr, j, i], h_ll, h_rr)
+                rl = rho[k - 1, j, i]
+                rr = rho[k, j, i]
+                fz[k, j, i] = _face_flux(s * (w[k, j, i] - ws), rho[kll, j, i], rl, rr, rho[krr, j, i], h_ll, h_rr,
+                                         _cap(rl, s * speed[k - 1, j, i]), _cap(rr, s * speed[k, j, i]))
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_per_column, slab_out):
+def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, speed, deposited_per_column, slab_out,
+                slab_flushed):
     """One conservative finite-volume substep of the cell density (kg/m^3) with the MAC face
     velocities u, v (m/s) and the z-face fluxes fz of ``flux_z_faces``; s = dt_sub / h.
 
@@ -532,8 +533,10 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_p
     slab into slab_out[k], density * cells; the top face's share is in fz) and settling
     through the floor (added per column to deposited_per_column).  Inflow through open faces
     brings clean air (density 0).  Non-negative if every cell's outgoing Courant sum is
-    <= 2/3 (a face value is at most 3/2 of its donor's density); the caller substeps to
-    FLUX_CFL.  A uniform density stays uniform to s * h * max|div u| per substep.
+    <= 1 (the face values are capped, ``_face_flux``); the caller substeps to FLUX_CFL < 1.
+    speed: per cell, the sum of its outgoing face speeds (m/s).  A uniform density stays
+    uniform to s * h * max|div u| per substep (the cap does not bind: face value = rho).
+    Results below DENSITY_FLOOR are set to 0; what they held goes to slab_flushed[k].
     occ: ``row_occupancy`` of rho; a row whose own and 4 neighbouring rows (y +-1, z +-1) are
     empty receives nothing and is written as zeros without computing (the same result);
     occ_out: the occupancy of out.
@@ -547,6 +550,8 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_p
         lo = np.empty(nx, np.float32)
         hi = np.empty(nx, np.float32)
         lost = 0.0
+        flushed = 0.0
+        floor = F32(DENSITY_FLOOR)
         if k == nz - 1:
             for j in range(ny):
                 for i in range(nx):
@@ -578,12 +583,17 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_p
             lost += fxr[nx] - fxr[0]
             for i in (1, nx - 1):
                 if i >= 1 and i <= nx - 1:
-                    fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, max(i - 2, 0)], rho[k, j, i - 1], rho[k, j, i],
+                    rl = rho[k, j, i - 1]
+                    rr = rho[k, j, i]
+                    fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, max(i - 2, 0)], rl, rr,
                                         rho[k, j, min(i + 1, nx - 1)], one if i >= 2 else zero,
-                                        one if i + 1 <= nx - 1 else zero)
+                                        one if i + 1 <= nx - 1 else zero,
+                                        _cap(rl, s * speed[k, j, i - 1]), _cap(rr, s * speed[k, j, i]))
             for i in range(2, nx - 1):
-                fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, i - 2], rho[k, j, i - 1], rho[k, j, i],
-                                    rho[k, j, i + 1], one, one)
+                rl = rho[k, j, i - 1]
+                rr = rho[k, j, i]
+                fxr[i] = _face_flux(s * u[k, j, i], rho[k, j, i - 2], rl, rr, rho[k, j, i + 1], one, one,
+                                    _cap(rl, s * speed[k, j, i - 1]), _cap(rr, s * speed[k, j, i]))
             # y faces j + 1
             if j == ny - 1:
                 for i in range(nx):
@@ -596,16 +606,24 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, deposited_p
                 h_ll = one if j >= 1 else zero
                 h_rr = one if j + 2 <= ny - 1 else zero
                 for i in range(nx):
-                    hi[i] = _face_flux(s * v[k, j + 1, i], rho[k, jll, i], rho[k, j, i], rho[k, j + 1, i],
-                                       rho[k, jrr, i], h_ll, h_rr)
+                    rl = rho[k, j, i]
+                    rr = rho[k, j + 1, i]
+                    hi[i] = _face_flux(s * v[k, j + 1, i], rho[k, jll, i], rl, rr, rho[k, jrr, i], h_ll, h_rr,
+                                       _cap(rl, s * speed[k, j, i]), _cap(rr, s * speed[k, j + 1, i]))
             any_ = False
+            fl = zero
             for i in range(nx):
                 val = rho[k, j, i] + ((fxr[i] - fxr[i + 1]) + (lo[i] - hi[i]) + (fz[k, j, i] - fz[k + 1, j, i]))
+                small = val < floor
+                fl += val if small else zero
+                val = zero if small else val
                 out[k, j, i] = val
                 any_ |= val != zero
+            flushed += fl
             occ_out[k, j] = 1 if any_ else 0
             lo, hi = hi, lo
         slab_out[k] = lost
+        slab_flushed[k] = flushed
 
 
 # ----------------------------------------------------------------------------- z tridiagonal solve
@@ -674,3 +692,4 @@ def transform_xy(a, out, left, right):
     nz = a.shape[0]
     for k in prange(nz):
         out[k] = np.dot(left, np.dot(a[k].astype(left.dtype), right))
+

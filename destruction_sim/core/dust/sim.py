@@ -19,12 +19,17 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   each face flux computed once and applied to both cells, so mass changes only
   through the domain faces, by construction (closed box, 200 steps, 24^3, 30
   sources: -3e-8 relative, float32 rounding).  Substeps: every cell's outgoing
-  Courant sum <= 0.66 (``kernels.FLUX_CFL``); since a limited face value is at
-  most 3/2 of its donor's density the density stays >= 0 for sums <= 2/3.  A
+  Courant sum <= 0.99 (``kernels.FLUX_CFL``, the donor-cell limit), and every
+  face value is capped at 0.999 rho / (the donor's outgoing Courant sum), so no
+  cell gives more than 0.999 of its dust per substep: the density stays >= 0 by
+  construction (the cap only binds at steep fronts with Courant sums > 2/3).  A
   uniform density stays uniform to dt * max|div| (the projection residual).
   The settling velocity is added to the z-face fluxes (what crosses the floor
   is deposited), open faces let dust out (counted exactly in
-  ``mass_outflow``) and bring clean air in.  Cost grows with the Courant
+  ``mass_outflow``) and bring clean air in.  Densities below 1e-30 kg/m^3
+  (``kernels.DENSITY_FLOOR``) are set to 0 and counted in ``mass_flushed``: the
+  upwind tails of a front otherwise decay into float32 subnormals, which made
+  the substeps 3x slower.  Cost grows with the Courant
   number (substeps; 1-5 in the benchmarks).
   'semi_lagrangian' advects the density like the detail fields (trilinear, or
   MacCormack).  That is not conservative: trilinear interpolation error
@@ -193,6 +198,7 @@ class DustSim:
         self._slab = np.zeros(nz + 1, np.float64)            # per-slab reductions
         self._slab2 = np.zeros(nz + 1, np.float64)
         self._out_speed = 0.0
+        self._speed = np.zeros((nz, ny, nx), f32)   # per cell: sum of outgoing face speeds, m/s
         self._rho_tmp = np.zeros((nz, ny, nx), f32)           # flux substep double buffer
         self._fz = np.zeros((nz + 1, ny, nx), f32)            # z-face fluxes of a flux substep
         self._occ = (np.zeros((nz, ny), np.uint8), np.zeros((nz, ny), np.uint8))   # rows with dust
@@ -219,6 +225,7 @@ class DustSim:
         self.mass_deposited = 0.0
         self.mass_outflow = 0.0
         self.mass_dissipated = 0.0
+        self.mass_flushed = 0.0      # kg set to 0 below kernels.DENSITY_FLOOR by the flux path
         self.mass_correction = 0.0   # total |relative| correction applied by conserve_mass
         self.timings = {}
 
@@ -335,7 +342,8 @@ class DustSim:
                 phi = np.ascontiguousarray(b, np.float32)
         K.subtract_gradient(self.u, self.v, self.w, phi, np.float32(1.0 / h), self._open, self._open, self._open)
         md, so = K.divergence_max(self.u, self.v, self.w, np.float32(1.0 / h),
-                                  np.float32(self.params.settling_velocity), self._div, self._slab, self._slab2)
+                                  np.float32(self.params.settling_velocity), self._div, self._speed,
+                                  self._slab, self._slab2)
         self.max_divergence = float(md)
         self._out_speed = float(so)   # m/s, largest outgoing face-speed sum of a cell (flux substeps)
         return phi
@@ -419,7 +427,7 @@ class DustSim:
             n_sub = int(np.ceil(c_tot))
             before = self.deposited.sum()
             for _ in range(n_sub):
-                K.settle_rows(rho, c_tot / n_sub, self.deposited)
+                K.settle(rho, c_tot / n_sub, self.deposited)
             self.mass_deposited += float(self.deposited.sum() - before) * g.cell_volume
         if p.density_dissipation > 0:
             m0 = self.total_mass()
@@ -459,18 +467,20 @@ class DustSim:
         else:
             seq = [src] + [dst, src] * ((n_sub - 1) // 2) + [dst]
         dep0 = float(self.deposited.sum())
-        lost = 0.0
+        lost = flushed = 0.0
         nz = src.shape[0]
         occ, occ_out = self._occ
         K.row_occupancy(seq[0], occ)
         for i in range(n_sub):
-            K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, occ, self._fz)
+            K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, occ, self._speed, self._fz)
             K.flux_update(seq[i], seq[i + 1], self.u, self.v, self._fz, s_sub, self._open, self._open,
-                          occ, occ_out, self.deposited, self._slab)
+                          occ, occ_out, self._speed, self.deposited, self._slab, self._slab2)
             occ, occ_out = occ_out, occ
             lost += float(self._slab[:nz].sum())
+            flushed += float(self._slab2[:nz].sum())
         vol = self.grid.cell_volume
         self.mass_outflow += lost * vol
+        self.mass_flushed += flushed * vol
         self.mass_deposited += (float(self.deposited.sum()) - dep0) * vol
 
     # ---------------------------------------------------------------- encodings
