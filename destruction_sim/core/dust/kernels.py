@@ -632,16 +632,15 @@ def flux_update(rho, out, u, v, fz, s, open_x, open_y, occ, occ_out, speed, depo
 # z-transforms: two streaming passes over contiguous (y, x) rows instead of two strided FFTs.
 
 def tridiag_factors(lam_xy_h2, nz, top_dirichlet):
-    """Thomas factors of the z systems, in float64: (cp, piv), each (nz, ny, nx).
+    """Thomas factors of the z systems, in float64: piv, (nz, ny, nx).
 
     System per mode (times h^2): phi[k-1] + (lam_xy_h2 - 2) phi[k] + phi[k+1] = h^2 rhs[k],
     floor k = 0 free-slip (ghost phi[-1] = phi[0]: diagonal lam - 1); top k = nz-1 closed
     (ghost = phi: lam - 1) or open (phi = 0 on the face, ghost = -phi: lam - 3).
-    piv[k] = 1 / (b[k] - cp[k-1]), cp[k] = piv[k] (super-diagonal 1).  A singular mode (lam 0
-    with a closed top: the constant) gets piv = cp = 0 everywhere; the caller fills it."""
+    piv[k] = 1 / (b[k] - cp[k-1]) and cp[k] = piv[k] (super-diagonal 1), so one array serves.
+    A singular mode (lam 0 with a closed top: the constant) gets piv = 0; the caller fills it."""
     lam = np.asarray(lam_xy_h2, dtype=np.float64)
     ny, nx = lam.shape
-    cp = np.zeros((nz, ny, nx))
     piv = np.zeros((nz, ny, nx))
     singular = (lam == 0.0) & (not top_dirichlet)
     lam_s = np.where(singular, -1.0, lam)   # any regular value; overwritten below
@@ -654,15 +653,13 @@ def tridiag_factors(lam_xy_h2, nz, top_dirichlet):
             b = b + (-1.0 if top_dirichlet else 1.0)
         p_ = 1.0 / (b - prev)
         piv[k] = p_
-        cp[k] = p_
         prev = p_
     piv[:, singular] = 0.0
-    cp[:, singular] = 0.0
-    return cp, piv
+    return piv
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def tridiag_solve_z(rhs, h2, cp, piv, out, scratch):
+def tridiag_solve_z(rhs, h2, piv, out, scratch):
     """out = solution of the z systems of ``tridiag_factors`` for right-hand side rhs (1/s),
     times h2 = h^2 (m^2); scratch: (nz, ny, nx) float64.  Parallel over y rows; in each, the
     forward and back substitution run over z with contiguous x rows inside."""
@@ -677,19 +674,73 @@ def tridiag_solve_z(rhs, h2, cp, piv, out, scratch):
             out[nz - 1, j, i] = scratch[nz - 1, j, i]
         for k in range(nz - 2, -1, -1):
             for i in range(nx):
-                x = scratch[k, j, i] - cp[k, j, i] * scratch[k + 1, j, i]
+                x = scratch[k, j, i] - piv[k, j, i] * scratch[k + 1, j, i]   # super-diagonal 1: cp = piv
                 scratch[k, j, i] = x
                 out[k, j, i] = x
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def transform_xy(a, out, left, right):
+def transform_xy(a, out, left, right, s1, s2):
     """out[k] = left @ a[k] @ right for every z-slab k: the x and y trigonometric transforms of
     the pressure solve as two small matrix products per slab (BLAS, one slab per thread).
     Forward: left = M_y, right = M_x^T; inverse: left = M_y^T, right = M_x (orthonormal).
-    The products run in the matrices' precision (float64: a float32 product's rounding
-    tripled the projection residual against pocketfft's float32 transforms)."""
-    nz = a.shape[0]
+    The products run in float64 (s1, s2: (nz, ny, nx) float64 scratch): a float32 product's
+    rounding tripled the projection residual against pocketfft's float32 transforms."""
+    nz, ny, nx = a.shape
     for k in prange(nz):
-        out[k] = np.dot(left, np.dot(a[k].astype(left.dtype), right))
+        t1 = s1[k]
+        t2 = s2[k]
+        for j in range(ny):
+            for i in range(nx):
+                t1[j, i] = a[k, j, i]
+        np.dot(t1, right, t2)
+        np.dot(left, t2, t1)
+        for j in range(ny):
+            for i in range(nx):
+                out[k, j, i] = t1[j, i]
 
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def divergence_transform_xy(u, v, w, inv_h, out, left, right, s1, s2):
+    """``divergence`` of the MAC velocity (1/s) followed by ``transform_xy`` (forward), per
+    slab in one parallel loop (one launch, no divergence array in between)."""
+    nz, ny, nx = out.shape
+    for k in prange(nz):
+        t1 = s1[k]
+        t2 = s2[k]
+        for j in range(ny):
+            for i in range(nx):
+                t1[j, i] = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
+                            + w[k + 1, j, i] - w[k, j, i]) * inv_h
+        np.dot(t1, right, t2)
+        np.dot(left, t2, t1)
+        for j in range(ny):
+            for i in range(nx):
+                out[k, j, i] = t1[j, i]
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def advect_detail(uc, vc, wc, s, d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, o4, o5):
+    """Semi-Lagrangian advection of the 6 detail coordinate fields d0..d5 into o0..o5:
+    ``departure_points`` (RK2) and ``sample_at`` (clamped) in one parallel loop, the departure
+    point and its trilinear weights computed once per cell for all six (one launch, not 7)."""
+    nz, ny, nx = uc.shape
+    hs = F32(0.5) * s
+    for k in prange(nz):
+        fk = F32(k)
+        for j in range(ny):
+            fj = F32(j)
+            for i in range(nx):
+                fi = F32(i)
+                i0, j0, k0, fx, fy, fz = _cell_weights(fi - hs * uc[k, j, i], fj - hs * vc[k, j, i],
+                                                       fk - hs * wc[k, j, i], nx, ny, nz)
+                x = fi - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
+                y = fj - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
+                z = fk - s * _lerp3(wc, i0, j0, k0, fx, fy, fz)
+                a0, b0, c0, gx, gy, gz = _cell_weights(x, y, z, nx, ny, nz)
+                o0[k, j, i] = _lerp3(d0, a0, b0, c0, gx, gy, gz)
+                o1[k, j, i] = _lerp3(d1, a0, b0, c0, gx, gy, gz)
+                o2[k, j, i] = _lerp3(d2, a0, b0, c0, gx, gy, gz)
+                o3[k, j, i] = _lerp3(d3, a0, b0, c0, gx, gy, gz)
+                o4[k, j, i] = _lerp3(d4, a0, b0, c0, gx, gy, gz)
+                o5[k, j, i] = _lerp3(d5, a0, b0, c0, gx, gy, gz)

@@ -183,13 +183,14 @@ class DustSim:
         self._inv_lam = inv.astype(f32)
         # z direct (Thomas) after the x, y transforms: factors per (ky, kx) mode
         lam_xy_h2 = _eigs(ny, self._kinds[1])[:, None] + _eigs(nx, self._kinds[2])[None, :]
-        self._tri_cp, self._tri_piv = K.tridiag_factors(lam_xy_h2, nz, top_dirichlet=opn)
+        self._tri_piv = K.tridiag_factors(lam_xy_h2, nz, top_dirichlet=opn)
         self._tri_singular = (not opn)            # the (0, 0) mode of the closed box: the constant
         self._dense_xy = None
         if max(nx, ny) <= self.params.dense_transform_max:
             mx = np.ascontiguousarray(_fwd(np.eye(nx), 0, self._kinds[2], 1))   # M @ a == _fwd(a), float64
             my = np.ascontiguousarray(_fwd(np.eye(ny), 0, self._kinds[1], 1))
             self._dense_xy = ((my, np.ascontiguousarray(mx.T)), (np.ascontiguousarray(my.T), mx))
+            self._xy_scratch = np.zeros((nz, ny, nx), np.float64)   # with _tri_scratch: transform_xy's
         self._tri_scratch = np.zeros((nz, ny, nx), np.float64)
         ez = _eigs(nz, self._kinds[0])
         with np.errstate(divide="ignore"):
@@ -312,7 +313,13 @@ class DustSim:
         h = self.grid.cell_size
         a, b = self._pbuf
         wk = self.params.workers
-        K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), a)
+        dense = self.params.pressure_solver != "fft3" and self._dense_xy is not None
+        if dense:   # divergence and the forward x, y transforms in one pass, into b
+            K.divergence_transform_xy(self.u, self.v, self.w, np.float32(1.0 / h), b, *self._dense_xy[0],
+                                      self._tri_scratch, self._xy_scratch)
+            a, b = b, a
+        else:
+            K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), a)
         if self.params.pressure_solver == "fft3":
             for ax in (2, 1, 0):
                 a = _fwd(a, ax, self._kinds[ax], wk)
@@ -321,20 +328,17 @@ class DustSim:
                 a = _inv(a, ax, self._kinds[ax], wk)
             phi = np.ascontiguousarray(a, dtype=np.float32)
         else:
-            if self._dense_xy is not None:
-                K.transform_xy(a, b, *self._dense_xy[0])
-                a, b = b, a
-            else:
+            if not dense:
                 for ax in (2, 1):
                     a = _fwd(a, ax, self._kinds[ax], wk)
                 # pocketfft may return a's own memory under a new array object
                 b = self._pbuf[0] if np.shares_memory(a, self._pbuf[1]) else self._pbuf[1]
-            K.tridiag_solve_z(a, np.float32(h * h), self._tri_cp, self._tri_piv, b, self._tri_scratch)
+            K.tridiag_solve_z(a, np.float32(h * h), self._tri_piv, b, self._tri_scratch)
             if self._tri_singular:
                 col = _fwd(a[:, 0, 0].astype(np.float64), 0, self._kinds[0], 1) * self._inv_ez
                 b[:, 0, 0] = _inv(col, 0, self._kinds[0], 1)
-            if self._dense_xy is not None:
-                K.transform_xy(b, a, *self._dense_xy[1])
+            if dense:
+                K.transform_xy(b, a, *self._dense_xy[1], self._tri_scratch, self._xy_scratch)
                 phi = a
             else:
                 for ax in (1, 2):
@@ -393,7 +397,13 @@ class DustSim:
             m_before = float(np.sum(rho, dtype=np.float64))
             if self._open:
                 out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
-        if first < len(self._fields):
+        if first < len(self._fields) and first == 1 and p.advection == "semi_lagrangian":
+            uc, vc, wc = self._scratch[:3]
+            K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
+            fi, fo = self._fields, self._fields_out
+            K.advect_detail(uc, vc, wc, s, fi[1], fi[2], fi[3], fi[4], fi[5], fi[6],
+                            fo[1], fo[2], fo[3], fo[4], fo[5], fo[6])
+        elif first < len(self._fields):
             uc, vc, wc, px, py, pz = self._scratch[:6]
             K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
             K.departure_points(uc, vc, wc, s, np.float32(0.0), px, py, pz)
