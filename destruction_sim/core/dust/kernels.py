@@ -3,7 +3,14 @@
 u: (nz, ny, nx+1) x-velocity on x-faces; v: (nz, ny+1, nx); w: (nz+1, ny, nx);
 scalars (nz, ny, nx) at cell centres.  Positions inside kernels are in cell
 units with cell (i, j, k) spanning [i, i+1) etc.; h is applied by the caller
-through dt/h.
+through dt/h.  Grid arrays are float32 and the arithmetic on them is float32
+(``F32`` constants: a float64 literal promotes the whole expression); the
+pressure transforms and the tridiagonal solve run in float64.  Kernels take
+arrays and scalars only, write into caller-owned buffers (no allocation per
+step except a few row buffers per slab) and run in parallel over z-slabs
+(``prange``); a parallel launch costs ~25 us on 2 threads, so passes that can
+share a loop do (``after_projection``, ``divergence_transform_xy``,
+``advect_detail``, ``add_cell_force_to_faces`` with the buoyancy).
 """
 from __future__ import annotations
 
@@ -251,20 +258,23 @@ def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def add_cell_force_to_faces(u, v, w, fx, fy, fz):
-    """Add a cell-centred velocity increment to the interior faces (mean of the two cells)."""
+def add_cell_force_to_faces(u, v, w, fx, fy, fz, rho, coef_dt):
+    """Add a cell-centred velocity increment (fx, fy, fz) to the interior faces (mean of the
+    two cells), and the buoyancy dt * b * rho to the interior z-faces (``add_buoyancy``;
+    coef_dt = b * dt, 0 for none)."""
     nz, ny, nx = fx.shape
+    hf = F32(0.5)
     for k in prange(nz):
         for j in range(ny):
             for i in range(1, nx):
-                u[k, j, i] += F32(0.5) * (fx[k, j, i - 1] + fx[k, j, i])
+                u[k, j, i] += hf * (fx[k, j, i - 1] + fx[k, j, i])
         for j in range(1, ny):
             for i in range(nx):
-                v[k, j, i] += F32(0.5) * (fy[k, j - 1, i] + fy[k, j, i])
+                v[k, j, i] += hf * (fy[k, j - 1, i] + fy[k, j, i])
         if k > 0:
             for j in range(ny):
                 for i in range(nx):
-                    w[k, j, i] += F32(0.5) * (fz[k - 1, j, i] + fz[k, j, i])
+                    w[k, j, i] += hf * ((fz[k - 1, j, i] + fz[k, j, i]) + coef_dt * (rho[k - 1, j, i] + rho[k, j, i]))
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -394,26 +404,36 @@ def advect_velocity_fused(u, v, w, u_out, v_out, w_out, s):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def divergence_max(u, v, w, inv_h, ws, div, speed, slab_max, slab_out):
-    """``divergence`` into div; returns (max |div| (1/s), max over cells of the sum of the
-    outgoing face speeds (m/s), with the settling speed ws (m/s, downward) added to every
-    z-face: times dt / h, the largest outgoing Courant sum of the dust flux); that sum per cell
-    into speed (m/s, for the flux caps).  slab_max, slab_out: (>= nz,) float64 scratch."""
+def after_projection(u, v, w, rho, inv_h, ws, div, speed, uc, vc, wc, occ, slab_max, slab_out):
+    """One pass over the projected velocity: div (1/s, ``divergence``) and its max |div|;
+    per cell the sum of its outgoing face speeds with the settling speed ws (m/s, downward)
+    added to every z-face (speed, m/s; times dt / h: the outgoing Courant sum of the dust
+    flux) and its max; the cell-centred velocity (uc, vc, wc, ``cell_velocity``); the row
+    occupancy of rho (occ, ``row_occupancy``).  Returns (max |div|, max speed sum).
+    slab_max, slab_out: (>= nz,) float64 scratch."""
     nz, ny, nx = div.shape
+    hf = F32(0.5)
+    z0 = F32(0.0)
     for k in prange(nz):
         m = 0.0
         mo = 0.0
         for j in range(ny):
+            any_ = False
             for i in range(nx):
                 d = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
                      + w[k + 1, j, i] - w[k, j, i]) * inv_h
                 div[k, j, i] = d
                 m = max(m, abs(d))
-                o = (max(u[k, j, i + 1], F32(0.0)) + max(-u[k, j, i], F32(0.0))
-                     + max(v[k, j + 1, i], F32(0.0)) + max(-v[k, j, i], F32(0.0))
-                     + max(w[k + 1, j, i] - ws, F32(0.0)) + max(ws - w[k, j, i], F32(0.0)))
+                o = (max(u[k, j, i + 1], z0) + max(-u[k, j, i], z0)
+                     + max(v[k, j + 1, i], z0) + max(-v[k, j, i], z0)
+                     + max(w[k + 1, j, i] - ws, z0) + max(ws - w[k, j, i], z0))
                 speed[k, j, i] = o
                 mo = max(mo, o)
+                uc[k, j, i] = hf * (u[k, j, i] + u[k, j, i + 1])
+                vc[k, j, i] = hf * (v[k, j, i] + v[k, j + 1, i])
+                wc[k, j, i] = hf * (w[k, j, i] + w[k + 1, j, i])
+                any_ |= rho[k, j, i] != z0
+            occ[k, j] = 1 if any_ else 0
         slab_max[k] = m
         slab_out[k] = mo
     r = 0.0

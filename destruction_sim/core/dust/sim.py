@@ -6,9 +6,11 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   centres).  Divergence and pressure gradient are then compact, the discrete
   projection is exact with no checkerboard null space (a collocated grid needs
   the wide stencil), and "divergence after projection" is a meaningful number.
-* Step order (Stam): forces (dust buoyancy, vorticity confinement) -> velocity
-  self-advection -> projection -> density advection with the projected velocity
-  -> settling -> dissipation -> detail field.
+* Step order (Stam): forces (dust buoyancy, vorticity confinement, both from
+  the state at the start of the step) -> velocity self-advection -> projection
+  -> density advection with the projected velocity (flux form: settling inside
+  the fluxes) -> settling (semi-Lagrangian density only) -> dissipation ->
+  detail field.
 * Advection: velocity and detail coordinates semi-Lagrangian (Crane et al.):
   velocity one Euler backtrace from each face, trilinear; cell fields an RK2
   (midpoint) backtrace; ``advection='maccormack'`` uses MacCormack with min/max
@@ -345,11 +347,14 @@ class DustSim:
                     b = _inv(b, ax, self._kinds[ax], wk)
                 phi = np.ascontiguousarray(b, np.float32)
         K.subtract_gradient(self.u, self.v, self.w, phi, np.float32(1.0 / h), self._open, self._open, self._open)
-        md, so = K.divergence_max(self.u, self.v, self.w, np.float32(1.0 / h),
-                                  np.float32(self.params.settling_velocity), self._div, self._speed,
-                                  self._slab, self._slab2)
+        uc, vc, wc = self._scratch[:3]
+        md, so = K.after_projection(self.u, self.v, self.w, self._fields[0], np.float32(1.0 / h),
+                                    np.float32(self.params.settling_velocity), self._div, self._speed,
+                                    uc, vc, wc, self._occ[0], self._slab, self._slab2)
         self.max_divergence = float(md)
         self._out_speed = float(so)   # m/s, largest outgoing face-speed sum of a cell (flux substeps)
+        # (also left by the same pass: the cell-centred velocity in _scratch[:3], the density's
+        # row occupancy in _occ[0]; step() uses them)
         return phi
 
     def step(self, dt: float):
@@ -361,14 +366,14 @@ class DustSim:
         s = np.float32(dt / h)
         t0 = _t.perf_counter()
         rho = self._fields[0]
-        # forces
-        if p.buoyancy != 0.0:
-            K.add_buoyancy(self.w, rho, np.float32(p.buoyancy * dt))
+        # forces, both evaluated on the velocity at the start of the step
         if p.vorticity != 0.0:
             fx, fy, fz, wx, wy, wz, wm = self._scratch
             K.vorticity_force(self.u, self.v, self.w, np.float32(p.vorticity * h * dt), np.float32(1.0 / h),
                               fx, fy, fz, wx, wy, wz, wm)
-            K.add_cell_force_to_faces(self.u, self.v, self.w, fx, fy, fz)
+            K.add_cell_force_to_faces(self.u, self.v, self.w, fx, fy, fz, rho, np.float32(p.buoyancy * dt))
+        elif p.buoyancy != 0.0:
+            K.add_buoyancy(self.w, rho, np.float32(p.buoyancy * dt))
         self._enforce_walls()
         t1 = _t.perf_counter()
         # velocity self-advection
@@ -398,14 +403,12 @@ class DustSim:
             if self._open:
                 out_flow = K.outflow_mass(self.u, self.v, self.w, rho, float(s), True, True, True)
         if first < len(self._fields) and first == 1 and p.advection == "semi_lagrangian":
-            uc, vc, wc = self._scratch[:3]
-            K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
+            uc, vc, wc = self._scratch[:3]   # the projected velocity's, from project()
             fi, fo = self._fields, self._fields_out
             K.advect_detail(uc, vc, wc, s, fi[1], fi[2], fi[3], fi[4], fi[5], fi[6],
                             fo[1], fo[2], fo[3], fo[4], fo[5], fo[6])
         elif first < len(self._fields):
-            uc, vc, wc, px, py, pz = self._scratch[:6]
-            K.cell_velocity(self.u, self.v, self.w, uc, vc, wc)
+            uc, vc, wc, px, py, pz = self._scratch[:6]   # uc, vc, wc from project()
             K.departure_points(uc, vc, wc, s, np.float32(0.0), px, py, pz)
             for f in range(first, len(self._fields)):
                 K.sample_at(self._fields[f], px, py, pz, self._fields_out[f], bool(self._zero_outside[f]))
@@ -479,8 +482,7 @@ class DustSim:
         dep0 = float(self.deposited.sum())
         lost = flushed = 0.0
         nz = src.shape[0]
-        occ, occ_out = self._occ
-        K.row_occupancy(seq[0], occ)
+        occ, occ_out = self._occ   # occ: the row occupancy of seq[0], from project()
         for i in range(n_sub):
             K.flux_z_faces(seq[i], self.w, s_sub, ws, self._open, occ, self._speed, self._fz)
             K.flux_update(seq[i], seq[i + 1], self.u, self.v, self._fz, s_sub, self._open, self._open,
