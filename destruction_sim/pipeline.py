@@ -9,9 +9,12 @@ render node's default orbit camera. ``step()`` advances one frame (1/frame_rate 
 three simulations and returns the frame's ``FrameEvents``; ``render()`` draws the current
 state and returns the rgb8 image (H, W, 3) uint8. This is what the nodes do frame by
 frame, minus the messages: the benchmarks' in-process reference and the golden images.
+``threads``: numba threads of the debris and dust steps (``core.threads.auto_threads``, as
+the nodes); EDEM uses the scene's ``threads``.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["InProcess"]
@@ -19,8 +22,9 @@ __all__ = ["InProcess"]
 
 class InProcess:
     def __init__(self, cfg, width: int = 0, height: int = 0, dust_resolution: int = 64,
-                 debris_substeps: int = 4):
+                 debris_substeps: int = 4, threads: int = 0):
         from destruction_sim.core import scene
+        from destruction_sim.core.threads import auto_threads
         from destruction_sim.core.debris.sim import DebrisSim
         from destruction_sim.core.dust.grid import Grid
         from destruction_sim.core.dust.sim import DustSim
@@ -34,6 +38,7 @@ class InProcess:
         self.dust = DustSim(Grid.fit_to_scene(self.lo, self.hi, dust_resolution, margin=0.5, floor_z=0.0))
         self.debris = DebrisSim()
         self.debris_substeps = int(debris_substeps)
+        self.threads = auto_threads(threads)   # debris and dust kernels (EDEM: cfg.threads)
         self.renderer = None
         if width and height:
             from destruction_sim.render.camera import Camera
@@ -54,6 +59,7 @@ class InProcess:
                                                    density=self.density[f.element])
             self.dust.add_sources(src.positions, src.velocities, src.masses)
         dt = 1.0 / sim.frame_rate
+        numba.set_num_threads(self.threads)   # as the nodes: core.threads.auto_threads
         for _ in range(self.debris_substeps):
             self.debris.step(dt / self.debris_substeps)
         self.dust.step(dt)

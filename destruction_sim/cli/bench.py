@@ -403,6 +403,8 @@ def _scaling_worker(kind, n, quick, base_file):
     """One size in a fresh process (so that its peak RSS is its own): prints one JSON line."""
     import pickle
 
+    import numba
+
     be = _load_bench("bench_edem")
     bdd = _load_bench("bench_debris_dust")
     repeats = 2 if quick else 3
@@ -424,11 +426,14 @@ def _scaling_worker(kind, n, quick, base_file):
              "ns_per_element_step": 1e9 / rate, "first_call_s": runs[0][1],
              "memory_per_element_bytes": (peak - rss0) / ne, "state_bytes_per_element": sim.memory_bytes() / ne}
     else:
+        # one thread, as the EDEM rows: with numba's 2 threads on this 2-core VM every step
+        # waited for a descheduled thread (7 ms a step at 2048 particles under load)
+        numba.set_num_threads(1)
         bdd.bench_debris(64, 2)   # compile / cache load outside the measurement
         rss0 = _reset_peak_rss()
         d = bdd.bench_debris(n, 5 if quick else 20)
         peak = _peak_rss()
-        r = {"particles": n, "step_ms": d["median_ms"], "ns_per_particle_step": d["median_ms"] * 1e6 / n,
+        r = {"particles": n, "threads": 1, "step_ms": d["median_ms"], "ns_per_particle_step": d["median_ms"] * 1e6 / n,
              "memory_per_particle_bytes": (peak - rss0) / n}
     print("WORKER " + json.dumps(r), flush=True)
 

@@ -75,6 +75,24 @@ def declare(node: Node, name: str, default: Any, description: str, lo: float | N
     return value
 
 
+def declare_threads(node: Node) -> int:
+    """Declare ``threads`` (numba threads for the node's kernels) and return the count to
+    use (``core.threads.auto_threads``: 0 = auto, 1 on machines with fewer than 4 cores).
+    Call ``use_threads`` with it in the thread that runs the kernels (numba's setting is
+    per thread)."""
+    from destruction_sim.core.threads import auto_threads
+
+    return auto_threads(declare(node, "threads", 0, "numba threads for this node's kernels (0 = auto: "
+                                "all cores on >= 4 cores, 1 on fewer)", 0, 4096))
+
+
+def use_threads(n: int) -> None:
+    """numba.set_num_threads(n) for the calling thread (cheap; call before the kernels)."""
+    import numba
+
+    numba.set_num_threads(n)
+
+
 def _check(name, value, default, lo, hi, choices):
     if isinstance(default, bool) and not isinstance(value, bool):
         raise ParameterError(f"parameter '{name}' must be a bool, got {value!r}")

@@ -26,7 +26,8 @@ from destruction_sim_msgs.msg import (DebrisStates, DustSources, ElementFracture
                                       ElementGeometry, ElementStates)
 
 from . import conversions as cv
-from .common import (FrameAcker, FrameGate, declare, run_node, stamp_seconds, write_report)
+from .common import (FrameAcker, FrameGate, declare, declare_threads, run_node, stamp_seconds, use_threads,
+                     write_report)
 from .qos import MODES, qos_for
 
 FRACTURES = "/edem/element_fractures"
@@ -57,6 +58,7 @@ class DebrisNode(Node):
         )
         self.substeps = declare(self, "substeps", 4, "particle steps per frame", 1, 1000)
         self.report_file = declare(self, "report_file", "", "JSON report written at exit")
+        self.threads = declare_threads(self)
         self.sim = DebrisSim(p)
         self.geometry = None
         self.density = None
@@ -110,6 +112,7 @@ class DebrisNode(Node):
             dust = src if dust is None else _concat(dust, src)
         if self.last_stamp is not None and t > self.last_stamp:
             dt = (t - self.last_stamp) / self.substeps
+            use_threads(self.threads)
             for _ in range(self.substeps):
                 self.sim.step(dt)
         self.last_stamp = t

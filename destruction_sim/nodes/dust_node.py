@@ -19,7 +19,8 @@ from rclpy.node import Node
 from destruction_sim_msgs.msg import DebrisStates, DustGrid, DustSources, ElementGeometry
 
 from . import conversions as cv
-from .common import FrameAcker, FrameGate, declare, run_node, stamp_seconds, write_report
+from .common import (FrameAcker, FrameGate, declare, declare_threads, run_node, stamp_seconds, use_threads,
+                     write_report)
 from .qos import MODES, qos_for
 
 SOURCES = "/dust/sources"
@@ -57,6 +58,7 @@ class DustNode(Node):
             detail_period=declare(self, "detail_period", d.detail_period, "s, detail reset period", 1e-3, 1e3),
         )
         self.report_file = declare(self, "report_file", "", "JSON report written at exit")
+        self.threads = declare_threads(self)
         self.sim = None
         self.last_stamp = None
         self.counts = {"/dust/grid": 0}
@@ -113,6 +115,7 @@ class DustNode(Node):
         if self.last_stamp is not None and t > self.last_stamp:
             t0 = time.perf_counter()
             dt = (t - self.last_stamp) / self.steps_per_frame
+            use_threads(self.threads)
             for _ in range(self.steps_per_frame):
                 self.sim.step(dt)
             self.step_time += time.perf_counter() - t0

@@ -39,7 +39,6 @@ Decisions where the paper is open (each is tested in test/core/test_edem_*.py):
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from dataclasses import dataclass, field
 
@@ -47,6 +46,7 @@ import numba
 import numpy as np
 
 from . import kernels as K
+from ..threads import auto_threads
 from .state import EdemState
 
 FPS_DEFAULT = 60.0
@@ -178,16 +178,9 @@ class EdemSim:
             raise ValueError(f"dt_policy must be 'refuse' or 'substep', got {dt_policy!r}")
         if not (0 < stability_safety <= 1):
             raise ValueError(f"stability_safety must be in (0, 1], got {stability_safety!r}")
-        if int(threads) < 0:
-            raise ValueError(f"threads must be >= 0 (0 = auto), got {threads!r}")
-        # numba threads used by step()/advance_frame(). 0 = auto: all of numba's threads on
-        # machines with >= 4 cores, 1 on smaller ones: on the loaded 2-core VM a parallel
-        # region waits for a descheduled thread (measured: 2048 elements, 0.18 M
-        # element-substeps/s with 2 threads vs 3.95 M with 1 while another process used a
-        # core), and the pipeline runs several processes. Results are identical for any value.
-        if int(threads) == 0:
-            threads = numba.config.NUMBA_NUM_THREADS if (os.cpu_count() or 1) >= 4 else 1
-        self.threads = int(threads)
+        # numba threads used by step()/advance_frame(): core.threads.auto_threads (0 = auto:
+        # 1 on machines with < 4 cores). Results are identical for any value.
+        self.threads = auto_threads(threads)
         self.requested_dt = dt
         self.frame_rate = frame_rate
         self.gravity = _finite(gravity, "gravity", 3)
