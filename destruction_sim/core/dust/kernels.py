@@ -699,6 +699,25 @@ def tridiag_solve_z(rhs, h2, piv, out, scratch):
                 out[k, j, i] = x
 
 
+BLAS_BLOCK_MNK = 131072   # 1, largest m*n*k of one BLAS product here: OpenBLAS runs products up to
+# 262144 on one thread; above it spawns its own threads inside numba's (measured at 128^3:
+# a 30x slower step), so products are split into row blocks below the limit
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _dot_blocked(a, right, tmp, left, out):
+    """tmp = a @ right, then out = left @ tmp, each as products of <= BLAS_BLOCK_MNK by rows."""
+    n_r, n_c = a.shape
+    rb = max(1, BLAS_BLOCK_MNK // max(n_c * right.shape[1], 1))
+    for r0 in range(0, n_r, rb):
+        r1 = min(n_r, r0 + rb)
+        np.dot(a[r0:r1], right, tmp[r0:r1])
+    rb = max(1, BLAS_BLOCK_MNK // max(left.shape[1] * tmp.shape[1], 1))
+    for r0 in range(0, left.shape[0], rb):
+        r1 = min(left.shape[0], r0 + rb)
+        np.dot(left[r0:r1], tmp, out[r0:r1])
+
+
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def transform_xy(a, out, left, right, s1, s2):
     """out[k] = left @ a[k] @ right for every z-slab k: the x and y trigonometric transforms of
@@ -713,8 +732,7 @@ def transform_xy(a, out, left, right, s1, s2):
         for j in range(ny):
             for i in range(nx):
                 t1[j, i] = a[k, j, i]
-        np.dot(t1, right, t2)
-        np.dot(left, t2, t1)
+        _dot_blocked(t1, right, t2, left, t1)
         for j in range(ny):
             for i in range(nx):
                 out[k, j, i] = t1[j, i]
@@ -732,8 +750,7 @@ def divergence_transform_xy(u, v, w, inv_h, out, left, right, s1, s2):
             for i in range(nx):
                 t1[j, i] = (u[k, j, i + 1] - u[k, j, i] + v[k, j + 1, i] - v[k, j, i]
                             + w[k + 1, j, i] - w[k, j, i]) * inv_h
-        np.dot(t1, right, t2)
-        np.dot(left, t2, t1)
+        _dot_blocked(t1, right, t2, left, t1)
         for j in range(ny):
             for i in range(nx):
                 out[k, j, i] = t1[j, i]
