@@ -105,20 +105,28 @@ def test_grid_search_equals_brute_force():
         cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
         K.grid_build(pos, use, lo, h, dims, cs, ce, ec)
         counts = np.zeros(n, np.int64)
-        ptr = np.zeros(n + 1, np.int64)
         e = np.zeros(0, np.int64)
         marks = np.full((2, n), -1, np.int64)
-        K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, e, e,
-                    marks, False)
-        ptr[1:] = np.cumsum(counts)
-        idx = np.empty(ptr[-1], np.int64)
-        spr = np.empty(ptr[-1], np.int64)
-        K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, ptr, idx, spr,
-                    marks, True)
         near = (d < rad[:, None] + rad[None] + skin) & use[:, None].astype(bool) & use[None].astype(bool)
         np.fill_diagonal(near, False)
+        # rows of fixed width (last slot scratch): too narrow a row reports the overflow
+        stride = 3
+        idx = np.full(stride * n, -7, np.int64)
+        spr = np.full(stride * n, -7, np.int64)
+        cmax = K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, stride,
+                           idx, spr, marks)
+        assert cmax == near.sum(axis=1).max() >= stride
+        assert np.array_equal(counts, near.sum(axis=1))
+        stride = int(cmax) + 1                                      # the widest row exactly full
+        idx = np.full(stride * n, -7, np.int64)
+        spr = np.full(stride * n, -7, np.int64)
+        assert K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, stride,
+                           idx, spr, marks) == stride - 1
         for i in range(n):
-            assert set(idx[ptr[i]:ptr[i + 1]].tolist()) == set(np.nonzero(near[i])[0].tolist())
+            got = idx[i * stride:i * stride + counts[i]].tolist()
+            assert len(got) == len(set(got)) and set(got) == set(np.nonzero(near[i])[0].tolist())
+            assert np.all(spr[i * stride:i * stride + counts[i]] == -1)  # no springs given
+        assert np.all(marks == -1)                                  # scratch left clean
 
 
 def test_chain_stiffness_is_springs_in_series():

@@ -439,9 +439,12 @@ def relax_displacements(pos, radius, lo, h, dims, cell_start, cell_elems, out, m
 # ------------------------------------------------------------------ candidate (Verlet) lists
 @njit(cache=True, inline="always")
 def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-              mark, w, nbr_idx, nbr_spring, fill):
-    """Candidates of element i (see nbr_build); returns their number. With fill, writes
-    them from slot w on; mark (n,) must be -1 everywhere and is left so."""
+              mark, w, stride, nbr_idx, nbr_spring):
+    """Candidates of element i (see nbr_build) written in the row of stride slots from
+    slot w on; returns how many there are (more than stride - 1: the row overflowed). mark
+    (n,) must be -1 everywhere and is left so. The writes are unconditional (the slot
+    index only advances on a hit, clamped to the row's last slot, which is scratch): a
+    branch on the distance test here cost as much as the whole scan."""
     d0 = dims[0]
     d1 = dims[1]
     d2 = dims[2]
@@ -452,10 +455,10 @@ def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr,
     cx, cy, cz = _cell_of(xi, yi, zi, lo, h, dims)
     x0 = max(cx - 1, 0)
     x1 = min(cx + 1, d0 - 1)
-    if fill:
-        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
-            mark[sp_other[qq]] = sp_idx[qq]
+    for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+        mark[sp_other[qq]] = sp_idx[qq]
     c = 0
+    last = stride - 1
     for z in range(max(cz - 1, 0), min(cz + 1, d2 - 1) + 1):
         for y in range(max(cy - 1, 0), min(cy + 1, d1 - 1) + 1):
             row = (z * d1 + y) * d0
@@ -465,44 +468,48 @@ def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr,
                 dy = pos[j, 1] - yi
                 dz = pos[j, 2] - zi
                 rs = ri + radius[j]
-                if dx * dx + dy * dy + dz * dz < rs * rs and j != i:
-                    if fill:
-                        nbr_idx[w + c] = j
-                        nbr_spring[w + c] = mark[j]
-                    c += 1
-    if fill:
-        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
-            mark[sp_other[qq]] = -1
+                hit = (dx * dx + dy * dy + dz * dz < rs * rs) and j != i
+                k = w + min(c, last)
+                nbr_idx[k] = j
+                nbr_spring[k] = mark[j]
+                c += 1 if hit else 0
+    for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+        mark[sp_other[qq]] = -1
     return c
 
 
 @njit(cache=True, parallel=True)
 def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-              counts, nbr_ptr, nbr_idx, nbr_spring, marks, fill):
+              counts, stride, nbr_idx, nbr_spring, marks):
     """Candidate list from the 27-cell search: for each used element i, the used j != i with
     |x_i - x_j| < r_i + r_j + skin, in the fixed grid order (cells z, y, x; index order in a
-    cell), and the spring joining i and j (-1 if none). fill=False: only count into
-    counts; fill=True: write nbr_idx / nbr_spring at nbr_ptr.
+    cell), and the spring joining i and j (-1 if none), in row i of fixed width stride:
+    nbr_idx / nbr_spring[i * stride : i * stride + counts[i]] (n * stride entries; the
+    last slot of a row is scratch). Returns the largest count: above stride - 1 the rows
+    overflowed (their tails are lost) and the caller must build again with wider rows.
     The three cells x-1..x+1 of a grid row are adjacent in cell order, so each of the 9
     rows is one contiguous run of cell_elems (same order as cell by cell). The spring of a
     pair is looked up in a scratch row of marks (C, n) int64, all -1, one row per chunk
     of elements: element i's springs are marked, its candidates read the mark, the marks
-    are cleared (a linear search of i's springs per candidate cost 3x the whole scan)."""
+    are cleared (a linear search of i's springs per candidate cost 3x the whole scan).
+    One pass into fixed rows instead of count, prefix sum, fill: 1114 -> 642 us for the
+    2048-element wall after the impact (1 thread)."""
     n = pos.shape[0]
-    if not fill:
-        for i in prange(n):
-            counts[i] = 0
-            if use[i]:
-                counts[i] = _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
-                                      sp_idx, marks[0], 0, nbr_idx, nbr_spring, False)
-        return
     nch = marks.shape[0]
+    cmax = np.zeros(nch, np.int64)
     for ch in prange(nch):
         mark = marks[ch]
+        m = 0
         for i in range(ch * n // nch, (ch + 1) * n // nch):
+            c = 0
             if use[i]:
-                _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                          mark, nbr_ptr[i], nbr_idx, nbr_spring, True)
+                c = _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                              mark, i * stride, stride, nbr_idx, nbr_spring)
+            counts[i] = c
+            if c > m:
+                m = c
+        cmax[ch] = m
+    return cmax.max()
 
 
 @njit(cache=True, parallel=True)
@@ -637,7 +644,7 @@ def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
                  ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
-                 nbr_ptr, nbr_idx, nbr_spring,
+                 nbr_cnt, nbr_stride, nbr_idx, nbr_spring,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
                  pos_o, vel_o, quat_o, omega_o):
@@ -716,7 +723,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
-        for q in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        for q in range(i * nbr_stride, i * nbr_stride + nbr_cnt[i]):
             j = nbr_idx[q]
             ddx = pos[j, 0] - xi
             ddy = pos[j, 1] - yi
@@ -1178,9 +1185,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     use = np.empty(n, np.uint8)
     pos_ref = np.empty((n, 3))
     counts = np.empty(n, np.int64)
-    nbr_ptr = np.zeros(n + 1, np.int64)
-    nbr_idx = np.empty(16 * n + 16, np.int64)
-    nbr_spring = np.empty(16 * n + 16, np.int64)
+    nbr_stride = 17                   # candidate row width (16 + a scratch slot); widened on overflow
+    nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
+    nbr_spring = np.empty(nbr_stride * n + 1, np.int64)
     nchunk = 64
     chunk_max = np.zeros(nchunk)
     max_cells = max_cells_factor * n + 64
@@ -1300,15 +1307,14 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             if ncell + 1 > cell_start.shape[0]:
                 cell_start = np.zeros(2 * ncell + 1, np.int64)
             grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
-            nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                      counts, nbr_ptr, nbr_idx, nbr_spring, marks, False)
-            for i in range(n):
-                nbr_ptr[i + 1] = nbr_ptr[i] + counts[i]
-            if nbr_ptr[n] > nbr_idx.shape[0]:
-                nbr_idx = np.empty(nbr_ptr[n] + nbr_ptr[n] // 4 + 16, np.int64)
-                nbr_spring = np.empty(nbr_idx.shape[0], np.int64)
-            nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                      counts, nbr_ptr, nbr_idx, nbr_spring, marks, True)
+            while True:
+                cmax = nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
+                                 sp_idx, counts, nbr_stride, nbr_idx, nbr_spring, marks)
+                if cmax < nbr_stride:
+                    break
+                nbr_stride = cmax + cmax // 4 + 5
+                nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
+                nbr_spring = np.empty(nbr_stride * n + 1, np.int64)
             for i in range(n):
                 for c in range(3):
                     pos_ref[i, c] = pos[i, c]
@@ -1316,8 +1322,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             n_rebuilds += 1
         kinematic_advance(dt, kin_pose, kin_next)
         element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
-                     nbr_ptr, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
+                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, sp_sign, intact,
+                     sp_force, sp_torque,
+                     counts, nbr_stride, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
                      poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                    kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + 0.5 * skin,
