@@ -724,15 +724,15 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         yi = pos[i, 1]
         zi = pos[i, 2]
         for q in range(i * nbr_stride, i * nbr_stride + nbr_cnt[i]):
+            sid = nbr_spring[q]
+            if sid >= 0 and intact[sid]:
+                continue        # bonded: most candidates of a standing body; no distance needed
             j = nbr_idx[q]
             ddx = pos[j, 0] - xi
             ddy = pos[j, 1] - yi
             ddz = pos[j, 2] - zi
             rs = ri + radius[j]
             if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
-                continue
-            sid = nbr_spring[q]
-            if sid >= 0 and intact[sid]:
                 continue
             oj = obj[j]
             k = _mix(mat[oi, K_CN], mat[oj, K_CN])
