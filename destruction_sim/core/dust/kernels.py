@@ -741,7 +741,9 @@ def transform_xy(a, out, left, right, s1, s2):
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def divergence_transform_xy(u, v, w, inv_h, out, left, right, s1, s2):
     """``divergence`` of the MAC velocity (1/s) followed by ``transform_xy`` (forward), per
-    slab in one parallel loop (one launch, no divergence array in between)."""
+    slab in one parallel loop (one launch, no divergence array in between).  Runs in the
+    precision of left, right, s1, s2 (the caller uses float32 here: the forward transform's
+    rounding does not show in the residual, the inverse's does)."""
     nz, ny, nx = out.shape
     for k in prange(nz):
         t1 = s1[k]

@@ -191,8 +191,12 @@ class DustSim:
         if max(nx, ny) <= self.params.dense_transform_max:
             mx = np.ascontiguousarray(_fwd(np.eye(nx), 0, self._kinds[2], 1))   # M @ a == _fwd(a), float64
             my = np.ascontiguousarray(_fwd(np.eye(ny), 0, self._kinds[1], 1))
-            self._dense_xy = ((my, np.ascontiguousarray(mx.T)), (np.ascontiguousarray(my.T), mx))
+            # forward in float32 (no effect on the residual: 3.2e-7 against 2.9e-7 in float64 at 64^3),
+            # inverse in float64 (float32 there: 2.2e-6)
+            self._dense_xy = ((my.astype(f32), np.ascontiguousarray(mx.T, dtype=f32)),
+                              (np.ascontiguousarray(my.T), mx))
             self._xy_scratch = np.zeros((nz, ny, nx), np.float64)   # with _tri_scratch: transform_xy's
+            self._xy_scratch32 = (np.zeros((nz, ny, nx), f32), np.zeros((nz, ny, nx), f32))
         self._tri_scratch = np.zeros((nz, ny, nx), np.float64)
         ez = _eigs(nz, self._kinds[0])
         with np.errstate(divide="ignore"):
@@ -318,7 +322,7 @@ class DustSim:
         dense = self.params.pressure_solver != "fft3" and self._dense_xy is not None
         if dense:   # divergence and the forward x, y transforms in one pass, into b
             K.divergence_transform_xy(self.u, self.v, self.w, np.float32(1.0 / h), b, *self._dense_xy[0],
-                                      self._tri_scratch, self._xy_scratch)
+                                      *self._xy_scratch32)
             a, b = b, a
         else:
             K.divergence(self.u, self.v, self.w, np.float32(1.0 / h), a)
