@@ -51,14 +51,19 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   walls, DST-II for open faces (phi = 0 on the face), DCT-IV for the open-top /
   free-slip-floor z axis.  ``pressure_solver='fft_tridiagonal'`` (default)
   transforms x and y only and solves the tridiagonal system along z per mode
-  (Thomas, float64 factors); 'fft3' transforms all three axes.  Both solve the
-  projection to float32 rounding, no iteration count to tune; random velocity
-  fields at 24^3: max|div| after / before 2.4e-7..4.4e-7 (tridiagonal),
-  2.8e-7..4.5e-7 (fft3).  ``max_divergence`` (1/s) and ``residual`` (max |div|
-  * dt, dimensionless, the fraction of a cell volume created per step) are
-  measured after every step.  The dust grid has no internal obstacles (the
-  paper's dust does not collide with the debris or the walls), which is what
-  makes the direct solver exact.
+  (Thomas, float64); 'fft3' transforms all three axes (pocketfft).  The x and
+  y transforms are (n, n) matrix products per z-slab when both axes have <=
+  ``dense_transform_max`` (64) cells (BLAS in row blocks, on numba's threads;
+  forward float32, inverse float64), else pocketfft.  All solve the
+  projection to float32 rounding, no iteration count to tune.  Residual =
+  max|div| * dt after the projection (dimensionless, the fraction of a cell
+  volume created per step), at 64^3 in bench/bench_debris_dust.py (200 jets,
+  median of 30 steps): 3.2e-7 default (max|div| h / max|u| 1.4e-7), 7.7e-7
+  fft3, 8.1e-7 tridiagonal with pocketfft x/y; random velocity fields at
+  24^3: max|div| after / before 2.4e-7..4.4e-7.  ``max_divergence`` (1/s) and
+  ``residual`` are measured after every step.  The dust grid has no internal
+  obstacles (the paper's dust does not collide with the debris or the walls),
+  which is what makes the direct solver exact.
 * Boundaries: ``boundary='closed'``: all six walls free-slip (zero normal
   velocity).  ``'open'``: the floor (z = grid bottom) stays free-slip, the
   other five faces are open (phi = 0, clean air flows in, dust flows out).
