@@ -258,9 +258,10 @@ def test_encodings_round_trip():
     assert len(sim.encode("uint8")[2]) == 8 ** 3 and len(sim.encode("float16")[2]) == 2 * 8 ** 3
 
 
-def test_detail_coordinates_advect_and_reset():
+@pytest.mark.parametrize("backtrace", ["rk2", "euler"])
+def test_detail_coordinates_advect_and_reset(backtrace):
     sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, vorticity=0.0, detail=True,
-                                     detail_period=0.5))
+                                     detail_period=0.5, detail_backtrace=backtrace))
     sim.u[:] = 0.6
     c0 = sim.detail_coords[0, 0].copy()
     for _ in range(6):

@@ -759,10 +759,11 @@ def divergence_transform_xy(u, v, w, inv_h, out, left, right, s1, s2):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def advect_detail(uc, vc, wc, s, d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, o4, o5):
+def advect_detail(uc, vc, wc, s, rk2, d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, o4, o5):
     """Semi-Lagrangian advection of the 6 detail coordinate fields d0..d5 into o0..o5:
-    ``departure_points`` (RK2) and ``sample_at`` (clamped) in one parallel loop, the departure
-    point and its trilinear weights computed once per cell for all six (one launch, not 7)."""
+    ``departure_points`` (RK2 midpoint if rk2, else one Euler step from the cell's own
+    velocity, Crane et al.'s backtrace) and ``sample_at`` (clamped) in one parallel loop, the
+    departure point and its trilinear weights computed once per cell for all six (one launch)."""
     nz, ny, nx = uc.shape
     hs = F32(0.5) * s
     for k in prange(nz):
@@ -771,11 +772,16 @@ def advect_detail(uc, vc, wc, s, d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, o4, o5)
             fj = F32(j)
             for i in range(nx):
                 fi = F32(i)
-                i0, j0, k0, fx, fy, fz = _cell_weights(fi - hs * uc[k, j, i], fj - hs * vc[k, j, i],
-                                                       fk - hs * wc[k, j, i], nx, ny, nz)
-                x = fi - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
-                y = fj - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
-                z = fk - s * _lerp3(wc, i0, j0, k0, fx, fy, fz)
+                if rk2:
+                    i0, j0, k0, fx, fy, fz = _cell_weights(fi - hs * uc[k, j, i], fj - hs * vc[k, j, i],
+                                                           fk - hs * wc[k, j, i], nx, ny, nz)
+                    x = fi - s * _lerp3(uc, i0, j0, k0, fx, fy, fz)
+                    y = fj - s * _lerp3(vc, i0, j0, k0, fx, fy, fz)
+                    z = fk - s * _lerp3(wc, i0, j0, k0, fx, fy, fz)
+                else:
+                    x = fi - s * uc[k, j, i]
+                    y = fj - s * vc[k, j, i]
+                    z = fk - s * wc[k, j, i]
                 a0, b0, c0, gx, gy, gz = _cell_weights(x, y, z, nx, ny, nz)
                 o0[k, j, i] = _lerp3(d0, a0, b0, c0, gx, gy, gz)
                 o1[k, j, i] = _lerp3(d1, a0, b0, c0, gx, gy, gz)

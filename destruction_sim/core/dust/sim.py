@@ -77,7 +77,8 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   to the element's; ``splat=True`` spreads over the 8 nearest cells instead.
 * Detail (ref. [21], advected textures): two sets of texture coordinates (in
   cells) advected with the flow, each reset to the rest position every
-  ``detail_period`` seconds, half a period apart; ``detail_weights`` gives the
+  ``detail_period`` seconds, half a period apart (backtrace RK2, or Euler with
+  ``detail_backtrace='euler'``: 64^3 step 1.1 ms shorter); ``detail_weights`` gives the
   triangle-blend weights of the two layers (sum 1).  A renderer samples noise
   at both coordinate sets and blends.
 """
@@ -113,6 +114,7 @@ class DustParams:
     conserve_mass: bool = True             # semi-Lagrangian density only: rescale to the mass before
     detail: bool = True
     detail_period: float = 1.0             # s
+    detail_backtrace: str = "rk2"          # or 'euler' (Crane et al.): the detail layers' backtrace
     workers: int = 1                       # FFT threads (pocketfft; 2 ran slower than 1 on 2 cores)
     density_advection: str = "flux"        # 'flux' (conservative, default) or 'semi_lagrangian'
     pressure_solver: str = "fft_tridiagonal"  # or 'fft3': transforms on all three axes
@@ -129,6 +131,8 @@ class DustParams:
             raise ValueError("pressure_solver must be 'fft_tridiagonal' or 'fft3'")
         if self.settling_velocity < 0:
             raise ValueError("settling_velocity is a downward speed, >= 0")
+        if self.detail_backtrace not in ("rk2", "euler"):
+            raise ValueError("detail_backtrace must be 'rk2' or 'euler'")
         if self.detail_period <= 0:
             raise ValueError("detail_period must be > 0")
 
@@ -414,7 +418,7 @@ class DustSim:
         if first < len(self._fields) and first == 1 and p.advection == "semi_lagrangian":
             uc, vc, wc = self._scratch[:3]   # the projected velocity's, from project()
             fi, fo = self._fields, self._fields_out
-            K.advect_detail(uc, vc, wc, s, fi[1], fi[2], fi[3], fi[4], fi[5], fi[6],
+            K.advect_detail(uc, vc, wc, s, p.detail_backtrace == "rk2", fi[1], fi[2], fi[3], fi[4], fi[5], fi[6],
                             fo[1], fo[2], fo[3], fo[4], fo[5], fo[6])
         elif first < len(self._fields):
             uc, vc, wc, px, py, pz = self._scratch[:6]   # uc, vc, wc from project()
