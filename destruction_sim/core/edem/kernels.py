@@ -529,8 +529,22 @@ def max_sq_displacement(pos, ref, use, nchunk, out):
 
 
 # ------------------------------------------------------------------ pore springs
+@njit(cache=True)
+def spring_constants(pairs, obj, mat, rest_len, out):
+    """out (S, 4): per spring k_p (N/m), eta_p (N s/m), (break_strain * rest length)^2 (m^2)
+    and cos(break_angle / 2), from the material of its object (read once per call of
+    run_substeps instead of a table lookup per spring and substep)."""
+    for s in range(pairs.shape[0]):
+        o = obj[pairs[s, 0]]
+        lim = mat[o, BREAK_STRAIN] * rest_len[s]
+        out[s, 0] = mat[o, K_P]
+        out[s, 1] = mat[o, ETA_P]
+        out[s, 2] = lim * lim
+        out[s, 3] = mat[o, COS_HALF_BREAK]
+
+
 @njit(cache=True, parallel=True)
-def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
+def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
                 force, torque, energy, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
@@ -556,7 +570,6 @@ def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
             continue
         a = pairs[s, 0]
         b = pairs[s, 1]
-        o = obj[a]
         ax, ay, az, aw = quat[a, 0], quat[a, 1], quat[a, 2], quat[a, 3]
         bx, by, bz, bw = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
         dot = ax * bx + ay * by + az * bz + aw * bw
@@ -577,12 +590,11 @@ def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
         dy = ly - r0y
         dz = lz - r0z
         d2 = dx * dx + dy * dy + dz * dz
-        kp = mat[o, K_P]
+        kp = sp_const[s, 0]
         energy[s] = 0.5 * kp * d2
-        lim = mat[o, BREAK_STRAIN] * rest_len[s]
-        if d2 > lim * lim:
+        if d2 > sp_const[s, 2]:
             broke[s] = 1
-        elif dot < mat[o, COS_HALF_BREAK]:
+        elif dot < sp_const[s, 3]:
             broke[s] = 2
         if broke[s] != 0:
             nb += 1
@@ -599,7 +611,7 @@ def spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
         Dx = vel[b, 0] - vel[a, 0] - rx
         Dy = vel[b, 1] - vel[a, 1] - ry
         Dz = vel[b, 2] - vel[a, 2] - rz
-        ep = mat[o, ETA_P]
+        ep = sp_const[s, 1]
         fx = kp * dx + ep * Dx
         fy = kp * dy + ep * Dy
         fz = kp * dz + ep * Dz
@@ -1177,6 +1189,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     1 non-finite state."""
     n = pos.shape[0]
     kin_next = np.empty_like(kin_pose)
+    sp_const = np.empty((pairs.shape[0], 4))
+    spring_constants(pairs, obj, mat, rest_len, sp_const)
     nb_tot = 0
     nf_tot = 0
     cell_start = np.zeros(65, np.int64)
@@ -1202,7 +1216,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force; fracture energy
-        nb = spring_pass(pos, vel, quat, omega, obj, mat, pairs, rest, rest_len, intact,
+        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
                          sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
         nf = fracture_pass(sp_ptr, sp_idx, intact, sp_energy, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
         if nb > 0:

@@ -198,7 +198,10 @@ class EdemSim:
         self.springs_broken = 0
         self.elements_fractured = 0
         self.max_cells_factor = 8
-        self.skin_factor = 0.5   # 1 (x largest element radius): candidate-list skin
+        # 1 (x largest element radius): candidate-list skin. 1.0 since rebuilds are one pass
+        # and bonded candidates cost one test (wall_ball, 1 thread: 0.5 -> 3.59 M, 0.75 ->
+        # 3.85 M, 1.0 -> 3.90 M, 1.5 -> 3.34 M element-substeps/s; standing 4.73 -> 4.85 M)
+        self.skin_factor = 1.0
         self.list_rebuilds = 0
         self._dirty = True
         self.dt = dt
@@ -730,7 +733,9 @@ class EdemSim:
         """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
         s = self.state
         sc = self._ensure_scratch()
-        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.object_id, self._mat, s.pairs, s.rest, s.rest_len,
+        const = np.empty((s.n_springs, 4))
+        K.spring_constants(s.pairs, s.object_id, self._mat, s.rest_len, const)
+        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const,
                       s.intact.copy(), sc["sp_force"], sc["sp_torque"], sc["sp_energy"], sc["sp_stretch"],
                       sc["sp_angle"], sc["sp_broke"])
         w = np.zeros(s.n_elements)
