@@ -795,6 +795,12 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             j = large_idx[bb]
             if not active[j]:
                 continue
+            bdx = pos[j, 0] - xi
+            bdy = pos[j, 1] - yi
+            bdz = pos[j, 2] - zi
+            brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
+            if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
+                continue
             oj = obj[j]
             k = _mix(mat[oi, K_CN], mat[oj, K_CN])
             en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
