@@ -512,22 +512,6 @@ def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_pt
     return cmax.max()
 
 
-@njit(cache=True, parallel=True)
-def max_sq_displacement(pos, ref, use, nchunk, out):
-    """out[c] = max |pos - ref|^2 over used elements of chunk c (deterministic max)."""
-    n = pos.shape[0]
-    for c in prange(nchunk):
-        a = c * n // nchunk
-        b = (c + 1) * n // nchunk
-        m = 0.0
-        for i in range(a, b):
-            if use[i]:
-                d = (pos[i, 0] - ref[i, 0]) ** 2 + (pos[i, 1] - ref[i, 1]) ** 2 + (pos[i, 2] - ref[i, 2]) ** 2
-                if d > m:
-                    m = d
-        out[c] = m
-
-
 # ------------------------------------------------------------------ pore springs
 @njit(cache=True)
 def spring_constants(pairs, obj, mat, rest_len, out):
@@ -659,7 +643,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                  nbr_cnt, nbr_stride, nbr_idx, nbr_spring,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
-                 pos_o, vel_o, quat_o, omega_o):
+                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -669,11 +653,14 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     contact acts once the spring is broken). Elements that are not small are copied.
     Elements of kinematic EDEM objects take the pose of their body at the end of the
     substep, kin_next[kin_body[i]] (see kinematic_advance): x' = c' + R(q') kin_local[i],
-    v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them."""
+    v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them.
+    disp2[i] = |x'_i - pos_ref_i|^2 (m^2) of every active small element, 0 for the others:
+    run_substeps's candidate-list check of the next substep, done here to save a launch."""
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
     for i in prange(n):
+        disp2[i] = 0.0
         if not (active[i] and small[i]):
             if not small[i]:
                 continue  # large bodies: written by large_pass
@@ -698,6 +685,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             pos_o[i, 0] = kin_next[b, 0] + rx
             pos_o[i, 1] = kin_next[b, 1] + ry
             pos_o[i, 2] = kin_next[b, 2] + rz
+            disp2[i] = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
+                        + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
             vel_o[i, 0] = kin_next[b, 7] + ux
             vel_o[i, 1] = kin_next[b, 8] + uy
             vel_o[i, 2] = kin_next[b, 9] + uz
@@ -847,6 +836,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         pos_o[i, 0] = pos[i, 0] + dt * vx
         pos_o[i, 1] = pos[i, 1] + dt * vy
         pos_o[i, 2] = pos[i, 2] + dt * vz
+        disp2[i] = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
+                    + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
         ii = dt / inertia[i]
         wx = omega[i, 0] + tx * ii
         wy = omega[i, 1] + ty * ii
@@ -1208,8 +1199,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     nbr_stride = 17                   # candidate row width (16 + a scratch slot); widened on overflow
     nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
     nbr_spring = np.empty(nbr_stride * n + 1, np.int64)
-    nchunk = 64
-    chunk_max = np.zeros(nchunk)
+    disp2 = np.zeros(n)               # |x - pos_ref|^2 after each element pass (m^2)
     max_cells = max_cells_factor * n + 64
     lo = np.zeros(3)
     h = h_min
@@ -1305,12 +1295,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                             nb_tot += 1
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed
         for i in range(n):
-            use[i] = 1 if (active[i] and small[i]) else 0
-        if not rebuild:
-            max_sq_displacement(pos, pos_ref, use, nchunk, chunk_max)
-            for c in range(nchunk):
-                if not (chunk_max[c] <= half_skin2):  # also catches NaN
-                    rebuild = True
+            u = 1 if (active[i] and small[i]) else 0
+            use[i] = u
+            if u and not (disp2[i] <= half_skin2):  # also catches NaN
+                rebuild = True
         for bb in range(large_idx.shape[0]):
             j = large_idx[bb]
             for c in range(3):
@@ -1345,7 +1333,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                      kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, sp_sign, intact,
                      sp_force, sp_torque,
                      counts, nbr_stride, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
-                     poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
+                     poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
+                     pos_ref, disp2)
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                    kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + 0.5 * skin,
                    large_idx, large_kind, large_half, large_inertia,
