@@ -32,7 +32,7 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   (``kernels.DENSITY_FLOOR``) are set to 0 and counted in ``mass_flushed``: the
   upwind tails of a front otherwise decay into float32 subnormals, which made
   the substeps 3x slower.  Cost grows with the Courant
-  number (substeps; 1-5 in the benchmarks).
+  number (substeps in bench/bench_debris_dust.py: 1 at 32^3, 3 at 64^3, 8 at 128^3).
   'semi_lagrangian' advects the density like the detail fields (trilinear, or
   MacCormack).  That is not conservative: trilinear interpolation error
   ~ h^2 f(1-f) q''/8 does not integrate to zero when the fractional offset f
