@@ -42,6 +42,10 @@ class DustNode(Node):
                                 choices=["float32", "float16", "uint8"])
         self.splat = declare(self, "splat", False, "spread each source over the 8 nearest cells")
         self.steps_per_frame = declare(self, "steps_per_frame", 1, "fluid steps per frame", 1, 100)
+        self.max_frame_dt = declare(self, "max_frame_dt_s", 0.05, "s, most simulated time one frame advances the "
+                                    "dust (realtime: a node that fell behind gets frames far apart; the flux "
+                                    "advection's cost grows with the step, so it would fall further behind)",
+                                    1e-4, 10.0)
         self.publish_detail = declare(self, "publish_detail", True, "publish the advected detail coordinates")
         self.params = DustParams(
             boundary=declare(self, "boundary", d.boundary, "open or closed box", choices=["open", "closed"]),
@@ -65,6 +69,7 @@ class DustNode(Node):
         self.injected = 0.0
         self.frames = 0
         self.step_time = 0.0
+        self.time_dropped = 0.0     # s of simulated time not advanced (gaps above max_frame_dt_s)
         self.gate = FrameGate(self._on_frame, [SOURCES])
         self.pub = self.create_publisher(DustGrid, "/dust/grid", qos_for("state", mode))
         self.create_subscription(ElementGeometry, "/edem/element_geometry", self._on_geometry, qos_for("latched"))
@@ -114,7 +119,11 @@ class DustNode(Node):
             self.injected += float(np.sum(masses, dtype=np.float64))
         if self.last_stamp is not None and t > self.last_stamp:
             t0 = time.perf_counter()
-            dt = (t - self.last_stamp) / self.steps_per_frame
+            gap = t - self.last_stamp
+            if gap > self.max_frame_dt:
+                self.time_dropped += gap - self.max_frame_dt
+                gap = self.max_frame_dt
+            dt = gap / self.steps_per_frame
             use_threads(self.threads)
             for _ in range(self.steps_per_frame):
                 self.sim.step(dt)
@@ -148,6 +157,7 @@ class DustNode(Node):
                 "dust_mass_deposited": 0.0 if s is None else s.deposited_mass(),
                 "dust_mass_outflow": 0.0 if s is None else float(s.mass_outflow),
                 "mean_step_ms": 1e3 * self.step_time / max(1, self.frames),
+                "sim_time_dropped_s": self.time_dropped,
                 "published": dict(self.counts)}
 
     def close(self) -> None:
