@@ -21,6 +21,7 @@ import os
 import shutil
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -84,7 +85,8 @@ def cmd_info(args) -> int:
 
 
 def cmd_play(args) -> int:
-    launcher = Launcher(Path(args.log_dir or "/tmp/dsim-play"), quiet=True)
+    # a fresh log folder per replay (a shared one collected the logs of earlier replays)
+    launcher = Launcher(Path(args.log_dir or tempfile.mkdtemp(prefix="dsim-play-")), quiet=True)
     ros_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"rate:={args.rate}",
                 "-p", f"loop:={str(args.loop).lower()}", "-p", f"start_offset:={args.start_offset}"]
     if args.topics:

@@ -58,6 +58,7 @@ __all__ = ["BagPlayer", "main", "playback_qos"]
 
 CLOCK_TOPIC = "/clock"
 LOCKSTEP_SUBSCRIBER_WAIT_S = 10.0   # s, lockstep replay: longest wait for the consumers' subscriptions to match
+FRAME_LOOKAHEAD = 8                 # frames read ahead to put a lockstep replay in frame order (>= state depth)
 LOCKSTEP_MATCH_MARGIN_S = 0.5       # s, then this long for the far side of each match (as edem_node at start)
 
 
@@ -338,7 +339,10 @@ class BagPlayer(Node):
             last_clock = None
             self._clock_floor = 0          # a new pass may start the clock again
             n = 0
-            for m in self.reader.messages(topics=topics, start_ns=t_start):
+            msgs = self.reader.messages(topics=topics, start_ns=t_start)
+            if self.lockstep is not None:
+                msgs = self._in_frame_order(msgs)
+            for m in msgs:
                 self._drain_problems()
                 target = w0 + (m.log_time - t_start) / 1e9 / rate
                 self._sleep_until(target, bag_now)
@@ -351,6 +355,47 @@ class BagPlayer(Node):
             first_pass = False
             if not self.loop or n == 0 or self._stop_flag():
                 return
+
+    def _frame_of(self, m):
+        """The ``frame`` field of a message (None for types without one)."""
+        from rclpy.serialization import deserialize_message
+        types = self.__dict__.setdefault("_types_by_topic", {})   # topic -> class with a frame, or None
+        cls = types.get(m.topic, False)
+        if cls is False:
+            t = next((t.type for t in self.info.topics if t.name == m.topic), None)
+            try:
+                cls = import_type(t) if t else None
+            except Exception:  # noqa: BLE001 - unknown type: no frame, keep its place
+                cls = None
+            if cls is not None and "frame" not in cls.get_fields_and_field_types():
+                cls = None
+            types[m.topic] = cls
+        if cls is None:
+            return None
+        try:
+            return int(deserialize_message(m.data, cls).frame)
+        except Exception:  # noqa: BLE001 - a bad message keeps its place; _publish reports it
+            return None
+
+    def _in_frame_order(self, msgs):
+        """Lockstep replay: messages in frame order, not log-time order. The recorder logs a
+        message when it arrives, so frame k's /debris/states can sit in the file after frame
+        k + 3's element states; played in file order the player would hold those element
+        states for the ack of frame k, which the consumer cannot give without frame k's
+        debris: a deadlock. A look-ahead of FRAME_LOOKAHEAD frames reorders by (frame, file
+        order); messages without a frame go out with the newest frame seen before them."""
+        import heapq
+        heap, seq, newest = [], 0, -1
+        for m in msgs:
+            f = self._frame_of(m)
+            if f is not None and f > newest:
+                newest = f
+            heapq.heappush(heap, (newest if f is None else f, seq, m))
+            seq += 1
+            while heap and heap[0][0] <= newest - FRAME_LOOKAHEAD:
+                yield heapq.heappop(heap)[2]
+        while heap:
+            yield heapq.heappop(heap)[2]
 
     def _relatch(self, t_start: int) -> None:
         """Publish latched messages recorded before the start offset (last depth of each)."""
