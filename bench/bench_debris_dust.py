@@ -185,7 +185,7 @@ def main():
                       f"residual {r['residual']:.2e}, max|div| h/max|u| {r['div_rel_median']:.1e} "
                       f"(max {r['div_rel_max']:.1e}), flux substeps {r['flux_substeps_median']:.0f}, "
                       f"load {r['load'][0]:.2f}-{r['load'][1]:.2f}", flush=True)
-        for label, kw in (("detail Euler backtrace", dict(detail_backtrace="euler")),
+        for label, kw in (("detail RK2 backtrace", dict(detail_backtrace="rk2")),
                           ("maccormack", dict(advection="maccormack")),
                           ("semi-Lagrangian density", dict(density_advection="semi_lagrangian")),
                           ("pressure fft3", dict(pressure_solver="fft3")),

@@ -77,8 +77,9 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   to the element's; ``splat=True`` spreads over the 8 nearest cells instead.
 * Detail (ref. [21], advected textures): two sets of texture coordinates (in
   cells) advected with the flow, each reset to the rest position every
-  ``detail_period`` seconds, half a period apart (backtrace RK2, or Euler with
-  ``detail_backtrace='euler'``: 64^3 step 1.1 ms shorter); ``detail_weights`` gives the
+  ``detail_period`` seconds, half a period apart (backtrace Euler as Crane et al.,
+  or RK2 with ``detail_backtrace='rk2'``: 64^3 step 1.1-1.7 ms longer; the density and
+  velocity advection do not depend on it); ``detail_weights`` gives the
   triangle-blend weights of the two layers (sum 1).  A renderer samples noise
   at both coordinate sets and blends.
 """
@@ -114,7 +115,8 @@ class DustParams:
     conserve_mass: bool = True             # semi-Lagrangian density only: rescale to the mass before
     detail: bool = True
     detail_period: float = 1.0             # s
-    detail_backtrace: str = "rk2"          # or 'euler' (Crane et al.): the detail layers' backtrace
+    detail_backtrace: str = "euler"        # the detail layers' backtrace: 'euler' (Crane et al. 2007's
+    # semi-Lagrangian step; the 64^3 step 8.97 ms against 10.65 with 'rk2' here) or 'rk2' (second order)
     workers: int = 1                       # FFT threads (pocketfft; 2 ran slower than 1 on 2 cores)
     density_advection: str = "flux"        # 'flux' (conservative, default) or 'semi_lagrangian'
     pressure_solver: str = "fft_tridiagonal"  # or 'fft3': transforms on all three axes
