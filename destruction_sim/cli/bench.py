@@ -470,7 +470,7 @@ def bench_scaling(quick, tmp):
               f"{r['memory_per_particle_bytes']:.0f} B/particle", flush=True)
     dust = []
     for n in ([32] if quick else [32, 64, 128]):
-        r = bdd.bench_dust(n, 3 if quick else (20 if n < 128 else 5), False)
+        r = bdd.bench_dust(n, 3 if quick else (20 if n < 128 else 5), True)   # the defaults: detail layers on
         dust.append({"n": n, "cells": n ** 3, "step_ms": r["median_ms"], "min_ms": r["min_ms"],
                      "ns_per_cell_step": r["median_ms"] * 1e6 / n ** 3})
         print(f"scaling dust {n}^3: {r['median_ms']:.1f} ms/step", flush=True)
@@ -632,7 +632,7 @@ def markdown(res):
                      f"{a['state_bytes_per_element']:.0f} | {b['ns_per_particle_step']:.1f} | "
                      f"{b['memory_per_particle_bytes']:.0f} |")
         L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f}", "",
-              "| dust grid | ms/step | ns/cell-step |", "|---|---|---|"]
+              "| dust grid (default parameters, detail on; numba threads: all) | ms/step | ns/cell-step |", "|---|---|---|"]
         L += [f"| {d['n']}^3 | {d['step_ms']:.1f} | {d['ns_per_cell_step']:.1f} |" for d in sc["dust"]]
         L.append("")
     g = res["sections"].get("graph", {})
