@@ -5,8 +5,8 @@
 
 For each element count (2048, 100 000) and each Fast DDS builtin transport setting
 (DEFAULT: shared memory 512 KiB segment + UDP; LARGE_DATA: shared memory + TCP for
-discovery-level large samples), a publisher process sends M reliable keep_all messages
-as fast as the subscriber takes them; the subscriber reports messages/s and MB/s.
+discovery-level large samples), a publisher process sends M reliable keep_last(8) messages
+as fast as the subscriber takes them (at most ACK_WINDOW unacknowledged); the subscriber reports messages/s and MB/s.
 Prints a table and writes bench_transport.json (or --json PATH).
 """
 from __future__ import annotations
@@ -19,6 +19,9 @@ import sys
 import time
 
 import numpy as np
+
+
+ACK_WINDOW = 7   # messages in flight at most (< the QoS depth 8)
 
 
 def peer(role: str, n: int, count: int) -> None:
@@ -42,10 +45,16 @@ def peer(role: str, n: int, count: int) -> None:
         while pub.get_subscription_count() == 0:
             rclpy.spin_once(node, timeout_sec=0.05)
         time.sleep(0.5)
+        from rclpy.duration import Duration
         for k in range(count + 20):
             msg.frame = k
             pub.publish(msg)
             rclpy.spin_once(node, timeout_sec=0)
+            if (k + 1) % ACK_WINDOW == 0:
+                # keep_last(8): unpaced, the writer overwrote samples not yet delivered (a quick
+                # run got 9 of 20 6.5 MB messages); waiting for the acks every ACK_WINDOW keeps
+                # the pipe full without losing any
+                pub.wait_for_all_acked(Duration(seconds=30))
         time.sleep(2.0)
     else:
         from rclpy.serialization import serialize_message
