@@ -24,7 +24,8 @@ from typing import Optional
 
 import numpy as np
 
-from .renderer import NO_ELEMENT, Renderer, eq8_positions, eq8_weights, slot_springs, triangulate_faces
+from .renderer import (NO_ELEMENT, Renderer, eq8_positions, eq8_weights, sealed_faces, slot_springs,
+                       triangulate_faces)
 
 FRAME_ID = "world"
 
@@ -46,7 +47,7 @@ class MeshState:
         self.tri_owner = self.owners[self.tris[:, 0]]
         # for culling: the copies of each geometric vertex (the renderer's clusters; static,
         # no GL), and per face its owner, neighbour and vertex list
-        _rel, self.cluster = Renderer._canonical_relative(g, self.elems, self.rel, self.owners)  # noqa: SLF001
+        _rel, self.cluster = Renderer.canonical_relative(g, self.elems, self.rel, self.owners)
         fo = np.asarray(g.face_vertex_offsets, dtype=np.int64)
         self.face_vertex_indices = np.asarray(g.face_vertex_indices, dtype=np.int64)
         self.face_starts = fo[:-1]
@@ -58,27 +59,16 @@ class MeshState:
 
     def sealed_triangles(self, intact=None, active=None) -> np.ndarray:
         """(T,) bool: triangles of faces sealed inside the solid, by the renderer's rule
-        (``Renderer._update_culling``): the cells on both sides are active and every copy of
+        (``renderer.sealed_faces``): the cells on both sides are active and every copy of
         every vertex of the face is fully connected (each used slot's spring intact and its
         element active), so the copies coincide and the face touches its twin.  The renderer
         draws exactly the others (its shader then drops those of inactive elements)."""
         n = self.n_elements
         act = np.ones(n, bool) if active is None else np.asarray(active, bool).reshape(n)
         intact = np.ones(self.n_springs, bool) if intact is None else np.asarray(intact, bool)
-        ve = self.elems
-        used = ve != NO_ELEMENT
-        e_act = act[np.where(used, ve, 0).astype(np.int64)] | ~used
-        w = eq8_weights(self.slot_spring, intact)
-        fully = np.all(((w == 1) | ~used) & e_act, axis=1)
-        cl = np.ones(self.cluster.max() + 1 if len(self.cluster) else 0, bool)
-        np.logical_and.at(cl, self.cluster, fully)
-        fv = cl[self.cluster][self.face_vertex_indices].astype(np.uint8)
-        face_full = np.zeros(len(self.face_owner), bool)
-        ne = self.face_nonempty
-        if ne.any():
-            face_full[ne] = np.minimum.reduceat(fv, self.face_starts[ne]).astype(bool)
-        nb = self.face_neighbor
-        sealed = (nb >= 0) & face_full & act[self.face_owner] & act[np.maximum(nb, 0)]
+        sealed = sealed_faces(eq8_weights(self.slot_spring, intact), self.elems, act, self.cluster,
+                              self.face_vertex_indices, self.face_starts, self.face_nonempty, self.face_owner,
+                              self.face_neighbor)
         return sealed[self.tri_face]
 
     def visible_triangles(self, intact=None, active=None) -> np.ndarray:

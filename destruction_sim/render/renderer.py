@@ -227,6 +227,28 @@ def eq8_positions(elems, rel, weights, positions, orientations, active=None, own
     return (w[..., None] * p).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0)[:, None]
 
 
+def sealed_faces(weights, vertex_elements, active, cluster, face_vertex_indices, face_starts, face_nonempty,
+                 face_owner, face_neighbor) -> np.ndarray:
+    """(F,) bool: faces sealed inside the solid, which cannot be seen: the cells on both
+    sides are active and every copy of every vertex of the face is fully connected (each
+    used slot's weight 1 and its element active), so all copies coincide bit for bit and
+    the face touches its twin. weights (V, 4) of eq. (8); cluster (V,) the copies of each
+    geometric vertex; the face arrays as in CellGeometry. The renderer culls these, and
+    markers leaves them out of the MarkerArray."""
+    ve = vertex_elements
+    used = ve != NO_ELEMENT
+    e_act = active[np.where(used, ve, 0).astype(np.int64)] | ~used
+    fully = np.all(((weights == 1) | ~used) & e_act, axis=1)
+    cl = np.ones(cluster.max() + 1 if len(cluster) else 0, bool)
+    np.logical_and.at(cl, cluster, fully)
+    fv = cl[cluster][face_vertex_indices].astype(np.uint8)
+    face_full = np.zeros(len(face_owner), bool)
+    if face_nonempty.any():
+        face_full[face_nonempty] = np.minimum.reduceat(fv, face_starts[face_nonempty]).astype(bool)
+    nb = face_neighbor
+    return (nb >= 0) & face_full & active[face_owner] & active[np.maximum(nb, 0)]
+
+
 def triangulate_faces(g):
     """Fan triangulation of every (convex, CCW) cell face.  Returns (tris (T,3) uint32 global
     vertex ids, face of each triangle (T,), per-element triangle offsets (N+1,))."""
@@ -315,7 +337,7 @@ class Renderer:
 
         # canonical relative coordinates: every copy of a geometric vertex takes, for each of
         # its sharing elements, the offset stored with one representative copy
-        rel, self._cluster = self._canonical_relative(g, ve, rel, owners)
+        rel, self._cluster = self.canonical_relative(g, ve, rel, owners)
         # sort slots by element id (NO_ELEMENT = max sorts last)
         order = np.argsort(ve, axis=1, kind="stable")
         ve_s = np.take_along_axis(ve, order, axis=1)
@@ -427,7 +449,7 @@ class Renderer:
             self.camera = Camera.frame_bounds(lo, hi, aspect=self.width / self.height)
 
     @staticmethod
-    def _canonical_relative(g, ve, rel, owners):
+    def canonical_relative(g, ve, rel, owners):
         """Copies of one geometric vertex (same sharing set, within the cells' tolerance) take
         their per-element offsets from the copy with the smallest index."""
         from scipy.sparse import coo_matrix
@@ -526,20 +548,9 @@ class Renderer:
         if not cull:
             keep_face = np.ones(len(self._face_owner), bool)
         else:
-            ve = self._vertex_elements
-            used = ve != NO_ELEMENT
-            e_act = act[np.where(used, ve, 0).astype(np.int64)] | ~used
-            fully = np.all(((self._weights == 1) | ~used) & e_act, axis=1)
-            cl = np.ones(self._cluster.max() + 1, bool)
-            np.logical_and.at(cl, self._cluster, fully)
-            vfull = cl[self._cluster]
-            fv = vfull[self._face_vertex_indices].astype(np.uint8)
-            face_full = np.zeros(len(self._face_owner), bool)
-            ne = self._face_nonempty
-            face_full[ne] = np.minimum.reduceat(fv, self._face_starts[ne]).astype(bool)
-            nb = self._face_neighbor
-            sealed = (nb >= 0) & face_full & act[self._face_owner] & act[np.maximum(nb, 0)]
-            keep_face = ~sealed
+            keep_face = ~sealed_faces(self._weights, self._vertex_elements, act, self._cluster,
+                                      self._face_vertex_indices, self._face_starts, self._face_nonempty,
+                                      self._face_owner, self._face_neighbor)
         keep = keep_face[self._tri_face]
         tris = self._tris[keep]
         self._mesh_ibo.orphan(max(tris.nbytes, 12))
