@@ -232,15 +232,15 @@ class BagPlayer(Node):
             else:
                 time.sleep(min(left, 0.05))
 
-    def _hold_for_lockstep(self, topic: str, data: bytes) -> None:
-        """Offline replay: frame k goes out once every consumer acked k - window."""
+    def _hold_for_lockstep(self, topic: str, data: bytes, frame: int | None) -> None:
+        """Offline replay: frame k goes out once every consumer acked k - window (frame: the
+        message's, when the caller already read it)."""
         if self.lockstep is None or topic != self.frame_topic:
             return
-        from rclpy.serialization import deserialize_message
-        cls = self.__dict__.get("_frame_cls")
-        if cls is None:
-            cls = self._frame_cls = import_type(next(t.type for t in self.info.topics if t.name == topic))
-        frame = int(deserialize_message(data, cls).frame)
+        if frame is None:
+            frame = self._frame_of(topic, data)
+            if frame is None:
+                return
         t0 = time.monotonic()
         while not self.lockstep.may_publish(frame):
             if self._stop_flag():
@@ -251,8 +251,8 @@ class BagPlayer(Node):
                                    f"(it acked frame {k}; waiting to publish frame {frame})")
             time.sleep(0.005)
 
-    def _publish(self, topic: str, data: bytes, t: int) -> None:
-        self._hold_for_lockstep(topic, data)
+    def _publish(self, topic: str, data: bytes, t: int, frame: int | None = None) -> None:
+        self._hold_for_lockstep(topic, data, frame)
         self.pubs[topic].publish(data)
         self.published[topic] += 1
 
@@ -340,40 +340,39 @@ class BagPlayer(Node):
             self._clock_floor = 0          # a new pass may start the clock again
             n = 0
             msgs = self.reader.messages(topics=topics, start_ns=t_start)
-            if self.lockstep is not None:
-                msgs = self._in_frame_order(msgs)
-            for m in msgs:
+            msgs = self._in_frame_order(msgs) if self.lockstep is not None else ((m, None) for m in msgs)
+            for m, frame in msgs:
                 self._drain_problems()
                 target = w0 + (m.log_time - t_start) / 1e9 / rate
                 self._sleep_until(target, bag_now)
                 if self.clock_pub is not None and m.log_time != last_clock:
                     self._pub_clock(m.log_time)
                     last_clock = m.log_time
-                self._publish(m.topic, m.data, m.log_time)
+                self._publish(m.topic, m.data, m.log_time, frame)
                 n += 1
             self._drain_problems()
             first_pass = False
             if not self.loop or n == 0 or self._stop_flag():
                 return
 
-    def _frame_of(self, m):
+    def _frame_of(self, topic: str, data: bytes):
         """The ``frame`` field of a message (None for types without one)."""
         from rclpy.serialization import deserialize_message
         types = self.__dict__.setdefault("_types_by_topic", {})   # topic -> class with a frame, or None
-        cls = types.get(m.topic, False)
+        cls = types.get(topic, False)
         if cls is False:
-            t = next((t.type for t in self.info.topics if t.name == m.topic), None)
+            t = next((t.type for t in self.info.topics if t.name == topic), None)
             try:
                 cls = import_type(t) if t else None
             except Exception:  # noqa: BLE001 - unknown type: no frame, keep its place
                 cls = None
             if cls is not None and "frame" not in cls.get_fields_and_field_types():
                 cls = None
-            types[m.topic] = cls
+            types[topic] = cls
         if cls is None:
             return None
         try:
-            return int(deserialize_message(m.data, cls).frame)
+            return int(deserialize_message(data, cls).frame)
         except Exception:  # noqa: BLE001 - a bad message keeps its place; _publish reports it
             return None
 
@@ -383,19 +382,20 @@ class BagPlayer(Node):
         k + 3's element states; played in file order the player would hold those element
         states for the ack of frame k, which the consumer cannot give without frame k's
         debris: a deadlock. A look-ahead of FRAME_LOOKAHEAD frames reorders by (frame, file
-        order); messages without a frame go out with the newest frame seen before them."""
+        order); messages without a frame go out with the newest frame seen before them.
+        Yields (message, its frame or None), so the frame is read once."""
         import heapq
         heap, seq, newest = [], 0, -1
         for m in msgs:
-            f = self._frame_of(m)
+            f = self._frame_of(m.topic, m.data)
             if f is not None and f > newest:
                 newest = f
-            heapq.heappush(heap, (newest if f is None else f, seq, m))
+            heapq.heappush(heap, (newest if f is None else f, seq, m, f))
             seq += 1
             while heap and heap[0][0] <= newest - FRAME_LOOKAHEAD:
-                yield heapq.heappop(heap)[2]
+                yield heapq.heappop(heap)[2:]
         while heap:
-            yield heapq.heappop(heap)[2]
+            yield heapq.heappop(heap)[2:]
 
     def _relatch(self, t_start: int) -> None:
         """Publish latched messages recorded before the start offset (last depth of each)."""
