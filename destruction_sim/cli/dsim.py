@@ -177,10 +177,7 @@ def cmd_run(args) -> int:
     print(f"dsim: scene {scene_file.stem} ({scene_file}), mode {mode}, {frames} frames "
           f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
     t_start = time.monotonic()
-    topics = recorded_topics(["edem_node"] + nodes)
-    if args.viz:
-        from destruction_sim.nodes.viz_node import VIZ_TOPICS
-        topics += list(VIZ_TOPICS)
+    topics = recorded_topics(["edem_node"] + nodes + (["viz_node"] if args.viz else []))
     common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
     launcher.add("bag_recorder", "bag_recorder", pfile + [
         "-p", f"output:={out / 'bag'}", "-p", f"scene_file:={scene_file}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",

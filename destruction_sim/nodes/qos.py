@@ -18,6 +18,8 @@ chooses the QoS:
   newest pose matters.
 * ``clock``  /clock: best_effort keep_last(1) in realtime (as ROS does), reliable in
   offline so the recorder keeps every tick.
+* ``view``   viz_node's RViz/Foxglove topics: reliable keep_last(8) in both modes (outside the
+  lockstep; keep_last never holds the publisher back).
 """
 from __future__ import annotations
 
@@ -68,6 +70,13 @@ TOPICS: dict[str, Topic] = {
                            "rendered frame, rgb8"),
     "/pipeline/ack": Topic("destruction_sim_msgs/msg/FrameAck", "event", "per frame per consumer",
                            "every consumer", "offline lockstep acknowledgements"),
+    "/viz/elements": Topic("visualization_msgs/msg/MarkerArray", "latched", "<= rate_hz, when changed", "viz_node",
+                           "element cells by eq. (8) (TRIANGLE_LIST, frame `world`), sealed interior faces culled; "
+                           "DELETEALL first"),
+    "/viz/debris": Topic("sensor_msgs/msg/PointCloud2", "view", "<= rate_hz", "viz_node",
+                         "debris points: x y z size rgb (float32)"),
+    "/viz/dust": Topic("sensor_msgs/msg/PointCloud2", "view", "<= rate_hz", "viz_node",
+                       "dust cells denser than `dust_threshold` (1e-4 kg/m^3): x y z intensity (= density)"),
 }
 
 STATE_DEPTH_OFFLINE = 8   # frames buffered per state topic in offline mode (>= lockstep window)
@@ -91,7 +100,9 @@ def qos_for(kind: str, mode: str = "offline") -> QoSProfile:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE)
-    if kind in ("state", "clock"):
+    if kind == "view":
+        mode = "offline"      # viz_node: outside the lockstep, reliable keep_last(8) in both modes
+    if kind in ("state", "clock", "view"):
         if mode == "offline":
             return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH_OFFLINE,
                               reliability=ReliabilityPolicy.RELIABLE,
@@ -117,7 +128,8 @@ def markdown_table() -> str:
              "event": "reliable keep_all",
              "latched": "reliable transient_local keep_last(1)",
              "clock": "reliable keep_last(8) / best_effort keep_last(1)",
-             "input": "subscribed best_effort keep_last(1)"}
+             "input": "subscribed best_effort keep_last(1)",
+             "view": "reliable keep_last(8)"}
     for name, t in TOPICS.items():
         rows.append(f"| `{name}` | `{t.type}` | {names[t.kind]} | {t.rate} | {t.publisher} | {t.doc} |")
     return "\n".join(rows)

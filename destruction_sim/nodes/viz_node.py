@@ -39,20 +39,11 @@ from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, El
 
 from . import conversions as cv
 from .common import declare, run_node, steady_clock, write_report
-from .qos import Topic, qos_for
+from .qos import qos_for
 
 ELEMENTS, DEBRIS, DUST = "/viz/elements", "/viz/debris", "/viz/dust"
 STATES, DEBRIS_IN, DUST_IN = "/edem/element_states", "/debris/states", "/dust/grid"
 
-# viz_node's topics, in qos.TOPICS' form (dsim records them; README's table lists them)
-VIZ_TOPICS: dict[str, Topic] = {
-    ELEMENTS: Topic("visualization_msgs/msg/MarkerArray", "latched", "<= rate_hz, when changed", "viz_node",
-                    "element cells (TRIANGLE_LIST, frame world), interior faces culled"),
-    DEBRIS: Topic("sensor_msgs/msg/PointCloud2", "state", "<= rate_hz", "viz_node",
-                  "debris points: x y z size rgb"),
-    DUST: Topic("sensor_msgs/msg/PointCloud2", "state", "<= rate_hz", "viz_node",
-                "dust cells above dust_threshold: x y z intensity (kg/m^3)"),
-}
 
 
 class VizNode(Node):
@@ -102,8 +93,8 @@ class VizNode(Node):
         self._mesh_dirty = True
 
         self.pub_elements = self.create_publisher(MarkerArray, ELEMENTS, qos_for("latched"))
-        self.pub_debris = self.create_publisher(PointCloud2, DEBRIS, qos_for("state"))
-        self.pub_dust = self.create_publisher(PointCloud2, DUST, qos_for("state"))
+        self.pub_debris = self.create_publisher(PointCloud2, DEBRIS, qos_for("view"))
+        self.pub_dust = self.create_publisher(PointCloud2, DUST, qos_for("view"))
         drop_old = qos_for("state", "realtime")              # best effort keep_last(1)
         if self.reliable_inputs:
             from rclpy.qos import ReliabilityPolicy
