@@ -610,10 +610,11 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
 
 
 @njit(cache=True, parallel=True)
-def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active, edem, w_out, frac):
+def fracture_pass(sp_ptr, sp_idx, energy, mass, radius, obj, mat, active, edem, w_out, frac):
     """Eq. (3)-(4) per EDEM element: W_I = sum of energy[s] over the element's springs
     intact at the start of the step (springs that break in this step count with their
-    energy at break). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
+    energy at break; energy is the spring_pass output of this step, 0 for every spring
+    not intact). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
     Returns the number of fracturing elements."""
     n = mass.shape[0]
     nf = 0
@@ -621,9 +622,7 @@ def fracture_pass(sp_ptr, sp_idx, intact, energy, mass, radius, obj, mat, active
         frac[i] = 0
         w = 0.0
         for q in range(sp_ptr[i], sp_ptr[i + 1]):
-            s = sp_idx[q]
-            if intact[s]:
-                w += energy[s]
+            w += energy[sp_idx[q]]      # 0 for a spring not intact (spring_pass): no test needed
         w_out[i] = w
         if active[i] and edem[i] and w > 0.0:
             wm = w / mass[i]
@@ -1172,7 +1171,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real):
-    """Run up to nsteps substeps. marks: (C, n) int64 scratch, all -1 (see nbr_build). Events are appended to growable buffers:
+    """Run up to nsteps substeps. marks: (C, n) int64 scratch, all -1 (see nbr_build).
+    sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
+    Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
     W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
@@ -1185,6 +1186,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds) with status 0 ok,
     1 non-finite state."""
     n = pos.shape[0]
+    if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
+        raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
     kin_next = np.empty_like(kin_pose)
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
@@ -1214,13 +1217,22 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         # pore springs: stretch, break, force; fracture energy
         nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
                          sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
-        nf = fracture_pass(sp_ptr, sp_idx, intact, sp_energy, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
+        nf = fracture_pass(sp_ptr, sp_idx, sp_energy, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
+        # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
+        # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
+        # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
         if nb > 0:
             if nb_tot + nb > ev_b_int.shape[0]:
                 ev_b_int = _grow2(ev_b_int, nb_tot + nb)
                 ev_b_real = _grow2(ev_b_real, nb_tot + nb)
-            for s in range(pairs.shape[0]):
-                if sp_broke[s]:
+            broke_words = sp_broke.view(np.uint64)
+            for wi in range(broke_words.shape[0]):
+                if broke_words[wi] == 0:
+                    continue
+                for s in range(8 * wi, 8 * wi + 8):
+                    if not sp_broke[s]:
+                        continue
+                    intact[s] = 0
                     a = pairs[s, 0]
                     b = pairs[s, 1]
                     ev_b_int[nb_tot, 0] = s
@@ -1257,11 +1269,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         ev_f_real[nf_tot, 11 + c] = quat[i, c]
                     ev_f_real[nf_tot, 15] = mat[o, R_DUST]
                     nf_tot += 1
-        # apply: springs broken by stretch/rotation, then springs of fractured elements
-        if nb > 0:
-            for s in range(pairs.shape[0]):
-                if sp_broke[s]:
-                    intact[s] = 0
+        # apply: springs of fractured elements (those broken by stretch/rotation are done)
         if nf > 0:
             for i in range(n):
                 if frac_buf[i]:

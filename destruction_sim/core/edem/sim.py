@@ -491,7 +491,8 @@ class EdemSim:
                 n=n, S=S, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
                 omega_o=np.empty((n, 3)), sp_force=np.zeros((S, 3)), sp_torque=np.zeros((S, 3)),
                 sp_energy=np.zeros(S), sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
-                sp_broke=np.zeros(S, np.uint8), w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
+                sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
+                w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
                 marks=np.full((numba.config.NUMBA_NUM_THREADS, n), -1, np.int64))
         return self._scratch
 
