@@ -528,8 +528,8 @@ def spring_constants(pairs, obj, mat, rest_len, out):
 
 
 @njit(cache=True, parallel=True)
-def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
-                force, torque, energy, stretch, angle, broke):
+def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
+                slot_ft, energy, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -540,17 +540,25 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
     2 acos|q_a . q_b| > break_angle (cause 2). energy[s] = k_p/2 |dx|^2 (J) is written
-    for every spring intact at the start of the step, including those that break now.
+    for every spring intact at the start of the step, including those that break now,
+    and 0 for the others.
+    Output per spring end: the spring's two CSR slots q = sp_slot[s, 0] (end a) and
+    sp_slot[s, 1] (end b) get slot_ft[q] = (force on that end (N), torque (N m), energy
+    (J), 0); zero force and torque for a spring not intact or breaking now. The element
+    and fracture passes then read an element's springs as one contiguous run of rows
+    instead of gathering per spring (element pass 83 -> 60 ns per element).
     Returns the number of springs that break."""
     S = pairs.shape[0]
     nb = 0
     for s in prange(S):
         broke[s] = 0
+        qa = sp_slot[s, 0]
+        qb = sp_slot[s, 1]
         if not intact[s]:
             energy[s] = 0.0
-            for c in range(3):
-                force[s, c] = 0.0
-                torque[s, c] = 0.0
+            for c in range(8):
+                slot_ft[qa, c] = 0.0
+                slot_ft[qb, c] = 0.0
             continue
         a = pairs[s, 0]
         b = pairs[s, 1]
@@ -575,7 +583,8 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
         dz = lz - r0z
         d2 = dx * dx + dy * dy + dz * dz
         kp = sp_const[s, 0]
-        energy[s] = 0.5 * kp * d2
+        e = 0.5 * kp * d2
+        energy[s] = e
         if d2 > sp_const[s, 2]:
             broke[s] = 1
         elif dot < sp_const[s, 3]:
@@ -584,9 +593,11 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
             nb += 1
             stretch[s] = np.sqrt(d2)
             angle[s] = 2.0 * np.arccos(min(dot, 1.0))
-            for c in range(3):
-                force[s, c] = 0.0
-                torque[s, c] = 0.0
+            for c in range(6):
+                slot_ft[qa, c] = 0.0
+                slot_ft[qb, c] = 0.0
+            slot_ft[qa, 6] = e
+            slot_ft[qb, 6] = e
             continue
         wmx = 0.5 * (omega[a, 0] + omega[b, 0])
         wmy = 0.5 * (omega[a, 1] + omega[b, 1])
@@ -599,22 +610,38 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
         fx = kp * dx + ep * Dx
         fy = kp * dy + ep * Dy
         fz = kp * dz + ep * Dz
-        force[s, 0] = fx
-        force[s, 1] = fy
-        force[s, 2] = fz
         tx, ty, tz = _cross(0.5 * lx, 0.5 * ly, 0.5 * lz, fx, fy, fz)
-        torque[s, 0] = tx
-        torque[s, 1] = ty
-        torque[s, 2] = tz
+        slot_ft[qa, 0] = fx
+        slot_ft[qa, 1] = fy
+        slot_ft[qa, 2] = fz
+        slot_ft[qb, 0] = -fx
+        slot_ft[qb, 1] = -fy
+        slot_ft[qb, 2] = -fz
+        slot_ft[qa, 3] = tx      # the same torque on both ends: (mid - x_a) x F = (mid - x_b) x (-F)
+        slot_ft[qa, 4] = ty
+        slot_ft[qa, 5] = tz
+        slot_ft[qb, 3] = tx
+        slot_ft[qb, 4] = ty
+        slot_ft[qb, 5] = tz
+        slot_ft[qa, 6] = e
+        slot_ft[qb, 6] = e
     return nb
 
 
+@njit(cache=True)
+def spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot):
+    """sp_slot (S, 2): the CSR slot q (sp_idx[q] == s) of spring s at its end a (sign +1)
+    and at its end b (sign -1)."""
+    for q in range(sp_ptr[sp_ptr.shape[0] - 1]):
+        sp_slot[sp_idx[q], 0 if sp_sign[q] > 0 else 1] = q
+
+
 @njit(cache=True, parallel=True)
-def fracture_pass(sp_ptr, sp_idx, energy, mass, radius, obj, mat, active, edem, w_out, frac):
-    """Eq. (3)-(4) per EDEM element: W_I = sum of energy[s] over the element's springs
-    intact at the start of the step (springs that break in this step count with their
-    energy at break; energy is the spring_pass output of this step, 0 for every spring
-    not intact). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
+def fracture_pass(sp_ptr, slot_ft, mass, radius, obj, mat, active, edem, w_out, frac):
+    """Eq. (3)-(4) per EDEM element: W_I = sum of the spring energies over the element's
+    springs intact at the start of the step (springs that break in this step count with
+    their energy at break): the energy column slot_ft[q, 6] of the element's CSR slots,
+    written by spring_pass in this step (0 for every spring not intact). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
     Returns the number of fracturing elements."""
     n = mass.shape[0]
     nf = 0
@@ -622,7 +649,7 @@ def fracture_pass(sp_ptr, sp_idx, energy, mass, radius, obj, mat, active, edem, 
         frac[i] = 0
         w = 0.0
         for q in range(sp_ptr[i], sp_ptr[i + 1]):
-            w += energy[sp_idx[q]]      # 0 for a spring not intact (spring_pass): no test needed
+            w += slot_ft[q, 6]
         w_out[i] = w
         if active[i] and edem[i] and w > 0.0:
             wm = w / mass[i]
@@ -638,7 +665,7 @@ def fracture_pass(sp_ptr, sp_idx, energy, mass, radius, obj, mat, active, edem, 
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
-                 ext_force, mat, sp_ptr, sp_idx, sp_sign, intact, sp_force, sp_torque,
+                 ext_force, mat, sp_ptr, intact, slot_ft,
                  nbr_cnt, nbr_stride, nbr_idx, nbr_spring,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
@@ -761,17 +788,16 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         tx += t1x
         ty += t1y
         tz += t1z
-        # 3. pore springs (gathered in CSR order; spring_pass and run_substeps leave zero
-        # force and torque on every spring that is not intact, so no test is needed)
+        # 3. pore springs, in CSR order from the element's own slots (spring_pass and
+        # run_substeps leave zero force and torque on every spring that is not intact, so
+        # no test is needed)
         for q in range(sp_ptr[i], sp_ptr[i + 1]):
-            s = sp_idx[q]
-            sg = sp_sign[q]
-            fx += sg * sp_force[s, 0]
-            fy += sg * sp_force[s, 1]
-            fz += sg * sp_force[s, 2]
-            tx += sp_torque[s, 0]
-            ty += sp_torque[s, 1]
-            tz += sp_torque[s, 2]
+            fx += slot_ft[q, 0]
+            fy += slot_ft[q, 1]
+            fz += slot_ft[q, 2]
+            tx += slot_ft[q, 3]
+            ty += slot_ft[q, 4]
+            tz += slot_ft[q, 5]
         # 4. other objects: elements (summed above), then large bodies
         fx += f2x
         fy += f2y
@@ -1167,12 +1193,13 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 slot_ft, sp_slot, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real):
     """Run up to nsteps substeps. marks: (C, n) int64 scratch, all -1 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
+    slot_ft (2 S, 8) and sp_slot (S, 2): scratch of spring_pass's per-end output.
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1191,6 +1218,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     kin_next = np.empty_like(kin_pose)
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
+    spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot)
     nb_tot = 0
     nf_tot = 0
     cell_start = np.zeros(65, np.int64)
@@ -1215,9 +1243,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force; fracture energy
-        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact,
-                         sp_force, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
-        nf = fracture_pass(sp_ptr, sp_idx, sp_energy, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
+        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
+                         slot_ft, sp_energy, sp_stretch, sp_angle, sp_broke)
+        nf = fracture_pass(sp_ptr, slot_ft, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1278,9 +1306,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         s = sp_idx[q]
                         if intact[s]:
                             intact[s] = 0
-                            for c in range(3):
-                                sp_force[s, c] = 0.0
-                                sp_torque[s, c] = 0.0
+                            for c in range(6):
+                                slot_ft[sp_slot[s, 0], c] = 0.0
+                                slot_ft[sp_slot[s, 1], c] = 0.0
                             if nb_tot + 1 > ev_b_int.shape[0]:
                                 ev_b_int = _grow2(ev_b_int, nb_tot + 1)
                                 ev_b_real = _grow2(ev_b_real, nb_tot + 1)
@@ -1338,8 +1366,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             n_rebuilds += 1
         kinematic_advance(dt, kin_pose, kin_next)
         element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, sp_sign, intact,
-                     sp_force, sp_torque,
+                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, intact, slot_ft,
                      counts, nbr_stride, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
                      poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
                      pos_ref, disp2)
