@@ -8,6 +8,7 @@ import pytest
 from destruction_sim.core import packing, params
 from destruction_sim.core.edem import kernels as K
 from destruction_sim.core.edem.sim import EdemSim
+from destruction_sim.core.edem.state import EdemState
 from destruction_sim.core.packing import PackResult
 from destruction_sim.core.shapes import Box, Sphere
 
@@ -100,33 +101,155 @@ def test_grid_search_equals_brute_force():
         np.fill_diagonal(touch, False)
         assert np.array_equal(cnt, touch.sum(axis=1))
         # candidate lists with a skin, as the simulation uses them
-        skin = 0.004
+        skin = 0.02
         ok, lo, h, dims = K.grid_params(pos, use, 2 * rad.max() + skin, 8 * n + 64)
         cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
         K.grid_build(pos, use, lo, h, dims, cs, ce, ec)
         counts = np.zeros(n, np.int64)
-        e = np.zeros(0, np.int64)
-        marks = np.full((2, n), -1, np.int64)
+        marks = np.zeros((2, n), np.uint8)
         near = (d < rad[:, None] + rad[None] + skin) & use[:, None].astype(bool) & use[None].astype(bool)
         np.fill_diagonal(near, False)
+        # pore springs on some near pairs, some of them broken: a pair joined by an intact
+        # spring is no candidate (its contact is the spring's); a broken one is
+        iu, ju = np.nonzero(np.triu(near))
+        pick = rng.random(len(iu)) < 0.5
+        pairs = np.c_[iu[pick], ju[pick]].astype(np.int64)
+        intact = (rng.random(len(pairs)) < 0.7).astype(np.uint8)
+        st = EdemState.empty()
+        st.pos = pos
+        st.pairs = pairs
+        st.rebuild_csr()
+        bonded = np.zeros((n, n), bool)
+        bonded[pairs[intact == 1, 0], pairs[intact == 1, 1]] = True
+        bonded |= bonded.T
+        want = near & ~bonded
+        args = (pos, rad, use, skin, lo, h, dims, cs, ce, st.sp_ptr, st.sp_other, st.sp_idx, intact, counts)
         # rows of fixed width (last slot scratch): too narrow a row reports the overflow
-        stride = 3
+        wmax = int(want.sum(axis=1).max())
+        assert wmax >= 2
+        stride = wmax                                               # one slot short
         idx = np.full(stride * n, -7, np.int64)
-        spr = np.full(stride * n, -7, np.int64)
-        cmax = K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, stride,
-                           idx, spr, marks)
-        assert cmax == near.sum(axis=1).max() >= stride
-        assert np.array_equal(counts, near.sum(axis=1))
+        cmax = K.nbr_build(*args, stride, idx, marks)
+        assert cmax == wmax >= stride
+        assert np.array_equal(counts, want.sum(axis=1))
         stride = int(cmax) + 1                                      # the widest row exactly full
         idx = np.full(stride * n, -7, np.int64)
-        spr = np.full(stride * n, -7, np.int64)
-        assert K.nbr_build(pos, rad, use, skin, lo, h, dims, cs, ce, np.zeros(n + 1, np.int64), e, e, counts, stride,
-                           idx, spr, marks) == stride - 1
+        assert K.nbr_build(*args, stride, idx, marks) == stride - 1
         for i in range(n):
             got = idx[i * stride:i * stride + counts[i]].tolist()
-            assert len(got) == len(set(got)) and set(got) == set(np.nonzero(near[i])[0].tolist())
-            assert np.all(spr[i * stride:i * stride + counts[i]] == -1)  # no springs given
-        assert np.all(marks == -1)                                  # scratch left clean
+            assert len(got) == len(set(got)) and set(got) == set(np.nonzero(want[i])[0].tolist())
+        assert np.all(marks == 0)                                   # scratch left clean
+
+
+def _refresh_setup(pos, ref, r, skin, stride=8):
+    """Candidate rows as run_substeps keeps them: a full build at the reference positions
+    ``ref``, then the elements are at ``pos``; returns what local_refresh needs."""
+    n = len(pos)
+    rad = np.full(n, r)
+    use = np.ones(n, np.uint8)
+    st = EdemState.empty()
+    st.pos = pos
+    st.pairs = np.zeros((0, 2), np.int64)
+    st.rebuild_csr()
+    intact = np.zeros(0, np.uint8)
+    marks = np.zeros((1, n), np.uint8)
+    counts = np.zeros(n, np.int64)
+    idx = np.full(stride * n, -7, np.int64)
+
+    def grid(p, hmin):
+        ok, lo, h, dims = K.grid_params(p, use, hmin, 8 * n + 64)
+        cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
+        K.grid_build(p, use, lo, h, dims, cs, np.empty(n, np.int64), np.empty(n, np.int64))
+        return lo, h, dims, cs
+
+    lo, h, dims, cs = grid(ref, 2 * r + skin)
+    ce = np.empty(n, np.int64)
+    K.grid_build(ref, use, lo, h, dims, cs, ce, np.empty(n, np.int64))
+    K.nbr_build(ref, rad, use, skin, lo, h, dims, cs, ce, st.sp_ptr, st.sp_other, st.sp_idx, intact, counts, stride,
+                idx, marks)
+    disp2 = ((pos - ref) ** 2).sum(axis=1)
+    lo, h, dims, cs = grid(pos, 2 * r + 1.5 * skin)
+    ce = np.empty(n, np.int64)
+    K.grid_build(pos, use, lo, h, dims, cs, ce, np.empty(n, np.int64))
+    return dict(rad=rad, use=use, st=st, intact=intact, mark=marks[0], counts=counts, idx=idx, stride=stride,
+                disp2=disp2, pos_ref=ref.copy(), grid=(lo, h, dims, cs, ce))
+
+
+def _refresh(pos, skin, frac, c):
+    lo, h, dims, cs, ce = c["grid"]
+    st = c["st"]
+    return K.local_refresh(pos, c["rad"], c["use"], skin, (frac * 0.5 * skin) ** 2, lo, h, dims, cs, ce, st.sp_ptr,
+                           st.sp_other, st.sp_idx, c["intact"], c["mark"], c["counts"], c["stride"], c["idx"],
+                           c["disp2"], c["pos_ref"])
+
+
+def _missed(pos, c):
+    st = c["st"]
+    return K.verify_candidates(pos, c["rad"], c["use"], st.sp_ptr, st.sp_other, st.sp_idx, c["intact"], c["counts"],
+                               c["stride"], c["idx"])
+
+
+def test_local_refresh_widens_the_range_by_the_others_displacement():
+    """The case the widened range is for: j has moved skin/2 - eps away from m (no refresh
+    for j), m has moved more than skin/2 (refresh). Refreshed with the plain range the pair
+    is left out, then j comes back by skin - eps and m closes in by skin/2, neither crossing
+    its threshold, and they overlap unseen. local_refresh must list them."""
+    r, skin = R, R
+    ej = 0.45 * skin
+    ref = np.array([[0.0, 0, 0], [10 * r, 0, 0]])
+    gap = 2 * r + skin + 0.3 * skin                  # beyond the plain range, within the widened one
+    pos = np.array([[-ej, 0, 0], [-ej + gap, 0, 0]])
+    c = _refresh_setup(pos, ref, r, skin)
+    assert c["counts"].sum() == 0                    # apart at the full build
+    assert _refresh(pos, skin, 1.0, c)
+    assert c["pos_ref"][1].tolist() == pos[1].tolist() and c["pos_ref"][0].tolist() == ref[0].tolist()
+    assert c["idx"][0] == 1 and c["idx"][c["stride"]] == 0 and c["counts"].tolist() == [1, 1]
+    # both now move as far as they may without a refresh and overlap: still listed
+    later = np.array([[0.5 * skin - 1e-9, 0, 0], [pos[1, 0] - 0.5 * skin + 1e-9, 0, 0]])
+    d = later[1, 0] - later[0, 0]
+    assert d < 2 * r
+    assert _missed(later, c) == 0
+    # and the check sees the miss the plain range would have made
+    c["counts"][:] = 0
+    assert _missed(later, c) == 2
+
+
+def test_local_refresh_random_walks_never_miss_a_contact():
+    """Random moves of a random cloud, rows kept by local_refresh only (as run_substeps
+    does between full builds): every pair in contact is in both rows at every step."""
+    rng = np.random.default_rng(3)
+    r, skin = R, R
+    n = 300
+    ref = rng.uniform(0, 0.25, (n, 3))
+    pos = ref.copy()
+    c = _refresh_setup(pos, ref, r, skin, stride=64)
+    refreshes = 0
+    for step in range(200):
+        pos = pos + rng.normal(0, 0.12 * skin, (n, 3)) * (rng.random((n, 1)) < 0.3)
+        c["disp2"][:] = ((pos - c["pos_ref"]) ** 2).sum(axis=1)
+        if np.any(c["disp2"] > (0.5 * skin) ** 2):
+            use = c["use"]
+            ok, lo, h, dims = K.grid_params(pos, use, 2 * r + 1.5 * skin, 8 * n + 64)
+            cs = np.zeros(int(np.prod(dims)) + 1, np.int64)
+            ce = np.empty(n, np.int64)
+            K.grid_build(pos, use, lo, h, dims, cs, ce, np.empty(n, np.int64))
+            c["grid"] = (lo, h, dims, cs, ce)
+            assert _refresh(pos, skin, 0.6, c)
+            refreshes += 1
+        assert _missed(pos, c) == 0, step
+    assert refreshes > 20
+
+
+def test_candidate_lists_hold_every_contact_through_an_impact():
+    """wall_ball through the impact (springs breaking, debris flying, local refreshes and
+    full builds) with the brute-force check of every substep: no contact ever missing."""
+    from destruction_sim.core import scene
+    sim = scene.load("wall_ball")
+    sim.verify_candidate_lists = True
+    sim._run(700)
+    assert sim.springs_broken > 500
+    assert sim.list_refreshes > 10
+    assert sim.candidates_missed == 0
 
 
 def test_chain_stiffness_is_springs_in_series():

@@ -51,6 +51,13 @@ GS_M = 9        # Gaudin-Schuhmann distribution modulus m (1)
 COS_HALF_BREAK = 10  # cos(BREAK_ANGLE / 2): rotation test without arccos
 N_MAT = 11
 
+# local_refresh (candidate lists): when an element has moved more than skin/2, every
+# element that has moved more than REFRESH_FRACTION * skin/2 gets a new row, so the
+# elements about to cross do not each need a refresh of their own a step later
+# (wall_ball, 1 thread, the refresh's share of a substep: 1.0 -> 27.5 us, 0.6 -> 11.3 us,
+# 0.4 -> 12.8 us, 0.25 -> 15.3 us). Any fraction in (0, 1] is correct.
+REFRESH_FRACTION = 0.6
+
 # large body kinds
 LARGE_SPHERE = 0
 LARGE_BOX = 1
@@ -438,13 +445,15 @@ def relax_displacements(pos, radius, lo, h, dims, cell_start, cell_elems, out, m
 
 # ------------------------------------------------------------------ candidate (Verlet) lists
 @njit(cache=True, inline="always")
-def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-              mark, w, stride, nbr_idx, nbr_spring):
+def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx, intact,
+              mark, w, stride, nbr_idx, extend, ext):
     """Candidates of element i (see nbr_build) written in the row of stride slots from
-    slot w on; returns how many there are (more than stride - 1: the row overflowed). mark
-    (n,) must be -1 everywhere and is left so. The writes are unconditional (the slot
-    index only advances on a hit, clamped to the row's last slot, which is scratch): a
-    branch on the distance test here cost as much as the whole scan."""
+    slot w on; returns how many there are (more than stride - 1: the row overflowed).
+    extend (a literal bool, folded by the compiler): the range to candidate j is widened
+    by ext[j] (m), see local_refresh. mark (n,) uint8 must be 0 everywhere and is left
+    so. The writes are unconditional (the slot index only advances on a hit, clamped to
+    the row's last slot, which is scratch): a branch on the distance test here cost as
+    much as the whole scan."""
     d0 = dims[0]
     d1 = dims[1]
     d2 = dims[2]
@@ -456,7 +465,7 @@ def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr,
     x0 = max(cx - 1, 0)
     x1 = min(cx + 1, d0 - 1)
     for qq in range(sp_ptr[i], sp_ptr[i + 1]):
-        mark[sp_other[qq]] = sp_idx[qq]
+        mark[sp_other[qq]] = intact[sp_idx[qq]]
     c = 0
     last = stride - 1
     for z in range(max(cz - 1, 0), min(cz + 1, d2 - 1) + 1):
@@ -468,30 +477,33 @@ def _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr,
                 dy = pos[j, 1] - yi
                 dz = pos[j, 2] - zi
                 rs = ri + radius[j]
-                hit = (dx * dx + dy * dy + dz * dz < rs * rs) and j != i
-                k = w + min(c, last)
-                nbr_idx[k] = j
-                nbr_spring[k] = mark[j]
+                if extend:
+                    rs += ext[j]
+                hit = (dx * dx + dy * dy + dz * dz < rs * rs) and j != i and mark[j] == 0
+                nbr_idx[w + min(c, last)] = j
                 c += 1 if hit else 0
     for qq in range(sp_ptr[i], sp_ptr[i + 1]):
-        mark[sp_other[qq]] = -1
+        mark[sp_other[qq]] = 0
     return c
 
 
 @njit(cache=True, parallel=True)
-def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-              counts, stride, nbr_idx, nbr_spring, marks):
+def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx, intact,
+              counts, stride, nbr_idx, marks):
     """Candidate list from the 27-cell search: for each used element i, the used j != i with
-    |x_i - x_j| < r_i + r_j + skin, in the fixed grid order (cells z, y, x; index order in a
-    cell), and the spring joining i and j (-1 if none), in row i of fixed width stride:
-    nbr_idx / nbr_spring[i * stride : i * stride + counts[i]] (n * stride entries; the
-    last slot of a row is scratch). Returns the largest count: above stride - 1 the rows
-    overflowed (their tails are lost) and the caller must build again with wider rows.
+    |x_i - x_j| < r_i + r_j + skin that are not joined to i by an intact pore spring (their
+    contact is the spring's; a spring that breaks later adds its pair, see
+    _row_append), in the fixed grid order (cells z, y, x; index order in a cell), in row i
+    of fixed width stride: nbr_idx[i * stride : i * stride + counts[i]] (n * stride
+    entries; the last slot of a row is scratch). Returns the largest count: above
+    stride - 1 the rows overflowed (their tails are lost) and the caller must build again
+    with wider rows. Leaving the bonded pairs out (97 % of the candidates of a standing
+    wall) saves the element pass a test per candidate.
     The three cells x-1..x+1 of a grid row are adjacent in cell order, so each of the 9
-    rows is one contiguous run of cell_elems (same order as cell by cell). The spring of a
-    pair is looked up in a scratch row of marks (C, n) int64, all -1, one row per chunk
-    of elements: element i's springs are marked, its candidates read the mark, the marks
-    are cleared (a linear search of i's springs per candidate cost 3x the whole scan).
+    rows is one contiguous run of cell_elems (same order as cell by cell). Bonded pairs
+    are found with a scratch row of marks (C, n) uint8, all 0, one row per chunk of
+    elements: element i's intact springs are marked, its candidates read the mark, the
+    marks are cleared (a linear search of i's springs per candidate cost 3x the whole scan).
     One pass into fixed rows instead of count, prefix sum, fill: 1114 -> 642 us for the
     2048-element wall after the impact (1 thread)."""
     n = pos.shape[0]
@@ -504,12 +516,107 @@ def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_pt
             c = 0
             if use[i]:
                 c = _nbr_scan(i, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                              mark, i * stride, stride, nbr_idx, nbr_spring)
+                              intact, mark, i * stride, stride, nbr_idx, False, radius)
             counts[i] = c
             if c > m:
                 m = c
         cmax[ch] = m
     return cmax.max()
+
+
+@njit(cache=True)
+def local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                  intact, mark, counts, stride, nbr_idx, disp2, pos_ref):
+    """Update the candidate lists for the elements that moved more than sqrt(refresh2)
+    (at most skin/2; see REFRESH_FRACTION) since their reference position (the set M,
+    disp2 > refresh2) instead of rebuilding all.
+    The grid (lo, h, dims, cell_start, cell_elems) must bin the current positions, with
+    h >= largest 2 r + 1.5 skin. Serial, in element order: deterministic.
+
+    Each m in M gets pos_ref = pos (disp2 = 0) and a new row from the 27-cell search with
+    the range to j widened by e_j = |x_j - pos_ref_j| (< skin/2 for j outside M); m is
+    appended to the row of every j found there, unless it is in it already.
+    Why no contact is missed (the skin argument, per pair): a pair (i, j) left out when
+    i's row was last built at time t_b had |x_i - x_j| >= r_i + r_j + skin + e_j(t_b).
+    Until i or j is refreshed again, i moves less than skin/2 from x_i(t_b) and j less
+    than skin/2 + e_j(t_b) from x_j(t_b), so they stay apart. Rows only grow between
+    full builds (stale entries cost a distance test).
+    Returns False when a row would overflow: the caller then rebuilds everything."""
+    n = pos.shape[0]
+    nm = 0
+    for i in range(n):
+        if use[i] and not (disp2[i] <= refresh2):
+            nm += 1
+    moved = np.empty(nm, np.int64)
+    nm = 0
+    for i in range(n):
+        if use[i] and not (disp2[i] <= refresh2):
+            moved[nm] = i
+            nm += 1
+    for m in moved:
+        for c in range(3):
+            pos_ref[m, c] = pos[m, c]
+        disp2[m] = 0.0
+    ext = np.sqrt(disp2)
+    for m in moved:
+        w = m * stride
+        c = _nbr_scan(m, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
+                      intact, mark, w, stride, nbr_idx, True, ext)
+        if c > stride - 1:
+            return False
+        counts[m] = c
+        for k in range(w, w + c):
+            if not _row_append(nbr_idx[k], m, counts, stride, nbr_idx):
+                return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _row_append(i, j, counts, stride, nbr_idx):
+    """Put j in i's candidate row unless it is there. False if the row is full."""
+    w = i * stride
+    c = counts[i]
+    for k in range(w, w + c):
+        if nbr_idx[k] == j:
+            return True
+    if c >= stride - 1:
+        return False
+    nbr_idx[w + c] = j
+    counts[i] = c + 1
+    return True
+
+
+@njit(cache=True)
+def verify_candidates(pos, radius, use, sp_ptr, sp_other, sp_idx, intact, counts, stride, nbr_idx):
+    """Brute force, O(n^2): the number of pairs of used elements in contact (closer than
+    r_i + r_j) and not joined by an intact pore spring that are missing from either one's
+    candidate row. 0 when the lists are right. For tests (run_substeps's verify_lists)."""
+    n = pos.shape[0]
+    miss = 0
+    bonded = np.zeros(n, np.uint8)
+    for i in range(n):
+        if not use[i]:
+            continue
+        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+            bonded[sp_other[qq]] = intact[sp_idx[qq]]
+        for j in range(i + 1, n):
+            if not use[j] or bonded[j]:
+                continue
+            d2 = (pos[j, 0] - pos[i, 0]) ** 2 + (pos[j, 1] - pos[i, 1]) ** 2 + (pos[j, 2] - pos[i, 2]) ** 2
+            rs = radius[i] + radius[j]
+            if d2 >= rs * rs:
+                continue
+            for a, b in ((i, j), (j, i)):
+                found = False
+                for k in range(a * stride, a * stride + counts[a]):
+                    if nbr_idx[k] == b:
+                        found = True
+                        break
+                if not found:
+                    miss += 1
+        for qq in range(sp_ptr[i], sp_ptr[i + 1]):
+            bonded[sp_other[qq]] = 0
+    return miss
 
 
 # ------------------------------------------------------------------ pore springs
@@ -665,8 +772,8 @@ def fracture_pass(sp_ptr, slot_ft, mass, radius, obj, mat, active, edem, w_out, 
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
-                 ext_force, mat, sp_ptr, intact, slot_ft,
-                 nbr_cnt, nbr_stride, nbr_idx, nbr_spring,
+                 ext_force, mat, sp_ptr, slot_ft,
+                 nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
                  pos_o, vel_o, quat_o, omega_o, pos_ref, disp2):
@@ -674,9 +781,10 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
     pore springs, contacts with other objects (elements and large bodies), floor/wall
-    polygons (the polygon's own k_n, eta_n, eta_t from poly_mat (P, 3)). Contacts between two elements joined by an intact pore spring are skipped
-    (the pore spring, linear in tension and compression, already resists approach; the
-    contact acts once the spring is broken). Elements that are not small are copied.
+    polygons (the polygon's own k_n, eta_n, eta_t from poly_mat (P, 3)). Two elements joined
+    by an intact pore spring have no contact: the candidate rows leave such pairs out (the
+    pore spring, linear in tension and compression, already resists approach; the contact
+    acts once the spring is broken and run_substeps has put the pair in the rows). Elements that are not small are copied.
     Elements of kinematic EDEM objects take the pose of their body at the end of the
     substep, kin_next[kin_body[i]] (see kinematic_advance): x' = c' + R(q') kin_local[i],
     v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them.
@@ -751,9 +859,6 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         yi = pos[i, 1]
         zi = pos[i, 2]
         for q in range(i * nbr_stride, i * nbr_stride + nbr_cnt[i]):
-            sid = nbr_spring[q]
-            if sid >= 0 and intact[sid]:
-                continue        # bonded: most candidates of a standing body; no distance needed
             j = nbr_idx[q]
             ddx = pos[j, 0] - xi
             ddy = pos[j, 1] - yi
@@ -1196,8 +1301,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  slot_ft, sp_slot, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
-                 ev_b_int, ev_b_real, ev_f_int, ev_f_real):
-    """Run up to nsteps substeps. marks: (C, n) int64 scratch, all -1 (see nbr_build).
+                 ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists):
+    """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
     slot_ft (2 S, 8) and sp_slot (S, 2): scratch of spring_pass's per-end output.
     Events are appended to growable buffers:
@@ -1205,13 +1310,17 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
     W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
     Contact candidates: the uniform grid (cell >= element diameter + skin, 27-cell search)
-    builds a candidate list of pairs closer than r_i + r_j + skin; it is rebuilt at the start
-    of each call and whenever an element has moved more than skin/2 since the last build, so
-    no contact is missed. The large-body pass searches the same grid with the body's
-    radius + largest element radius + skin/2.
+    builds a candidate list of pairs closer than r_i + r_j + skin at the start of each call.
+    When elements have moved more than skin/2 since their last build, their rows are
+    refreshed (local_refresh) if they are at most 1/8 of the elements, else all rows are
+    rebuilt; either way no contact is missed. The large-body pass searches the current grid
+    with the body's radius + largest element radius + skin (an element moves less than
+    skin from where the grid binned it).
+    verify_lists (bool, for tests): count, every substep, by brute force, the pairs in
+    contact missing from the lists (O(n^2)).
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
-    Returns (status, steps_done, nb, nf, arrays..., n_rebuilds) with status 0 ok,
-    1 non-finite state."""
+    Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed) with
+    status 0 ok, 1 non-finite state."""
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
@@ -1229,7 +1338,6 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     counts = np.empty(n, np.int64)
     nbr_stride = 17                   # candidate row width (16 + a scratch slot); widened on overflow
     nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
-    nbr_spring = np.empty(nbr_stride * n + 1, np.int64)
     disp2 = np.zeros(n)               # |x - pos_ref|^2 after each element pass (m^2)
     max_cells = max_cells_factor * n + 64
     lo = np.zeros(3)
@@ -1239,7 +1347,12 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     done = 0
     rebuild = True
     n_rebuilds = 0
+    n_refreshes = 0
+    n_missed = 0
     half_skin2 = (0.5 * skin) ** 2
+    h_local = h_min + 0.5 * skin      # local_refresh widens the range by up to skin/2
+    refresh2 = (REFRESH_FRACTION * 0.5 * skin) ** 2
+    local_max = n // 8
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force; fracture energy
@@ -1263,6 +1376,12 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     intact[s] = 0
                     a = pairs[s, 0]
                     b = pairs[s, 1]
+                    # the pair may touch from now on: into both candidate rows (not needed
+                    # when the rows are rebuilt before the element pass anyway)
+                    if not rebuild:
+                        if not (_row_append(a, b, counts, nbr_stride, nbr_idx)
+                                and _row_append(b, a, counts, nbr_stride, nbr_idx)):
+                            rebuild = True
                     ev_b_int[nb_tot, 0] = s
                     ev_b_int[nb_tot, 1] = a
                     ev_b_int[nb_tot, 2] = b
@@ -1330,11 +1449,12 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                             ev_b_real[nb_tot, 7] = 0.0
                             nb_tot += 1
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed
+        n_moved = 0
         for i in range(n):
             u = 1 if (active[i] and small[i]) else 0
             use[i] = u
             if u and not (disp2[i] <= half_skin2):  # also catches NaN
-                rebuild = True
+                n_moved += 1
         for bb in range(large_idx.shape[0]):
             j = large_idx[bb]
             for c in range(3):
@@ -1342,6 +1462,22 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     status = 1
         if status != 0:
             break
+        if n_moved > local_max:
+            rebuild = True
+        if n_moved > 0 and not rebuild:
+            ok, lo, h, dims = grid_params(pos, use, h_local, max_cells)
+            if not ok:
+                status = 1
+                break
+            ncell = dims[0] * dims[1] * dims[2]
+            if ncell + 1 > cell_start.shape[0]:
+                cell_start = np.zeros(2 * ncell + 1, np.int64)
+            grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
+            if local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cell_elems, sp_ptr,
+                             sp_other, sp_idx, intact, marks[0], counts, nbr_stride, nbr_idx, disp2, pos_ref):
+                n_refreshes += 1
+            else:
+                rebuild = True
         if rebuild:
             ok, lo, h, dims = grid_params(pos, use, h_min, max_cells)
             if not ok:
@@ -1353,25 +1489,29 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
             while True:
                 cmax = nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
-                                 sp_idx, counts, nbr_stride, nbr_idx, nbr_spring, marks)
+                                 sp_idx, intact, counts, nbr_stride, nbr_idx, marks)
                 if cmax < nbr_stride:
                     break
                 nbr_stride = cmax + cmax // 4 + 5
                 nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
-                nbr_spring = np.empty(nbr_stride * n + 1, np.int64)
             for i in range(n):
                 for c in range(3):
                     pos_ref[i, c] = pos[i, c]
+            for i in range(n):
+                disp2[i] = 0.0
             rebuild = False
             n_rebuilds += 1
+        if verify_lists:
+            n_missed += verify_candidates(pos, radius, use, sp_ptr, sp_other, sp_idx, intact, counts, nbr_stride,
+                                          nbr_idx)
         kinematic_advance(dt, kin_pose, kin_next)
         element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, intact, slot_ft,
-                     counts, nbr_stride, nbr_idx, nbr_spring, large_idx, large_kind, large_half,
+                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, slot_ft,
+                     counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                      poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
                      pos_ref, disp2)
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                   kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + 0.5 * skin,
+                   kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + skin,
                    large_idx, large_kind, large_half, large_inertia,
                    poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o)
         pos, pos_o = pos_o, pos
@@ -1381,4 +1521,4 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         kin_pose[:] = kin_next
         done += 1
     return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
-            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds)
+            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed)

@@ -202,7 +202,12 @@ class EdemSim:
         # and bonded candidates cost one test (wall_ball, 1 thread: 0.5 -> 3.59 M, 0.75 ->
         # 3.85 M, 1.0 -> 3.90 M, 1.5 -> 3.34 M element-substeps/s; standing 4.73 -> 4.85 M)
         self.skin_factor = 1.0
-        self.list_rebuilds = 0
+        self.list_rebuilds = 0          # full candidate-list builds
+        self.list_refreshes = 0         # local updates of the rows of elements that moved
+        # debug: check every substep, by brute force (O(n^2)), that every pair in contact
+        # is in the candidate lists; the misses are counted in candidates_missed
+        self.verify_candidate_lists = False
+        self.candidates_missed = 0
         self._dirty = True
         self.dt = dt
         self.substeps_per_frame = 1
@@ -493,7 +498,7 @@ class EdemSim:
                 sp_energy=np.zeros(S), sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
                 sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
                 w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
-                marks=np.full((numba.config.NUMBA_NUM_THREADS, n), -1, np.int64))
+                marks=np.zeros((numba.config.NUMBA_NUM_THREADS, n), np.uint8))
         return self._scratch
 
     @property
@@ -539,12 +544,15 @@ class EdemSim:
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
             sc["slot_ft"], sc["sp_slot"], sc["sp_energy"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
-            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr)
+            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
+            bool(self.verify_candidate_lists))
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-         evbi, evbr, evfi, evfr, nreb) = out
+         evbi, evbr, evfi, evfr, nreb, nref, nmiss) = out
         self.list_rebuilds += nreb
+        self.list_refreshes += nref
+        self.candidates_missed += nmiss
         self.substeps += done
         self.springs_broken += nb
         self.elements_fractured += nf
