@@ -743,31 +743,6 @@ def spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot):
         sp_slot[sp_idx[q], 0 if sp_sign[q] > 0 else 1] = q
 
 
-@njit(cache=True, parallel=True)
-def fracture_pass(sp_ptr, slot_ft, mass, radius, obj, mat, active, edem, w_out, frac):
-    """Eq. (3)-(4) per EDEM element: W_I = sum of the spring energies over the element's
-    springs intact at the start of the step (springs that break in this step count with
-    their energy at break): the energy column slot_ft[q, 6] of the element's CSR slots,
-    written by spring_pass in this step (0 for every spring not intact). R_max = (C_B / (W_I / m))^2; the element fractures when R_max < r.
-    Returns the number of fracturing elements."""
-    n = mass.shape[0]
-    nf = 0
-    for i in prange(n):
-        frac[i] = 0
-        w = 0.0
-        for q in range(sp_ptr[i], sp_ptr[i + 1]):
-            w += slot_ft[q, 6]
-        w_out[i] = w
-        if active[i] and edem[i] and w > 0.0:
-            wm = w / mass[i]
-            cb = mat[obj[i], C_B]
-            rmax = (cb / wm) ** 2
-            if rmax < radius[i]:
-                frac[i] = 1
-                nf += 1
-    return nf
-
-
 # ------------------------------------------------------------------ element forces and integration
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
@@ -776,7 +751,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                  nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
-                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2):
+                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, edem, detect, w_out, frac):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -789,12 +764,23 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     substep, kin_next[kin_body[i]] (see kinematic_advance): x' = c' + R(q') kin_local[i],
     v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them.
     disp2[i] = |x'_i - pos_ref_i|^2 (m^2) of every active small element, 0 for the others:
-    run_substeps's candidate-list check of the next substep, done here to save a launch."""
+    run_substeps's candidate-list check of the next substep, done here to save a launch.
+
+    Fracture energy, eq. (3)-(4), gathered with the spring forces: w_out[i] = W_I = the
+    sum of the energy column slot_ft[q, 6] over the element's CSR slots, i.e. over its
+    springs intact at the start of the step (those breaking in this step count with their
+    energy at break; spring_pass writes 0 for the others). With detect, an active EDEM
+    element with R_max = (C_B / (W_I / m))^2 < r gets frac[i] = 1; returns how many.
+    The caller then removes them and runs the pass again without detect (the outputs of
+    this pass are discarded: it reads the start-of-step state only), so a fracturing
+    element and its springs take no part in the step, as if tested before it."""
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
+    nf = 0
     for i in prange(n):
         disp2[i] = 0.0
+        frac[i] = 0
         if not (active[i] and small[i]):
             if not small[i]:
                 continue  # large bodies: written by large_pass
@@ -896,6 +882,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         # 3. pore springs, in CSR order from the element's own slots (spring_pass and
         # run_substeps leave zero force and torque on every spring that is not intact, so
         # no test is needed)
+        w = 0.0
         for q in range(sp_ptr[i], sp_ptr[i + 1]):
             fx += slot_ft[q, 0]
             fy += slot_ft[q, 1]
@@ -903,6 +890,12 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             tx += slot_ft[q, 3]
             ty += slot_ft[q, 4]
             tz += slot_ft[q, 5]
+            w += slot_ft[q, 6]
+        w_out[i] = w
+        if detect and edem[i] and w > 0.0:
+            if (mat[oi, C_B] / (w / m)) ** 2 < ri:
+                frac[i] = 1
+                nf += 1
         # 4. other objects: elements (summed above), then large bodies
         fx += f2x
         fy += f2y
@@ -980,6 +973,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         quat_o[i, 1] = q1
         quat_o[i, 2] = q2
         quat_o[i, 3] = q3
+    return nf
 
 
 @njit(cache=True)
@@ -1122,6 +1116,8 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
                         cell = (z * dims[1] + y) * dims[0] + x
                         for q in range(cell_start[cell], cell_start[cell + 1]):
                             i = cell_elems[q]
+                            if not active[i]:
+                                continue    # fractured since the grid was built
                             oi = obj[i]
                             k = _mix(mat[oi, K_CN], mat[oj, K_CN])
                             en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
@@ -1355,10 +1351,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     local_max = n // 8
     for st in range(nsteps):
         t = (step0 + st) * dt
-        # pore springs: stretch, break, force; fracture energy
+        # pore springs: stretch, break, force, energy
         nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
                          slot_ft, sp_energy, sp_stretch, sp_angle, sp_broke)
-        nf = fracture_pass(sp_ptr, slot_ft, mass, radius, obj, mat, active, edem, w_buf, frac_buf)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1394,60 +1389,6 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     ev_b_real[nb_tot, 6] = sp_energy[s]
                     ev_b_real[nb_tot, 7] = 0.0
                     nb_tot += 1
-        if nf > 0:
-            if nf_tot + nf > ev_f_int.shape[0]:
-                ev_f_int = _grow2(ev_f_int, nf_tot + nf)
-                ev_f_real = _grow2(ev_f_real, nf_tot + nf)
-            for i in range(n):
-                if frac_buf[i]:
-                    o = obj[i]
-                    w = w_buf[i]
-                    wm = w / mass[i]
-                    ev_f_int[nf_tot, 0] = i
-                    ev_f_real[nf_tot, 0] = t
-                    ev_f_real[nf_tot, 1] = w
-                    ev_f_real[nf_tot, 2] = wm
-                    ev_f_real[nf_tot, 3] = (mat[o, C_B] / wm) ** 2
-                    ev_f_real[nf_tot, 4] = mass[i]
-                    for c in range(3):
-                        ev_f_real[nf_tot, 5 + c] = pos[i, c]
-                        ev_f_real[nf_tot, 8 + c] = vel[i, c]
-                    for c in range(4):
-                        ev_f_real[nf_tot, 11 + c] = quat[i, c]
-                    ev_f_real[nf_tot, 15] = mat[o, R_DUST]
-                    nf_tot += 1
-        # apply: springs of fractured elements (those broken by stretch/rotation are done)
-        if nf > 0:
-            for i in range(n):
-                if frac_buf[i]:
-                    active[i] = 0
-                    for q in range(sp_ptr[i], sp_ptr[i + 1]):
-                        s = sp_idx[q]
-                        if intact[s]:
-                            intact[s] = 0
-                            for c in range(6):
-                                slot_ft[sp_slot[s, 0], c] = 0.0
-                                slot_ft[sp_slot[s, 1], c] = 0.0
-                            if nb_tot + 1 > ev_b_int.shape[0]:
-                                ev_b_int = _grow2(ev_b_int, nb_tot + 1)
-                                ev_b_real = _grow2(ev_b_real, nb_tot + 1)
-                            a = pairs[s, 0]
-                            b = pairs[s, 1]
-                            ev_b_int[nb_tot, 0] = s
-                            ev_b_int[nb_tot, 1] = a
-                            ev_b_int[nb_tot, 2] = b
-                            ev_b_int[nb_tot, 3] = 3
-                            ev_b_real[nb_tot, 0] = t
-                            for c in range(3):
-                                ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
-                            kp = mat[obj[a], K_P]
-                            ev_b_real[nb_tot, 4] = np.sqrt(2.0 * sp_energy[s] / kp) if kp > 0 else 0.0
-                            dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
-                                     + quat[a, 3] * quat[b, 3])
-                            ev_b_real[nb_tot, 5] = 2.0 * np.arccos(min(dq, 1.0))
-                            ev_b_real[nb_tot, 6] = sp_energy[s]
-                            ev_b_real[nb_tot, 7] = 0.0
-                            nb_tot += 1
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed
         n_moved = 0
         for i in range(n):
@@ -1505,11 +1446,71 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             n_missed += verify_candidates(pos, radius, use, sp_ptr, sp_other, sp_idx, intact, counts, nbr_stride,
                                           nbr_idx)
         kinematic_advance(dt, kin_pose, kin_next)
-        element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
-                     kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, slot_ft,
-                     counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
-                     poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
-                     pos_ref, disp2)
+        # element forces and integration; fracture test (eq. 3-4) on the start-of-step energies
+        detect = True
+        while True:
+            nf = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
+                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, slot_ft,
+                              counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
+                              poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
+                              pos_ref, disp2, edem, detect, w_buf, frac_buf)
+            if nf == 0:
+                break
+            # elements fracture: record them, remove them and their springs, and do the
+            # pass again (rare: a step is integrated twice only when an element leaves)
+            if nf_tot + nf > ev_f_int.shape[0]:
+                ev_f_int = _grow2(ev_f_int, nf_tot + nf)
+                ev_f_real = _grow2(ev_f_real, nf_tot + nf)
+            for i in range(n):
+                if frac_buf[i]:
+                    o = obj[i]
+                    w = w_buf[i]
+                    wm = w / mass[i]
+                    ev_f_int[nf_tot, 0] = i
+                    ev_f_real[nf_tot, 0] = t
+                    ev_f_real[nf_tot, 1] = w
+                    ev_f_real[nf_tot, 2] = wm
+                    ev_f_real[nf_tot, 3] = (mat[o, C_B] / wm) ** 2
+                    ev_f_real[nf_tot, 4] = mass[i]
+                    for c in range(3):
+                        ev_f_real[nf_tot, 5 + c] = pos[i, c]
+                        ev_f_real[nf_tot, 8 + c] = vel[i, c]
+                    for c in range(4):
+                        ev_f_real[nf_tot, 11 + c] = quat[i, c]
+                    ev_f_real[nf_tot, 15] = mat[o, R_DUST]
+                    nf_tot += 1
+            # apply: springs of fractured elements (those broken by stretch/rotation are done)
+            for i in range(n):
+                if frac_buf[i]:
+                    active[i] = 0
+                    for q in range(sp_ptr[i], sp_ptr[i + 1]):
+                        s = sp_idx[q]
+                        if intact[s]:
+                            intact[s] = 0
+                            for c in range(6):
+                                slot_ft[sp_slot[s, 0], c] = 0.0
+                                slot_ft[sp_slot[s, 1], c] = 0.0
+                            if nb_tot + 1 > ev_b_int.shape[0]:
+                                ev_b_int = _grow2(ev_b_int, nb_tot + 1)
+                                ev_b_real = _grow2(ev_b_real, nb_tot + 1)
+                            a = pairs[s, 0]
+                            b = pairs[s, 1]
+                            ev_b_int[nb_tot, 0] = s
+                            ev_b_int[nb_tot, 1] = a
+                            ev_b_int[nb_tot, 2] = b
+                            ev_b_int[nb_tot, 3] = 3
+                            ev_b_real[nb_tot, 0] = t
+                            for c in range(3):
+                                ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
+                            kp = mat[obj[a], K_P]
+                            ev_b_real[nb_tot, 4] = np.sqrt(2.0 * sp_energy[s] / kp) if kp > 0 else 0.0
+                            dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
+                                     + quat[a, 3] * quat[b, 3])
+                            ev_b_real[nb_tot, 5] = 2.0 * np.arccos(min(dq, 1.0))
+                            ev_b_real[nb_tot, 6] = sp_energy[s]
+                            ev_b_real[nb_tot, 7] = 0.0
+                            nb_tot += 1
+            detect = False
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                    kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + skin,
                    large_idx, large_kind, large_half, large_inertia,
