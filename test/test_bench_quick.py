@@ -88,6 +88,11 @@ def test_edem_vs_yade(bench):
             positive(y, k)
         assert abs(y["ratio"] - y["ours_element_steps_per_s"] / y["yade_element_steps_per_s"]) < 1e-9 * y["ratio"]
         assert "EDEM vs Yade" in md
+        for b in y["best_vs_best"]:
+            assert b["ours_element_steps_per_s"] == max(r["ours_element_steps_per_s"] for r in y["runs"]
+                                                        if r["case"] == b["case"])
+            positive(b, "ratio")
+        assert "best thread count" in md
     positive(d, "sections.edem.element_steps_per_s.2048")
 
 

@@ -395,6 +395,21 @@ def bench_yade(quick):
                   f"element-steps/s, ratio {r['ratio']:.1f}x; bonds ours {ours_bonds_end} yade {ybonds}", flush=True)
     top = dict(runs[0])
     top["runs"] = runs
+    # the comparison the target is about: each code at its own best thread count on this
+    # machine (Yade is fastest on 1 thread here; its 2-thread runs are slower)
+    best = []
+    for tag, _ in cases:
+        rs = [r for r in runs if r["case"] == tag]
+        o = max(rs, key=lambda r: r["ours_element_steps_per_s"])
+        y = max(rs, key=lambda r: r["yade_element_steps_per_s"])
+        b = {"case": tag, "ours_threads": o["threads"], "ours_element_steps_per_s": o["ours_element_steps_per_s"],
+             "yade_threads": y["threads"], "yade_element_steps_per_s": y["yade_element_steps_per_s"],
+             "ratio": o["ours_element_steps_per_s"] / y["yade_element_steps_per_s"]}
+        best.append(b)
+        print(f"edem_vs_yade {tag} best vs best: ours {b['ours_element_steps_per_s'] / 1e6:.2f} M "
+              f"({b['ours_threads']} threads), yade {b['yade_element_steps_per_s'] / 1e6:.3f} M "
+              f"({b['yade_threads']} threads), ratio {b['ratio']:.1f}x", flush=True)
+    top["best_vs_best"] = best
     return top
 
 
@@ -616,6 +631,14 @@ def markdown(res):
                      f"{r['steps']} | {_f(r['ours_element_steps_per_s'])} | {_f(r['yade_element_steps_per_s'])} | "
                      f"{r['ratio']:.1f}x |")
         L.append("")
+        if y.get("best_vs_best"):
+            L += ["Each code at its best thread count:", "",
+                  "| case | ours element-steps/s (threads) | yade element-steps/s (threads) | ratio |",
+                  "|---|---|---|---|"]
+            for b in y["best_vs_best"]:
+                L.append(f"| {b['case']} | {_f(b['ours_element_steps_per_s'])} ({b['ours_threads']}) | "
+                         f"{_f(b['yade_element_steps_per_s'])} ({b['yade_threads']}) | {b['ratio']:.1f}x |")
+            L.append("")
     e = res["sections"].get("edem", {})
     if "element_steps_per_s" in e:
         L += [f"EDEM, standing 2048-element wall, 1 thread: {_f(e['element_steps_per_s']['2048'])} "

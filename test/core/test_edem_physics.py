@@ -152,7 +152,7 @@ def _refresh_setup(pos, ref, r, skin, stride=8):
     st.pairs = np.zeros((0, 2), np.int64)
     st.rebuild_csr()
     intact = np.zeros(0, np.uint8)
-    marks = np.zeros((1, n), np.uint8)
+    marks = np.zeros((2, n), np.uint8)
     counts = np.zeros(n, np.int64)
     idx = np.full(stride * n, -7, np.int64)
 
@@ -171,7 +171,7 @@ def _refresh_setup(pos, ref, r, skin, stride=8):
     lo, h, dims, cs = grid(pos, 2 * r + 1.5 * skin)
     ce = np.empty(n, np.int64)
     K.grid_build(pos, use, lo, h, dims, cs, ce, np.empty(n, np.int64))
-    return dict(rad=rad, use=use, st=st, intact=intact, mark=marks[0], counts=counts, idx=idx, stride=stride,
+    return dict(rad=rad, use=use, st=st, intact=intact, marks=marks, counts=counts, idx=idx, stride=stride,
                 disp2=disp2, pos_ref=ref.copy(), grid=(lo, h, dims, cs, ce))
 
 
@@ -179,7 +179,7 @@ def _refresh(pos, skin, frac, c):
     lo, h, dims, cs, ce = c["grid"]
     st = c["st"]
     return K.local_refresh(pos, c["rad"], c["use"], skin, (frac * 0.5 * skin) ** 2, lo, h, dims, cs, ce, st.sp_ptr,
-                           st.sp_other, st.sp_idx, c["intact"], c["mark"], c["counts"], c["stride"], c["idx"],
+                           st.sp_other, st.sp_idx, c["intact"], c["marks"], c["counts"], c["stride"], c["idx"],
                            c["disp2"], c["pos_ref"])
 
 

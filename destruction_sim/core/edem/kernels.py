@@ -524,14 +524,30 @@ def nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_pt
     return cmax.max()
 
 
+@njit(cache=True, parallel=True)
+def _refresh_rows(moved, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx, intact,
+                  marks, stride, nbr_idx, ext, found):
+    """New rows of the elements in moved (see local_refresh), in parallel: each writes only
+    its own row; found[k] = the count of moved[k]'s row."""
+    nm = moved.shape[0]
+    nch = marks.shape[0]
+    for ch in prange(nch):
+        mark = marks[ch]
+        for k in range(ch * nm // nch, (ch + 1) * nm // nch):
+            m = moved[k]
+            found[k] = _nbr_scan(m, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
+                                 sp_idx, intact, mark, m * stride, stride, nbr_idx, True, ext)
+
+
 @njit(cache=True)
 def local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                  intact, mark, counts, stride, nbr_idx, disp2, pos_ref):
+                  intact, marks, counts, stride, nbr_idx, disp2, pos_ref):
     """Update the candidate lists for the elements that moved more than sqrt(refresh2)
     (at most skin/2; see REFRESH_FRACTION) since their reference position (the set M,
     disp2 > refresh2) instead of rebuilding all.
     The grid (lo, h, dims, cell_start, cell_elems) must bin the current positions, with
-    h >= largest 2 r + 1.5 skin. Serial, in element order: deterministic.
+    h >= largest 2 r + 1.5 skin. The new rows are found in parallel (marks: (C, n) uint8
+    scratch, all 0), the appends are made serially in element order: deterministic.
 
     Each m in M gets pos_ref = pos (disp2 = 0) and a new row from the 27-cell search with
     the range to j widened by e_j = |x_j - pos_ref_j| (< skin/2 for j outside M); m is
@@ -558,15 +574,18 @@ def local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cel
             pos_ref[m, c] = pos[m, c]
         disp2[m] = 0.0
     ext = np.sqrt(disp2)
-    for m in moved:
-        w = m * stride
-        c = _nbr_scan(m, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx,
-                      intact, mark, w, stride, nbr_idx, True, ext)
-        if c > stride - 1:
+    found = np.empty(nm, np.int64)
+    _refresh_rows(moved, pos, radius, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other, sp_idx, intact,
+                  marks, stride, nbr_idx, ext, found)
+    for k in range(nm):
+        if found[k] > stride - 1:
             return False
-        counts[m] = c
-        for k in range(w, w + c):
-            if not _row_append(nbr_idx[k], m, counts, stride, nbr_idx):
+        counts[moved[k]] = found[k]
+    for k in range(nm):
+        m = moved[k]
+        w = m * stride
+        for q in range(w, w + found[k]):
+            if not _row_append(nbr_idx[q], m, counts, stride, nbr_idx):
                 return False
     return True
 
@@ -1415,7 +1434,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                 cell_start = np.zeros(2 * ncell + 1, np.int64)
             grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
             if local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cell_elems, sp_ptr,
-                             sp_other, sp_idx, intact, marks[0], counts, nbr_stride, nbr_idx, disp2, pos_ref):
+                             sp_other, sp_idx, intact, marks, counts, nbr_stride, nbr_idx, disp2, pos_ref):
                 n_refreshes += 1
             else:
                 rebuild = True
