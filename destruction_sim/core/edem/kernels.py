@@ -8,13 +8,21 @@ W_I ~6, and settled objects drift by the rounding of x += v dt at 1e-5 m moves.
 float64 costs 2x the memory traffic, which at these sizes (<= 1M elements, ~0.5 kB per
 element in all) is affordable: the benchmark meets its targets in float64.
 
-Determinism: every kernel that runs in parallel writes only its own index. Forces are
-gathered: each element sums, in a fixed order, gravity, contacts with elements of its
-own object (27 grid cells in a fixed order, elements of a cell in index order), its
-pore springs (CSR order), contacts with other objects (same loop), large bodies (index
-order) and floor polygons (index order). A spring's force is computed once per spring
-and gathered by both ends with opposite signs. Integer reductions only. So a run is
-bit-identical for any thread count.
+Determinism: every kernel that runs in parallel writes only its own index (or its own
+candidate row, or its spring's two CSR slots). Forces are gathered: each element sums, in
+a fixed order, gravity, contacts with elements of its own object (its candidate row: the
+27 grid cells in a fixed order, elements of a cell in index order, then the pairs that
+serial updates appended, in the order they were made), its pore springs (CSR order),
+contacts with other objects (same loop), large bodies (index order) and floor polygons
+(index order). A spring's force is computed once per spring and written to both ends'
+slots with opposite signs. Integer reductions only. So a run is bit-identical for any
+thread count.
+
+Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and apply
+the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
+(forces, fracture test, integration; again without the test if elements fractured)
+-> large_pass. Cost on the 2048-element wall, 1 thread, ~350 us per substep: spring_pass
+~58 %, element_pass ~35 %, list updates ~3 %, the rest serial bookkeeping.
 
 Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
 velocities in world axes (rad/s).
