@@ -663,7 +663,7 @@ def spring_constants(pairs, obj, mat, rest_len, out):
 
 @njit(cache=True, parallel=True)
 def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                slot_ft, energy, stretch, angle, broke):
+                slot_ft, sp_torque, energy, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -677,10 +677,13 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
     for every spring intact at the start of the step, including those that break now,
     and 0 for the others.
     Output per spring end: the spring's two CSR slots q = sp_slot[s, 0] (end a) and
-    sp_slot[s, 1] (end b) get slot_ft[q] = (force on that end (N), torque (N m), energy
-    (J), 0); zero force and torque for a spring not intact or breaking now. The element
-    and fracture passes then read an element's springs as one contiguous run of rows
-    instead of gathering per spring (element pass 83 -> 60 ns per element).
+    sp_slot[s, 1] (end b) get slot_ft[q] = (force on that end (N), energy (J)), and
+    sp_torque[s] = the torque (N m), the same on both ends: (mid - x_a) x F =
+    (mid - x_b) x (-F); zero force and torque for a spring not intact or breaking now.
+    The element pass then reads an element's forces as one contiguous run of rows instead
+    of gathering them per spring (83 -> 60 ns per element on the 2048-element wall) and
+    gathers only the torques; rows of 4 instead of 8 values (force, torque, energy) keep
+    the cost per element from growing at 1M elements, where the rows no longer fit a cache.
     Returns the number of springs that break."""
     S = pairs.shape[0]
     nb = 0
@@ -690,9 +693,11 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         qb = sp_slot[s, 1]
         if not intact[s]:
             energy[s] = 0.0
-            for c in range(8):
+            for c in range(4):
                 slot_ft[qa, c] = 0.0
                 slot_ft[qb, c] = 0.0
+            for c in range(3):
+                sp_torque[s, c] = 0.0
             continue
         a = pairs[s, 0]
         b = pairs[s, 1]
@@ -727,11 +732,12 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
             nb += 1
             stretch[s] = np.sqrt(d2)
             angle[s] = 2.0 * np.arccos(min(dot, 1.0))
-            for c in range(6):
+            for c in range(3):
                 slot_ft[qa, c] = 0.0
                 slot_ft[qb, c] = 0.0
-            slot_ft[qa, 6] = e
-            slot_ft[qb, 6] = e
+                sp_torque[s, c] = 0.0
+            slot_ft[qa, 3] = e
+            slot_ft[qb, 3] = e
             continue
         wmx = 0.5 * (omega[a, 0] + omega[b, 0])
         wmy = 0.5 * (omega[a, 1] + omega[b, 1])
@@ -745,20 +751,17 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         fy = kp * dy + ep * Dy
         fz = kp * dz + ep * Dz
         tx, ty, tz = _cross(0.5 * lx, 0.5 * ly, 0.5 * lz, fx, fy, fz)
+        sp_torque[s, 0] = tx
+        sp_torque[s, 1] = ty
+        sp_torque[s, 2] = tz
         slot_ft[qa, 0] = fx
         slot_ft[qa, 1] = fy
         slot_ft[qa, 2] = fz
+        slot_ft[qa, 3] = e
         slot_ft[qb, 0] = -fx
         slot_ft[qb, 1] = -fy
         slot_ft[qb, 2] = -fz
-        slot_ft[qa, 3] = tx      # the same torque on both ends: (mid - x_a) x F = (mid - x_b) x (-F)
-        slot_ft[qa, 4] = ty
-        slot_ft[qa, 5] = tz
-        slot_ft[qb, 3] = tx
-        slot_ft[qb, 4] = ty
-        slot_ft[qb, 5] = tz
-        slot_ft[qa, 6] = e
-        slot_ft[qb, 6] = e
+        slot_ft[qb, 3] = e
     return nb
 
 
@@ -774,7 +777,7 @@ def spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot):
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
-                 ext_force, mat, sp_ptr, slot_ft,
+                 ext_force, mat, sp_ptr, sp_idx, slot_ft, sp_torque,
                  nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
@@ -794,7 +797,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     run_substeps's candidate-list check of the next substep, done here to save a launch.
 
     Fracture energy, eq. (3)-(4), gathered with the spring forces: w_out[i] = W_I = the
-    sum of the energy column slot_ft[q, 6] over the element's CSR slots, i.e. over its
+    sum of the energy column slot_ft[q, 3] over the element's CSR slots, i.e. over its
     springs intact at the start of the step (those breaking in this step count with their
     energy at break; spring_pass writes 0 for the others). With detect, an active EDEM
     element with R_max = (C_B / (W_I / m))^2 < r gets frac[i] = 1; returns how many.
@@ -914,10 +917,11 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             fx += slot_ft[q, 0]
             fy += slot_ft[q, 1]
             fz += slot_ft[q, 2]
-            tx += slot_ft[q, 3]
-            ty += slot_ft[q, 4]
-            tz += slot_ft[q, 5]
-            w += slot_ft[q, 6]
+            s = sp_idx[q]
+            tx += sp_torque[s, 0]
+            ty += sp_torque[s, 1]
+            tz += sp_torque[s, 2]
+            w += slot_ft[q, 3]
         w_out[i] = w
         if detect and edem[i] and w > 0.0:
             if (mat[oi, C_B] / (w / m)) ** 2 < ri:
@@ -1303,6 +1307,20 @@ def kinematic_advance(dt, kin_pose, kin_next):
 
 
 @njit(cache=True)
+def _grid(pos, use, h_min, max_cells, cell_start, cell_elems, elem_cell):
+    """grid_params + grid_build of the used elements' current positions; cell_start is
+    replaced by a larger array when the grid needs more cells. Returns (ok, lo, h, dims,
+    cell_start); ok False when a position is not finite."""
+    ok, lo, h, dims = grid_params(pos, use, h_min, max_cells)
+    if ok:
+        ncell = dims[0] * dims[1] * dims[2]
+        if ncell + 1 > cell_start.shape[0]:
+            cell_start = np.zeros(2 * ncell + 1, np.int64)
+        grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
+    return ok, lo, h, dims, cell_start
+
+
+@njit(cache=True)
 def _grow1(a, n):
     b = np.empty(max(n, 2 * a.shape[0]), a.dtype)
     b[:a.shape[0]] = a
@@ -1321,13 +1339,13 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 slot_ft, sp_slot, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 slot_ft, sp_torque, sp_slot, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
-    slot_ft (2 S, 8) and sp_slot (S, 2): scratch of spring_pass's per-end output.
+    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2): scratch of spring_pass's output.
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1380,7 +1398,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
         nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                         slot_ft, sp_energy, sp_stretch, sp_angle, sp_broke)
+                         slot_ft, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1433,28 +1451,20 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         if n_moved > local_max:
             rebuild = True
         if n_moved > 0 and not rebuild:
-            ok, lo, h, dims = grid_params(pos, use, h_local, max_cells)
+            ok, lo, h, dims, cell_start = _grid(pos, use, h_local, max_cells, cell_start, cell_elems, elem_cell)
             if not ok:
                 status = 1
                 break
-            ncell = dims[0] * dims[1] * dims[2]
-            if ncell + 1 > cell_start.shape[0]:
-                cell_start = np.zeros(2 * ncell + 1, np.int64)
-            grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
             if local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cell_elems, sp_ptr,
                              sp_other, sp_idx, intact, marks, counts, nbr_stride, nbr_idx, disp2, pos_ref):
                 n_refreshes += 1
             else:
                 rebuild = True
         if rebuild:
-            ok, lo, h, dims = grid_params(pos, use, h_min, max_cells)
+            ok, lo, h, dims, cell_start = _grid(pos, use, h_min, max_cells, cell_start, cell_elems, elem_cell)
             if not ok:
                 status = 1
                 break
-            ncell = dims[0] * dims[1] * dims[2]
-            if ncell + 1 > cell_start.shape[0]:
-                cell_start = np.zeros(2 * ncell + 1, np.int64)
-            grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell)
             while True:
                 cmax = nbr_build(pos, radius, use, skin, lo, h, dims, cell_start, cell_elems, sp_ptr, sp_other,
                                  sp_idx, intact, counts, nbr_stride, nbr_idx, marks)
@@ -1477,7 +1487,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         detect = True
         while True:
             nf = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, slot_ft,
+                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, slot_ft, sp_torque,
                               counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                               poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
                               pos_ref, disp2, edem, detect, w_buf, frac_buf)
@@ -1514,9 +1524,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         s = sp_idx[q]
                         if intact[s]:
                             intact[s] = 0
-                            for c in range(6):
+                            for c in range(3):
                                 slot_ft[sp_slot[s, 0], c] = 0.0
                                 slot_ft[sp_slot[s, 1], c] = 0.0
+                                sp_torque[s, c] = 0.0
                             if nb_tot + 1 > ev_b_int.shape[0]:
                                 ev_b_int = _grow2(ev_b_int, nb_tot + 1)
                                 ev_b_real = _grow2(ev_b_real, nb_tot + 1)
