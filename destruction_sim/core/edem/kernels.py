@@ -663,7 +663,7 @@ def spring_constants(pairs, obj, mat, rest_len, out):
 
 @njit(cache=True, parallel=True)
 def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                slot_ft, sp_torque, energy, stretch, angle, broke):
+                slot_ft, sp_torque, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -673,9 +673,9 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
     and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
-    2 acos|q_a . q_b| > break_angle (cause 2). energy[s] = k_p/2 |dx|^2 (J) is written
+    2 acos|q_a . q_b| > break_angle (cause 2). The energy k_p/2 |dx|^2 (J) is written
     for every spring intact at the start of the step, including those that break now,
-    and 0 for the others.
+    and 0 for the others, into the energy column of both slots.
     Output per spring end: the spring's two CSR slots q = sp_slot[s, 0] (end a) and
     sp_slot[s, 1] (end b) get slot_ft[q] = (force on that end (N), energy (J)), and
     sp_torque[s] = the torque (N m), the same on both ends: (mid - x_a) x F =
@@ -692,7 +692,6 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         qa = sp_slot[s, 0]
         qb = sp_slot[s, 1]
         if not intact[s]:
-            energy[s] = 0.0
             for c in range(4):
                 slot_ft[qa, c] = 0.0
                 slot_ft[qb, c] = 0.0
@@ -723,7 +722,6 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         d2 = dx * dx + dy * dy + dz * dz
         kp = sp_const[s, 0]
         e = 0.5 * kp * d2
-        energy[s] = e
         if d2 > sp_const[s, 2]:
             broke[s] = 1
         elif dot < sp_const[s, 3]:
@@ -1339,13 +1337,14 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 slot_ft, sp_torque, sp_slot, sp_energy, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 slot_ft, sp_torque, sp_slot, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
-    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2): scratch of spring_pass's output.
+    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2): scratch of spring_pass's output
+    (the energy of spring s at its last step is slot_ft[sp_slot[s, 0], 3]).
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1369,6 +1368,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
     spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot)
+    # int32 copies of the indices read every substep (less memory traffic at 1M elements)
+    sp_slot32 = sp_slot.astype(np.int32)
+    sp_idx32 = sp_idx.astype(np.int32)
     nb_tot = 0
     nf_tot = 0
     cell_start = np.zeros(65, np.int64)
@@ -1397,8 +1399,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
-        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                         slot_ft, sp_torque, sp_energy, sp_stretch, sp_angle, sp_broke)
+        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot32,
+                         slot_ft, sp_torque, sp_stretch, sp_angle, sp_broke)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1431,7 +1433,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
                     ev_b_real[nb_tot, 4] = sp_stretch[s]
                     ev_b_real[nb_tot, 5] = sp_angle[s]
-                    ev_b_real[nb_tot, 6] = sp_energy[s]
+                    ev_b_real[nb_tot, 6] = slot_ft[sp_slot[s, 0], 3]
                     ev_b_real[nb_tot, 7] = 0.0
                     nb_tot += 1
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed
@@ -1487,7 +1489,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         detect = True
         while True:
             nf = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx, slot_ft, sp_torque,
+                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx32, slot_ft, sp_torque,
                               counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                               poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
                               pos_ref, disp2, edem, detect, w_buf, frac_buf)
@@ -1541,11 +1543,12 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                             for c in range(3):
                                 ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
                             kp = mat[obj[a], K_P]
-                            ev_b_real[nb_tot, 4] = np.sqrt(2.0 * sp_energy[s] / kp) if kp > 0 else 0.0
+                            es = slot_ft[sp_slot[s, 0], 3]
+                            ev_b_real[nb_tot, 4] = np.sqrt(2.0 * es / kp) if kp > 0 else 0.0
                             dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
                                      + quat[a, 3] * quat[b, 3])
                             ev_b_real[nb_tot, 5] = 2.0 * np.arccos(min(dq, 1.0))
-                            ev_b_real[nb_tot, 6] = sp_energy[s]
+                            ev_b_real[nb_tot, 6] = es
                             ev_b_real[nb_tot, 7] = 0.0
                             nb_tot += 1
             detect = False
