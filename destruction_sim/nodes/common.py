@@ -28,6 +28,7 @@ import traceback
 from typing import Any, Callable, Iterable
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
@@ -156,15 +157,25 @@ class FrameAcker:
             msg.header.frame_id = ""
         self.pub.publish(msg)
 
-    def ack(self, frame: int, stamp=None) -> None:
+    def ack(self, frame: int, stamp=None, delivered=()) -> None:
+        """Ack ``frame``. ``delivered``: publishers of the frame's outputs whose readers must
+        have acknowledged them first (at most DELIVERY_WAIT_S each): a node killed after its
+        ack then loses none of the frames it acked (reliable samples still in the writer's
+        queue die with the process)."""
         self.got_first_frame = True
         if not self.enabled:
             return
+        for p in delivered:
+            p.wait_for_all_acked(Duration(seconds=DELIVERY_WAIT_S))
         msg = FrameAck(kind=FrameAck.KIND_FRAME, node=self.name, frame=int(frame))
         if stamp is not None:
             msg.header.stamp = stamp
         self.pub.publish(msg)
 
+
+# FrameAcker.ack: the longest wait (s) for a frame's outputs to be acknowledged by their
+# readers before the frame is acked (a dead or stalled reader must not stop the graph)
+DELIVERY_WAIT_S = 2.0
 
 MATCH_REPORT_PREFIX = "matched "
 

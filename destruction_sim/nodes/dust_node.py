@@ -132,7 +132,9 @@ class DustNode(Node):
         self.pub.publish(self.grid_msg(frame, marker.header.stamp))
         self.counts["/dust/grid"] += 1
         self.frames += 1
-        self.acker.ack(frame, marker.header.stamp)
+        # a 64^3 grid is ~1 MB: under load two of them were still in the writer's queue when
+        # a restart test killed this node, and were lost though acked
+        self.acker.ack(frame, marker.header.stamp, delivered=(self.pub,))
 
     def grid_msg(self, frame: int, stamp) -> DustGrid:
         g = self.sim.grid
