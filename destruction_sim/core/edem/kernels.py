@@ -1319,13 +1319,6 @@ def _grid(pos, use, h_min, max_cells, cell_start, cell_elems, elem_cell):
 
 
 @njit(cache=True)
-def _grow1(a, n):
-    b = np.empty(max(n, 2 * a.shape[0]), a.dtype)
-    b[:a.shape[0]] = a
-    return b
-
-
-@njit(cache=True)
 def _grow2(a, n):
     b = np.empty((max(n, 2 * a.shape[0]), a.shape[1]), a.dtype)
     b[:a.shape[0]] = a
@@ -1343,7 +1336,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
-    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2): scratch of spring_pass's output
+    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2) int32: scratch of spring_pass's output
     (the energy of spring s at its last step is slot_ft[sp_slot[s, 0], 3]).
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
@@ -1368,8 +1361,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
     spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot)
-    # int32 copies of the indices read every substep (less memory traffic at 1M elements)
-    sp_slot32 = sp_slot.astype(np.int32)
+    # an int32 copy of the index read every substep (less memory traffic at 1M elements;
+    # sp_slot is int32 scratch already)
     sp_idx32 = sp_idx.astype(np.int32)
     nb_tot = 0
     nf_tot = 0
@@ -1399,7 +1392,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
-        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot32,
+        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
                          slot_ft, sp_torque, sp_stretch, sp_angle, sp_broke)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
@@ -1477,8 +1470,6 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             for i in range(n):
                 for c in range(3):
                     pos_ref[i, c] = pos[i, c]
-            for i in range(n):
-                disp2[i] = 0.0
             rebuild = False
             n_rebuilds += 1
         if verify_lists:

@@ -494,7 +494,7 @@ class EdemSim:
         if sc is None or sc["n"] != n or sc["S"] != S:
             self._scratch = dict(
                 n=n, S=S, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
-                omega_o=np.empty((n, 3)), slot_ft=np.zeros((2 * S, 4)), sp_torque=np.zeros((S, 3)), sp_slot=np.zeros((S, 2), np.int64),
+                omega_o=np.empty((n, 3)), slot_ft=np.zeros((2 * S, 4)), sp_torque=np.zeros((S, 3)), sp_slot=np.zeros((S, 2), np.int32),
                 sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
                 sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
                 w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
