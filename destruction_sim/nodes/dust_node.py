@@ -54,6 +54,9 @@ class DustNode(Node):
             vorticity=declare(self, "vorticity", d.vorticity, "1, vorticity confinement strength", 0.0, 100.0),
             buoyancy=declare(self, "buoyancy", d.buoyancy, "m^4 kg^-1 s^-2, upward acceleration per kg/m^3 "
                              "of dust (negative: dusty air sinks)", -1e6, 1e6),
+            max_buoyancy_acceleration=declare(self, "max_buoyancy_acceleration", d.max_buoyancy_acceleration,
+                                              "m/s^2, cap on |buoyancy x density| (default g: dust denser "
+                                              "than air falls at most in free fall)", 1e-6, 1e6),
             settling_velocity=declare(self, "settling_velocity", d.settling_velocity,
                                       "m/s, downward settling speed of the dust", 0.0, 10.0),
             density_dissipation=declare(self, "density_dissipation", d.density_dissipation, "1/s", 0.0, 1e3),

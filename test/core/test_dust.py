@@ -195,6 +195,48 @@ def test_puff_rises_or_sinks_with_its_buoyancy_sign():
     assert z_down < z0 - 0.05
 
 
+def test_dense_dust_falls_no_faster_than_free_fall():
+    # 1e4 kg/m^3 in one cell: the linear law alone would add 8.2e4 m/s per 1/60 s step; the
+    # cap (g) bounds the fall by g t, and the flux advection needs only a few substeps
+    sim = DustSim(grid(), DustParams(boundary="closed", vorticity=0.0, settling_velocity=0.0, detail=False))
+    h = sim.grid.cell_size
+    sim.add_sources([[0.5, 0.5, 0.8]], [[0, 0, 0]], [1e4 * h ** 3])
+    m0 = sim.total_mass()
+    t = 0.0
+    for _ in range(30):
+        sim.step(1 / 60)
+        t += 1 / 60
+        assert np.abs(sim.w).max() <= 9.81 * t * 1.001
+        assert sim.flux_substeps <= 4
+    assert centre_of_mass_z(sim) < 0.8 - 0.05      # it fell
+    assert sim.total_mass() == pytest.approx(m0, rel=1e-5)
+
+
+def test_buoyancy_cap_leaves_thin_dust_exactly_as_the_linear_law():
+    runs = []
+    for cap in (9.81, 1e6):
+        sim = DustSim(grid(), DustParams(boundary="closed", buoyancy=-8.0, max_buoyancy_acceleration=cap,
+                                         detail=False))
+        sim.add_sources([[0.5, 0.5, 0.5]], [[0, 0, 0]], [1e-4], splat=True)
+        assert 8.0 * sim.density.max() < 9.81       # the linear regime throughout
+        for _ in range(30):
+            sim.step(1 / 60)
+        runs.append(sim)
+    a, b = runs
+    assert np.array_equal(a.density, b.density) and np.array_equal(a.w, b.w)
+    assert np.abs(a.w).max() > 0.01                 # it moved
+
+
+def test_a_step_that_would_need_unbounded_flux_substeps_is_refused():
+    sim = DustSim(grid(), DustParams(boundary="closed", vorticity=0.0, buoyancy=0.0, detail=False))
+    sim.add_sources([[0.5, 0.5, 0.5]], [[0, 0, 0]], [1e-3])
+    random_velocity(sim)
+    for f in (sim.u, sim.v, sim.w):
+        f *= 1e3   # ~1e3 m/s; not what the solver makes from its own sources, but a caller could
+    with pytest.raises(FloatingPointError, match="Courant number"):
+        sim.step(10.0)
+
+
 @pytest.mark.parametrize("density_advection", ["flux", "semi_lagrangian"])
 def test_settling_moves_dust_down_at_the_settling_speed_and_deposits_it(density_advection):
     ws = 0.2

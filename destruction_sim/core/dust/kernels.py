@@ -188,13 +188,15 @@ def subtract_gradient(u, v, w, phi, inv_h, open_x, open_y, open_z_top):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def add_buoyancy(w, rho, coef_dt):
-    """w += dt * b * rho on interior z-faces (rho averaged over the two cells)."""
+def add_buoyancy(w, rho, coef_dt, lim_dt):
+    """w += clip(dt * b * rho, -lim_dt, lim_dt) on interior z-faces (rho averaged over the two
+    cells; lim_dt = the largest buoyancy acceleration times dt, m/s)."""
     nz1, ny, nx = w.shape
     for k in prange(1, nz1 - 1):
         for j in range(ny):
             for i in range(nx):
-                w[k, j, i] += coef_dt * F32(0.5) * (rho[k - 1, j, i] + rho[k, j, i])
+                b = coef_dt * F32(0.5) * (rho[k - 1, j, i] + rho[k, j, i])
+                w[k, j, i] += min(max(b, -lim_dt), lim_dt)
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
@@ -258,10 +260,10 @@ def vorticity_force(u, v, w, eps_h_dt, inv_h, fx, fy, fz, wx, wy, wz, wmag):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def add_cell_force_to_faces(u, v, w, fx, fy, fz, rho, coef_dt):
+def add_cell_force_to_faces(u, v, w, fx, fy, fz, rho, coef_dt, lim_dt):
     """Add a cell-centred velocity increment (fx, fy, fz) to the interior faces (mean of the
-    two cells), and the buoyancy dt * b * rho to the interior z-faces (``add_buoyancy``;
-    coef_dt = b * dt, 0 for none)."""
+    two cells), and the buoyancy dt * b * rho, clipped to +-lim_dt, to the interior z-faces
+    (``add_buoyancy``; coef_dt = b * dt, 0 for none)."""
     nz, ny, nx = fx.shape
     hf = F32(0.5)
     for k in prange(nz):
@@ -274,7 +276,8 @@ def add_cell_force_to_faces(u, v, w, fx, fy, fz, rho, coef_dt):
         if k > 0:
             for j in range(ny):
                 for i in range(nx):
-                    w[k, j, i] += hf * ((fz[k - 1, j, i] + fz[k, j, i]) + coef_dt * (rho[k - 1, j, i] + rho[k, j, i]))
+                    b = hf * coef_dt * (rho[k - 1, j, i] + rho[k, j, i])
+                    w[k, j, i] += hf * (fz[k - 1, j, i] + fz[k, j, i]) + min(max(b, -lim_dt), lim_dt)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")

@@ -68,7 +68,11 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   velocity).  ``'open'``: the floor (z = grid bottom) stays free-slip, the
   other five faces are open (phi = 0, clean air flows in, dust flows out).
 * Dust: a density field (kg/m^3) with buoyancy f_z = buoyancy * rho (default
-  -g / rho_air: dusty air is heavier and sinks; a positive value makes it rise)
+  -g / rho_air: dusty air is heavier and sinks; a positive value makes it rise),
+  its magnitude capped at ``max_buoyancy_acceleration`` (default g: the linear
+  law holds for dust much thinner than air; dust far denser falls at most in
+  free fall, and the cap keeps a near-solid cell from driving the flow at
+  absurd speeds)
   and a settling velocity w_s (m/s, default the Stokes speed of a 1 um granite
   grain) applied as a conservative upwind flux; what settles out of the bottom
   cells lands on the floor (``deposited`` per column, ``mass_deposited``).
@@ -99,6 +103,7 @@ ENCODING_FLOAT16 = 2
 _ENC_NAMES = {"float32": ENCODING_FLOAT32, "uint8": ENCODING_UINT8, "float16": ENCODING_FLOAT16}
 MAX_DENSITY = 1.0e30   # kg/m^3, most a source may put in one cell: float32 grid, headroom for advection sums
 MAX_SOURCE_SPEED = 1.0e4   # m/s, fastest dust source velocity accepted (fragments fly at tens of m/s)
+MAX_FLUX_SUBSTEPS = 4096   # most flux-advection substeps one step may take (a Courant number of ~4000)
 
 
 @dataclass
@@ -109,6 +114,7 @@ class DustParams:
     advection: str = "semi_lagrangian"     # or 'maccormack'
     vorticity: float = 2.0                 # 1, confinement strength epsilon
     buoyancy: float = -9.81 / 1.2          # m^4 kg^-1 s^-2: w acceleration per kg/m^3 of dust
+    max_buoyancy_acceleration: float = 9.81  # m/s^2, cap on |buoyancy * rho| (free fall)
     settling_velocity: float = 3.15e-4     # m/s, downward (Stokes, 1 um granite grain)
     density_dissipation: float = 0.0       # 1/s
     velocity_dissipation: float = 0.0      # 1/s
@@ -137,6 +143,8 @@ class DustParams:
             raise ValueError("detail_backtrace must be 'rk2' or 'euler'")
         if self.detail_period <= 0:
             raise ValueError("detail_period must be > 0")
+        if not self.max_buoyancy_acceleration > 0:
+            raise ValueError("max_buoyancy_acceleration must be > 0 (m/s^2)")
 
 
 def _eigs(n, kind):
@@ -382,13 +390,14 @@ class DustSim:
         t0 = _t.perf_counter()
         rho = self._fields[0]
         # forces, both evaluated on the velocity at the start of the step
+        lim = np.float32(p.max_buoyancy_acceleration * dt)   # m/s, buoyancy's largest velocity change
         if p.vorticity != 0.0:
             fx, fy, fz, wx, wy, wz, wm = self._scratch
             K.vorticity_force(self.u, self.v, self.w, np.float32(p.vorticity * h * dt), np.float32(1.0 / h),
                               fx, fy, fz, wx, wy, wz, wm)
-            K.add_cell_force_to_faces(self.u, self.v, self.w, fx, fy, fz, rho, np.float32(p.buoyancy * dt))
+            K.add_cell_force_to_faces(self.u, self.v, self.w, fx, fy, fz, rho, np.float32(p.buoyancy * dt), lim)
         elif p.buoyancy != 0.0:
-            K.add_buoyancy(self.w, rho, np.float32(p.buoyancy * dt))
+            K.add_buoyancy(self.w, rho, np.float32(p.buoyancy * dt), lim)
         self._enforce_walls()
         t1 = _t.perf_counter()
         # velocity self-advection
@@ -483,6 +492,12 @@ class DustSim:
         p = self.params
         ws = np.float32(p.settling_velocity)
         c = self._out_speed * dt / self.grid.cell_size   # of the projected velocity (``project``)
+        if not c <= MAX_FLUX_SUBSTEPS * K.FLUX_CFL:   # also NaN
+            raise FloatingPointError(
+                f"dust flow too fast for the step: {self._out_speed:.3g} m/s out of one cell of "
+                f"{self.grid.cell_size:g} m in dt = {dt:g} s is a Courant number of {c:.3g}; the flux "
+                f"advection would need more than {MAX_FLUX_SUBSTEPS} substeps (smaller steps, or smaller "
+                f"source velocities / buoyancy)")
         n_sub = max(1, int(np.ceil(c / K.FLUX_CFL)))
         self.courant = c
         self.flux_substeps = n_sub
