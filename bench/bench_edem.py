@@ -10,8 +10,8 @@ the packed 2048-element wall side by side on the floor, as one object (the same
 per-element structure, so the cost per element-substep can be compared across sizes).
 Timed over a fixed number of substeps after a 5-substep warm-up (numba compilation
 excluded; the warm-up time is reported as "first_call"). memory/element counts the
-element state, springs, CSR and scratch arrays (EdemSim.memory_bytes), not the per-call
-candidate list and grid (~0.4 kB more per element). Threads: numba's default (all cores) and 1.
+element state, springs, CSR, the candidate lists and grid kept between calls and the scratch
+arrays (EdemSim.memory_bytes). Threads: numba's default (all cores) and 1.
 
 --yade: the 2048-element wall_ball scene (wall + rigid ball at 20 m/s, impact included)
 for the same number of substeps, same dt and the same sphere positions, in our code and
@@ -76,7 +76,7 @@ def make_sim(shape, pr):
 
 def time_sim(sim, steps):
     """(element-substeps/s, first call s incl. compilation, steps) over ``steps`` substeps
-    run in one call (the candidate list is rebuilt at the start of each call)."""
+    run in one call (the candidate lists, built in the warm-up, persist into it)."""
     t = time.perf_counter()
     sim._run(5)  # warm-up (and compile on the first call)
     first = time.perf_counter() - t

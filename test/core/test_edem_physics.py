@@ -252,6 +252,83 @@ def test_candidate_lists_hold_every_contact_through_an_impact():
     assert sim.candidates_missed == 0
 
 
+def test_one_substep_per_call_is_bit_identical_to_one_long_call():
+    """The candidate lists persist between calls: stepping wall_ball through the impact one
+    substep per call (EdemSim.step) gives the very state, events and list builds of one call
+    of all the substeps (a full build per call would reorder rows, and cost ~2 substeps)."""
+    from destruction_sim.core import scene
+    a, b = scene.load("wall_ball"), scene.load("wall_ball")
+    n = 1200
+    ea = a._run(n)
+    eb = [b.step() for _ in range(n)]
+    assert a.elements_fractured > 0 and a.springs_broken > 500
+    for f in ("pos", "vel", "quat", "omega", "intact", "active"):
+        assert np.array_equal(getattr(a.state, f), getattr(b.state, f)), f
+    assert (a.list_rebuilds, a.list_refreshes) == (b.list_rebuilds, b.list_refreshes)
+    assert a.list_rebuilds < 10
+    assert np.array_equal(ea[1].spring, np.concatenate([e.spring_breaks.spring for e in eb]))
+    assert np.array_equal(ea[2].w_i, np.concatenate([e.element_fractures.w_i for e in eb]))
+
+
+def test_candidate_lists_follow_what_a_caller_changes_between_calls(block):
+    """Between calls a caller may move elements, break springs, switch elements off and on:
+    the next call's lists still hold every contact (brute-force check each substep), and
+    without the start-of-call checks (the lists told nothing changed) they would not."""
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000)
+    sim.add_floor(0.0)
+    sim.add_edem_object("block", shape, pr, _mat())
+    sim.verify_candidate_lists = True
+    sim._run(20)
+    s, sc = sim.state, sim._scratch
+    assert sim.list_rebuilds == 1
+
+    def missed_if_unchecked(pretend):
+        """Misses on the current state if the lists were taken as they are (pretend() makes
+        the kept references say nothing changed)."""
+        saved = {k: sc[k].copy() for k in ("counts", "nbr_idx", "pos_ref", "intact_ref", "use")}
+        pretend()
+        used = (s.active.astype(bool) & s.small.astype(bool)).astype(np.uint8)
+        m = K.verify_candidates(s.pos, s.radius, used, s.sp_ptr, s.sp_other, s.sp_idx, s.intact, sc["counts"],
+                                int(sc["lists_i"][1]), sc["nbr_idx"])
+        for k, v in saved.items():
+            sc[k][...] = v
+        return m
+
+    # 1. an element put onto another (no spring between them), far from where it was
+    bonded = set(map(tuple, s.pairs.tolist()))
+    j = next(j for j in range(1, s.n_elements) if (0, j) not in bonded and np.linalg.norm(s.pos[j] - s.pos[0]) > 0.1)
+    s.pos[0] = s.pos[j] + [1.5 * R, 0, 0]
+    s.vel[0] = 0.0
+
+    def same_place():
+        sc["pos_ref"][0] = s.pos[0]
+    assert missed_if_unchecked(same_place) > 0
+    before = sim.list_refreshes + sim.list_rebuilds
+    sim._run(5)
+    assert sim.list_refreshes + sim.list_rebuilds > before
+    assert sim.candidates_missed == 0
+    # 2. springs broken by the caller between elements in contact
+    d = np.linalg.norm(s.pos[s.pairs[:, 1]] - s.pos[s.pairs[:, 0]], axis=1)
+    cut = np.flatnonzero(s.intact.astype(bool) & (d < 2 * R))[:10]
+    assert len(cut) == 10
+    s.intact[cut] = 0
+
+    def still_intact():
+        sc["intact_ref"][...] = s.intact
+    assert missed_if_unchecked(still_intact) > 0
+    sim._run(5)
+    assert sim.candidates_missed == 0
+    # 3. an element switched off for a call, then on again
+    s.active[7] = 0
+    sim._run(3)
+    s.active[7] = 1
+    rebuilds = sim.list_rebuilds
+    sim._run(3)
+    assert sim.list_rebuilds == rebuilds + 1
+    assert sim.candidates_missed == 0
+
+
 def test_chain_stiffness_is_springs_in_series():
     n, k, F = 8, 3.0e5, 20.0
     pos = np.c_[np.arange(n) * 2 * R, np.zeros(n), np.zeros(n)]

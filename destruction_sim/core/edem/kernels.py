@@ -1333,7 +1333,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  slot_ft, sp_torque, sp_slot, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
-                 ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists):
+                 ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
+                 lists_i, lists_f, counts, nbr_idx, pos_ref, disp2, use, intact_ref,
+                 cell_start, cell_elems, elem_cell):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
     slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2) int32: scratch of spring_pass's output
@@ -1343,14 +1345,26 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
     W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
     Contact candidates: the uniform grid (cell >= element diameter + skin, 27-cell search)
-    builds a candidate list of pairs closer than r_i + r_j + skin at the start of each call.
-    When elements have moved more than skin/2 since their last build, their rows are
+    builds a candidate list of pairs closer than r_i + r_j + skin. The lists persist from
+    call to call (below); they are built when there are none yet. When elements have moved more than skin/2 since their last build, their rows are
     refreshed (local_refresh) if they are at most 1/8 of the elements, else all rows are
     rebuilt; either way no contact is missed. The large-body pass searches the current grid
     with the body's radius + largest element radius + skin (an element moves less than
     skin from where the grid binned it).
     verify_lists (bool, for tests): count, every substep, by brute force, the pairs in
     contact missing from the lists (O(n^2)).
+    The lists between calls (the caller keeps these arrays; all zeros: no lists yet):
+    lists_i int64 (5,): valid, row width, grid dims; lists_f (6,): grid lo (m), cell size
+    (m), the skin and h_min they were built with; counts (n,) int64 and nbr_idx (the rows;
+    replaced by a larger array when they widen, returned), pos_ref (n, 3) and disp2 (n,)
+    (where each row was built, and the displacement since), use (n,) uint8 (the elements
+    listed), intact_ref (S,) uint8 (the springs intact when the call ended), and the grid
+    cell_start (returned: it may grow), cell_elems, elem_cell (n,) int64. A call starts from
+    them after checking what the caller may have changed since: elements listed that were
+    not, or a spring made intact again, or another skin: rebuilt; springs broken since: their pairs
+    appended; elements moved: disp2 from the current positions, so the usual refresh rules
+    apply. So one substep per call costs what a substep in a long call costs (a full build
+    is ~2x a substep).
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed) with
     status 0 ok, 1 non-finite state."""
@@ -1366,22 +1380,40 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     sp_idx32 = sp_idx.astype(np.int32)
     nb_tot = 0
     nf_tot = 0
-    cell_start = np.zeros(65, np.int64)
-    cell_elems = np.empty(n, np.int64)
-    elem_cell = np.empty(n, np.int64)
-    use = np.empty(n, np.uint8)
-    pos_ref = np.empty((n, 3))
-    counts = np.empty(n, np.int64)
-    nbr_stride = 17                   # candidate row width (16 + a scratch slot); widened on overflow
-    nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
-    disp2 = np.zeros(n)               # |x - pos_ref|^2 after each element pass (m^2)
     max_cells = max_cells_factor * n + 64
-    lo = np.zeros(3)
-    h = h_min
-    dims = np.ones(3, np.int64)
     status = 0
     done = 0
-    rebuild = True
+    # the candidate lists of the previous call, unless the caller changed what they rest on
+    rebuild = not (lists_i[0] == 1 and lists_f[4] == skin and lists_f[5] == h_min)
+    for i in range(n):
+        u = 1 if (active[i] and small[i]) else 0
+        if u > use[i]:       # listed now, not then (one no longer listed is skipped as inactive)
+            rebuild = True
+        use[i] = u
+    nbr_stride = lists_i[1] if not rebuild else 17   # row width (16 + a scratch slot); widened on overflow
+    if nbr_idx.shape[0] < nbr_stride * n + 1:
+        nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
+    if cell_start.shape[0] < 65:
+        cell_start = np.zeros(65, np.int64)
+    lo = lists_f[0:3].copy()
+    h = lists_f[3] if not rebuild else h_min
+    dims = lists_i[2:5].copy()
+    if not rebuild:
+        for s in range(pairs.shape[0]):
+            if intact[s] == intact_ref[s]:
+                continue
+            if intact[s]:      # bonded again: the pair must leave the rows
+                rebuild = True
+                break
+            if not (_row_append(pairs[s, 0], pairs[s, 1], counts, nbr_stride, nbr_idx)
+                    and _row_append(pairs[s, 1], pairs[s, 0], counts, nbr_stride, nbr_idx)):
+                rebuild = True
+                break
+    if not rebuild:
+        for i in range(n):   # |x - pos_ref|^2 (m^2), as the element pass leaves it
+            disp2[i] = ((pos[i, 0] - pos_ref[i, 0]) ** 2 + (pos[i, 1] - pos_ref[i, 1]) ** 2
+                        + (pos[i, 2] - pos_ref[i, 2]) ** 2) if use[i] else 0.0
+    lists_i[0] = 0           # valid again once the call ends well
     n_rebuilds = 0
     n_refreshes = 0
     n_missed = 0
@@ -1553,5 +1585,16 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         omega, omega_o = omega_o, omega
         kin_pose[:] = kin_next
         done += 1
+    if status == 0 and not rebuild:
+        lists_i[0] = 1
+        lists_i[1] = nbr_stride
+        for c in range(3):
+            lists_i[2 + c] = dims[c]
+            lists_f[c] = lo[c]
+        lists_f[3] = h
+        lists_f[4] = skin
+        lists_f[5] = h_min
+        for s in range(pairs.shape[0]):
+            intact_ref[s] = intact[s]
     return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
-            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed)
+            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed, nbr_idx, cell_start)

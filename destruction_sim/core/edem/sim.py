@@ -491,14 +491,20 @@ class EdemSim:
         s = self.state
         n, S = s.n_elements, s.n_springs
         sc = getattr(self, "_scratch", None)
-        if sc is None or sc["n"] != n or sc["S"] != S:
+        if sc is None or sc["n"] != n or sc["S"] != S or sc["state"] is not s:
+            # (a new scratch has no candidate lists: the next call builds them)
             self._scratch = dict(
-                n=n, S=S, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
+                n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
                 omega_o=np.empty((n, 3)), slot_ft=np.zeros((2 * S, 4)), sp_torque=np.zeros((S, 3)), sp_slot=np.zeros((S, 2), np.int32),
                 sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
                 sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
                 w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
-                marks=np.zeros((numba.config.NUMBA_NUM_THREADS, n), np.uint8))
+                marks=np.zeros((numba.config.NUMBA_NUM_THREADS, n), np.uint8),
+                # candidate lists and grid kept from call to call (kernels.run_substeps)
+                lists_i=np.zeros(5, np.int64), lists_f=np.zeros(6), counts=np.zeros(n, np.int64),
+                nbr_idx=np.zeros(17 * n + 1, np.int64), pos_ref=np.zeros((n, 3)), disp2=np.zeros(n),
+                use=np.zeros(n, np.uint8), intact_ref=np.zeros(S, np.uint8), cell_start=np.zeros(65, np.int64),
+                cell_elems=np.zeros(n, np.int64), elem_cell=np.zeros(n, np.int64))
         return self._scratch
 
     @property
@@ -545,11 +551,13 @@ class EdemSim:
             sc["slot_ft"], sc["sp_torque"], sc["sp_slot"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
-            bool(self.verify_candidate_lists))
+            bool(self.verify_candidate_lists), sc["lists_i"], sc["lists_f"], sc["counts"], sc["nbr_idx"],
+            sc["pos_ref"], sc["disp2"], sc["use"], sc["intact_ref"], sc["cell_start"], sc["cell_elems"],
+            sc["elem_cell"])
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-         evbi, evbr, evfi, evfr, nreb, nref, nmiss) = out
+         evbi, evbr, evfi, evfr, nreb, nref, nmiss, sc["nbr_idx"], sc["cell_start"]) = out
         self.list_rebuilds += nreb
         self.list_refreshes += nref
         self.candidates_missed += nmiss
