@@ -89,6 +89,18 @@ def _qrot(qx, qy, qz, qw, vx, vy, vz):
 
 
 @njit(cache=True, inline="always")
+def _qrot_scaled(qx, qy, qz, qw, vx, vy, vz, c):
+    """The rotation of the unit quaternion q / |q| applied to v, given c = 2 / |q|^2
+    (no square root): v' = v + w t + u x t with t = c (u x v)."""
+    tx, ty, tz = _cross(qx, qy, qz, vx, vy, vz)
+    tx *= c
+    ty *= c
+    tz *= c
+    cx, cy, cz = _cross(qx, qy, qz, tx, ty, tz)
+    return vx + qw * tx + cx, vy + qw * ty + cy, vz + qw * tz + cz
+
+
+@njit(cache=True, inline="always")
 def _qrot_inv(qx, qy, qz, qw, vx, vy, vz):
     return _qrot(-qx, -qy, -qz, qw, vx, vy, vz)
 
@@ -668,7 +680,7 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
     frame at creation and R_m the rotation of q_m = normalise(q_a + q_b) (q_b sign-aligned
-    with q_a). Force on a: F = k_p dx + eta_p D, on b: -F, both applied at the bond
+    with q_a; applied as _qrot_scaled of q_a + q_b, without the square root). Force on a: F = k_p dx + eta_p D, on b: -F, both applied at the bond
     midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
     and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
@@ -707,12 +719,8 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
             bx, by, bz, bw = -bx, -by, -bz, -bw
             dot = -dot
         mx, my, mz, mw = ax + bx, ay + by, az + bz, aw + bw
-        inv = 1.0 / np.sqrt(mx * mx + my * my + mz * mz + mw * mw)
-        mx *= inv
-        my *= inv
-        mz *= inv
-        mw *= inv
-        r0x, r0y, r0z = _qrot(mx, my, mz, mw, rest[s, 0], rest[s, 1], rest[s, 2])
+        r0x, r0y, r0z = _qrot_scaled(mx, my, mz, mw, rest[s, 0], rest[s, 1], rest[s, 2],
+                                     2.0 / (mx * mx + my * my + mz * mz + mw * mw))
         lx = pos[b, 0] - pos[a, 0]
         ly = pos[b, 1] - pos[a, 1]
         lz = pos[b, 2] - pos[a, 2]
