@@ -680,8 +680,8 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
     frame at creation and R_m the rotation of q_m = normalise(q_a + q_b) (q_b sign-aligned
-    with q_a; applied as _qrot_scaled of q_a + q_b, without the square root). Force on a: F = k_p dx + eta_p D, on b: -F, both applied at the bond
-    midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
+    with q_a; applied as _qrot_scaled of q_a + q_b, without the square root). Force on a:
+    F = k_p dx + eta_p D, on b: -F, both applied at the bond midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
     and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
@@ -1354,8 +1354,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     W_I/m, R_max, mass, x y z, vx vy vz, qx qy qz qw, r_dust, gs_m.
     Contact candidates: the uniform grid (cell >= element diameter + skin, 27-cell search)
     builds a candidate list of pairs closer than r_i + r_j + skin. The lists persist from
-    call to call (below); they are built when there are none yet. When elements have moved more than skin/2 since their last build, their rows are
-    refreshed (local_refresh) if they are at most 1/8 of the elements, else all rows are
+    call to call (below); they are built when there are none yet. When elements have moved
+    more than skin/2 since their last build, their rows are refreshed (local_refresh) if they are at most 1/8 of the elements, else all rows are
     rebuilt; either way no contact is missed. The large-body pass searches the current grid
     with the body's radius + largest element radius + skin (an element moves less than
     skin from where the grid binned it).
@@ -1369,13 +1369,14 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     listed), intact_ref (S,) uint8 (the springs intact when the call ended), and the grid
     cell_start (returned: it may grow), cell_elems, elem_cell (n,) int64. A call starts from
     them after checking what the caller may have changed since: elements listed that were
-    not, or a spring made intact again, or another skin: rebuilt; springs broken since: their pairs
-    appended; elements moved: disp2 from the current positions, so the usual refresh rules
-    apply. So one substep per call costs what a substep in a long call costs (a full build
-    is ~2x a substep).
+    not, or a spring made intact again, or another skin: rebuilt; springs broken since:
+    their pairs appended; elements moved: disp2 from the current positions, so the usual
+    refresh rules apply (radii are taken as unchanged, as EdemSim keeps them). So one
+    substep per call costs what a substep in a long call costs (a full build is ~2x a
+    substep).
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
-    Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed) with
-    status 0 ok, 1 non-finite state."""
+    Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
+    nbr_idx, cell_start) with status 0 ok, 1 non-finite state."""
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
