@@ -110,6 +110,9 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
         done = k
         if k % int(st["every_n_frames"]):
             return
+        if int(p["states"].count) != drawer.n_elements:
+            stats["frames_skipped"] += 1   # recorded across a spawn, on the other side of its geometry
+            return
         t0 = time.perf_counter()
         img = drawer.draw(p["states"], drawer.intact, p.get("debris"), p.get("dust"))
         times.append(time.perf_counter() - t0)

@@ -59,6 +59,8 @@ class RenderNode(Node):
             ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"))})
         self.frames_drawn = 0
         self.frames_seen = 0
+        self.frames_skipped = 0         # older than the geometry (see _draw)
+        self._held: dict[int, dict] = {}   # newer than the geometry, until it comes
         self.times = []
         self.keep = []                  # frames kept for the contact sheet (subsampled)
         self.writer = None
@@ -88,6 +90,9 @@ class RenderNode(Node):
         waiting, self._waiting = self._waiting, []
         for m in waiting:
             self._on_states(m)
+        held, self._held = self._held, {}
+        for f in sorted(held):
+            self._draw(f, held[f])
 
     def _on_broken_so_far(self, msg: SpringBreaks) -> None:
         self.drawer.break_springs(cv.get(msg, "springs"))
@@ -124,7 +129,19 @@ class RenderNode(Node):
     # ------------------------------------------------------------------ draw
     def _draw(self, frame: int, parts: dict) -> None:
         st = parts["states"]
+        n, have = int(st.count), self.drawer.n_elements
+        if n > have:
+            # a spawn's geometry is still on its way (another topic): drawn once it is here
+            self._held[frame] = parts
+            return
         self.frames_seen += 1
+        if n < have:
+            # from before a spawn whose geometry came first: it cannot be drawn with that one
+            self.frames_skipped += 1
+            self.get_logger().warning(f"frame {frame}: {n} elements, the geometry has {have} (a spawn): "
+                                      "not drawn")
+            self.acker.ack(frame, st.header.stamp)
+            return
         if frame % self.every == 0:
             t0 = time.perf_counter()
             img = self.drawer.draw(st, parts["intact"], parts.get("debris"), parts.get("dust"))
@@ -147,6 +164,7 @@ class RenderNode(Node):
     def report(self) -> dict:
         t = np.asarray(self.times) if self.times else np.zeros(1)
         return {"frames_seen": self.frames_seen, "frames_drawn": self.frames_drawn,
+                "frames_skipped": self.frames_skipped,
                 "render_ms_median": float(np.median(t) * 1e3), "width": self.width, "height": self.height,
                 "video": self.video if self.writer is not None else "",
                 "published": dict(self.counts)}

@@ -46,6 +46,7 @@ class Drawer:
     def __init__(self, st: dict):
         self.st = settings(st)
         self.renderer = None
+        self.n_elements = 0             # of the geometry loaded last
         self.springs = None
         self.intact = None
         self.dirty = False
@@ -77,6 +78,7 @@ class Drawer:
         if old is not None:
             self.intact[:len(old)] = old[:len(springs)]
         self.renderer.set_geometry(g, springs, radii=radii)
+        self.n_elements = int(len(radii))
         self.dirty = True
         if self._broken_before is not None:
             self.break_springs(self._broken_before)
