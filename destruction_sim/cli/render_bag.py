@@ -110,7 +110,7 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
         done = k
         if k % int(st["every_n_frames"]):
             return
-        if int(p["states"].count) != drawer.n_elements:
+        if drawer.geometry_lag(p["states"]) != 0:
             stats["frames_skipped"] += 1   # recorded across a spawn, on the other side of its geometry
             return
         t0 = time.perf_counter()

@@ -29,6 +29,9 @@ from destruction_sim.render.msg_frames import RENDER_DEFAULTS, Drawer
 BREAKS = "/edem/spring_breaks"
 
 
+HELD_FRAMES = 64   # frames kept while a spawn's geometry is on its way (render_node._draw)
+
+
 class RenderNode(Node):
     def __init__(self):
         super().__init__("render_node")
@@ -129,17 +132,20 @@ class RenderNode(Node):
     # ------------------------------------------------------------------ draw
     def _draw(self, frame: int, parts: dict) -> None:
         st = parts["states"]
-        n, have = int(st.count), self.drawer.n_elements
-        if n > have:
+        lag = self.drawer.geometry_lag(st)
+        if lag > 0:
             # a spawn's geometry is still on its way (another topic): drawn once it is here
+            # (the newest HELD_FRAMES frames are kept: realtime mode does not wait)
             self._held[frame] = parts
+            for k in sorted(self._held)[:-HELD_FRAMES]:
+                del self._held[k]
             return
         self.frames_seen += 1
-        if n < have:
+        if lag < 0:
             # from before a spawn whose geometry came first: it cannot be drawn with that one
             self.frames_skipped += 1
-            self.get_logger().warning(f"frame {frame}: {n} elements, the geometry has {have} (a spawn): "
-                                      "not drawn")
+            self.get_logger().warning(f"frame {frame}: {int(st.count)} elements, the geometry has "
+                                      f"{self.drawer.n_elements} (a spawn): not drawn")
             self.acker.ack(frame, st.header.stamp)
             return
         if frame % self.every == 0:

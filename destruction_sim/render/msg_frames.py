@@ -83,6 +83,12 @@ class Drawer:
         if self._broken_before is not None:
             self.break_springs(self._broken_before)
 
+    def geometry_lag(self, states) -> int:
+        """Elements in ``states`` minus those of the loaded geometry: > 0, a spawn's geometry
+        has not come yet; < 0, the frame is from before a spawn whose geometry came first.
+        Only a frame with 0 can be drawn."""
+        return int(states.count) - self.n_elements
+
     def break_springs(self, springs) -> np.ndarray | None:
         """Mark springs broken (copy on write: a frame already queued keeps its own mask).
         Before the geometry is known they are remembered and applied with it."""
