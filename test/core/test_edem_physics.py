@@ -756,3 +756,34 @@ def test_seeded_runs_bit_reproducible_for_any_thread_count(block):
         assert np.array_equal(e1.spring_breaks.spring, e2.spring_breaks.spring)
         assert np.array_equal(e1.spring_breaks.energy, e2.spring_breaks.energy)
         assert np.array_equal(e1.element_fractures.w_i, e2.element_fractures.w_i)
+
+
+def test_quaternion_kernels_match_the_exact_rotation():
+    # _qintegrate against the exponential map exp(w dt / 2) (x) q, over both of its
+    # branches (the Taylor series below |w| dt / 2 = 0.02, sin/cos above), from unit
+    # quaternions and from ones off unit by up to 1e-3 (normalised by the exact 1/sqrt
+    # beyond |e| = 1e-6, by the series below); _qrot_scaled (the spring pass's rotation
+    # by q / |q| without a square root) against _qrot of the normalised q
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        if k % 3 == 1:
+            q *= 1.0 + rng.uniform(-1e-3, 1e-3)
+        elif k % 3 == 2:
+            q *= 1.0 + rng.uniform(-1e-7, 1e-7)
+        w = rng.normal(size=3) * 10 ** rng.uniform(-3, 3)
+        dt = 10 ** rng.uniform(-6, -3)
+        got = np.array(K._qintegrate(*q, *w, dt))
+        ang = np.linalg.norm(w) * dt
+        a = np.concatenate([np.sin(ang / 2) * w / np.linalg.norm(w), [np.cos(ang / 2)]])
+        want = _quat_mul(a, q / np.linalg.norm(q))
+        assert np.abs(got - want).max() < 1e-14, (k, ang)
+        assert abs(np.dot(got, got) - 1.0) < 1e-15
+        m = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        v = rng.normal(size=3)
+        r = np.array(K._qrot_scaled(*m, *v, 2.0 / np.dot(m, m)))
+        mu = m / np.linalg.norm(m)
+        assert np.abs(r - np.array(K._qrot(*mu, *v))).max() < 1e-14 * (1 + np.linalg.norm(v))
+    # no rotation: returned as it is
+    assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
