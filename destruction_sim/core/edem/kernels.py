@@ -792,7 +792,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                  nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
-                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, edem, detect, w_out, frac):
+                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, half_skin2, edem, detect, w_out, frac):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -805,7 +805,9 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     substep, kin_next[kin_body[i]] (see kinematic_advance): x' = c' + R(q') kin_local[i],
     v' = v_b + w_b x R(q') kin_local[i], q' = q_b, w' = w_b; no force acts on them.
     disp2[i] = |x'_i - pos_ref_i|^2 (m^2) of every active small element, 0 for the others:
-    run_substeps's candidate-list check of the next substep, done here to save a launch.
+    run_substeps's candidate-list check of the next substep, done here to save a launch;
+    n_moved = the number of them with disp2 > half_skin2 (m^2) or not finite, counted here
+    to save a serial pass over the elements.
 
     Fracture energy, eq. (3)-(4), gathered with the spring forces: w_out[i] = W_I = the
     sum of the energy column slot_ft[q, 3] over the element's CSR slots, i.e. over its
@@ -814,11 +816,13 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     element with R_max = (C_B / (W_I / m))^2 < r gets frac[i] = 1; returns how many.
     The caller then removes them and runs the pass again without detect (the outputs of
     this pass are discarded: it reads the start-of-step state only), so a fracturing
-    element and its springs take no part in the step, as if tested before it."""
+    element and its springs take no part in the step, as if tested before it.
+    Returns (nf, n_moved)."""
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
     nf = 0
+    n_moved = 0
     for i in prange(n):
         disp2[i] = 0.0
         frac[i] = 0
@@ -846,8 +850,11 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             pos_o[i, 0] = kin_next[b, 0] + rx
             pos_o[i, 1] = kin_next[b, 1] + ry
             pos_o[i, 2] = kin_next[b, 2] + rz
-            disp2[i] = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
-                        + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+            d2 = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
+                  + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+            disp2[i] = d2
+            if not (d2 <= half_skin2):   # also catches NaN
+                n_moved += 1
             vel_o[i, 0] = kin_next[b, 7] + ux
             vel_o[i, 1] = kin_next[b, 8] + uy
             vel_o[i, 2] = kin_next[b, 9] + uz
@@ -1001,8 +1008,11 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         pos_o[i, 0] = pos[i, 0] + dt * vx
         pos_o[i, 1] = pos[i, 1] + dt * vy
         pos_o[i, 2] = pos[i, 2] + dt * vz
-        disp2[i] = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
-                    + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+        d2 = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
+              + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+        disp2[i] = d2
+        if not (d2 <= half_skin2):       # also catches NaN
+            n_moved += 1
         ii = dt / inertia[i]
         wx = omega[i, 0] + tx * ii
         wy = omega[i, 1] + ty * ii
@@ -1015,7 +1025,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         quat_o[i, 1] = q1
         quat_o[i, 2] = q2
         quat_o[i, 3] = q3
-    return nf
+    return nf, n_moved
 
 
 @njit(cache=True)
@@ -1423,15 +1433,19 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     and _row_append(pairs[s, 1], pairs[s, 0], counts, nbr_stride, nbr_idx)):
                 rebuild = True
                 break
+    half_skin2 = (0.5 * skin) ** 2
+    n_moved = 0              # listed elements moved more than skin/2 (or not finite)
     if not rebuild:
         for i in range(n):   # |x - pos_ref|^2 (m^2), as the element pass leaves it
-            disp2[i] = ((pos[i, 0] - pos_ref[i, 0]) ** 2 + (pos[i, 1] - pos_ref[i, 1]) ** 2
-                        + (pos[i, 2] - pos_ref[i, 2]) ** 2) if use[i] else 0.0
+            d2 = ((pos[i, 0] - pos_ref[i, 0]) ** 2 + (pos[i, 1] - pos_ref[i, 1]) ** 2
+                  + (pos[i, 2] - pos_ref[i, 2]) ** 2) if use[i] else 0.0
+            disp2[i] = d2
+            if not (d2 <= half_skin2):
+                n_moved += 1
     lists_i[0] = 0           # valid again once the call ends well
     n_rebuilds = 0
     n_refreshes = 0
     n_missed = 0
-    half_skin2 = (0.5 * skin) ** 2
     h_local = h_min + 0.5 * skin      # local_refresh widens the range by up to skin/2
     refresh2 = (REFRESH_FRACTION * 0.5 * skin) ** 2
     local_max = n // 8
@@ -1475,13 +1489,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     ev_b_real[nb_tot, 6] = slot_ft[sp_slot[s, 0], 3]
                     ev_b_real[nb_tot, 7] = 0.0
                     nb_tot += 1
-        # candidate list over active small elements (grid, 27 cells), rebuilt when needed
-        n_moved = 0
-        for i in range(n):
-            u = 1 if (active[i] and small[i]) else 0
-            use[i] = u
-            if u and not (disp2[i] <= half_skin2):  # also catches NaN
-                n_moved += 1
+        # candidate list over active small elements (grid, 27 cells), rebuilt when needed;
+        # use (the listed elements) changes only where an element fractures (below) and
+        # n_moved is the element pass's count of the last substep
         for bb in range(large_idx.shape[0]):
             j = large_idx[bb]
             for c in range(3):
@@ -1525,11 +1535,11 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         # element forces and integration; fracture test (eq. 3-4) on the start-of-step energies
         detect = True
         while True:
-            nf = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
+            nf, n_moved = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
                               small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx32, slot_ft, sp_torque,
                               counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                               poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
-                              pos_ref, disp2, edem, detect, w_buf, frac_buf)
+                              pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf)
             if nf == 0:
                 break
             # elements fracture: record them, remove them and their springs, and do the
@@ -1559,6 +1569,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
             for i in range(n):
                 if frac_buf[i]:
                     active[i] = 0
+                    use[i] = 0
                     for q in range(sp_ptr[i], sp_ptr[i + 1]):
                         s = sp_idx[q]
                         if intact[s]:
