@@ -787,3 +787,28 @@ def test_quaternion_kernels_match_the_exact_rotation():
         assert np.abs(r - np.array(K._qrot(*mu, *v))).max() < 1e-14 * (1 + np.linalg.norm(v))
     # no rotation: returned as it is
     assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
+
+
+def test_spring_pass_prefetch_changes_no_result(block):
+    # run_substeps turns the prefetch on only from PREFETCH_MIN_SPRINGS springs; here the
+    # kernel itself, with and without it, on springs intact, cut, and breaking now
+    sim = _free_block(block, _mat())
+    s = sim.state
+    rng = np.random.default_rng(5)
+    s.intact[rng.random(s.n_springs) < 0.2] = 0
+    s.pos[3] += [0.02, 0.0, 0.0]            # stretches its springs past the break strain
+    sc = sim._ensure_scratch()
+    const = np.empty((s.n_springs, 4))
+    K.spring_constants(s.pairs, s.object_id, sim._mat, s.rest_len, const)
+    K.spring_slots(s.sp_ptr, s.sp_idx, s.sp_sign, sc["sp_slot"])
+    out = []
+    for ahead in (0, K.PREFETCH_SPRINGS_AHEAD, 3):
+        bufs = [np.zeros_like(sc[k]) for k in ("slot_ft", "sp_torque", "sp_stretch", "sp_angle", "sp_broke")]
+        nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact, sc["sp_slot"], *bufs,
+                           ahead)
+        out.append((nb, bufs))
+    assert out[0][0] > 0
+    for nb, bufs in out[1:]:
+        assert nb == out[0][0]
+        for x, y in zip(bufs, out[0][1]):
+            assert np.array_equal(x, y)

@@ -36,7 +36,10 @@ import os
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # Threading layer: on the 2-core development VM, TBB made a 2-thread prange 6x *slower*
 # than one thread (200k-element loop: 230 us vs 36 us) while OpenMP gave the expected 2x
@@ -70,8 +73,37 @@ REFRESH_FRACTION = 0.6
 LARGE_SPHERE = 0
 LARGE_BOX = 1
 
+# spring_pass: software prefetch of the b end's force slot, this many springs ahead.
+# The b ends' slots are the pass's only scattered writes; once the slots no longer fit
+# the caches each one waits for its line (a read for ownership). Measured, spring pass
+# alone, 1 thread, AMD EPYC VM: 131k elements 167 -> 143 ns/element at 16 springs
+# ahead (8: 146, 32: 147); 2048 elements 97 -> 101 (the lines are cached: the extra
+# instructions only cost), hence the threshold in springs below which it is off
+# (2048 elements have 11k springs, 16k elements 88k).
+PREFETCH_SPRINGS_AHEAD = 16
+PREFETCH_MIN_SPRINGS = 65536
+
 
 # ------------------------------------------------------------------ small vector helpers
+@intrinsic
+def _prefetch_row(typingctx, arr, row):
+    """Hint (llvm.prefetch, for writing, high locality) that row ``row`` of the
+    C-contiguous 2D array ``arr`` will be written soon. No effect on results."""
+    sig = types.void(arr, row)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        r = context.cast(builder, args[1], signature.args[1], types.intp)
+        ptr = builder.gep(ary.data, [builder.mul(r, builder.extract_value(ary.shape, 1))])
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
 @njit(cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -682,7 +714,7 @@ def spring_constants(pairs, obj, mat, rest_len, out):
 
 @njit(cache=True, parallel=True, fastmath={"contract"})
 def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                slot_ft, sp_torque, stretch, angle, broke):
+                slot_ft, sp_torque, stretch, angle, broke, ahead):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -703,10 +735,13 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
     of gathering them per spring (83 -> 60 ns per element on the 2048-element wall) and
     gathers only the torques; rows of 4 instead of 8 values (force, torque, energy) keep
     the cost per element from growing at 1M elements, where the rows no longer fit a cache.
+    ahead > 0: prefetch the b-end slot of spring s + ahead (see PREFETCH_SPRINGS_AHEAD).
     Returns the number of springs that break."""
     S = pairs.shape[0]
     nb = 0
     for s in prange(S):
+        if ahead > 0 and s + ahead < S:
+            _prefetch_row(slot_ft, sp_slot[s + ahead, 1])
         broke[s] = 0
         qa = sp_slot[s, 0]
         qb = sp_slot[s, 1]
@@ -1402,6 +1437,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     # an int32 copy of the index read every substep (less memory traffic at 1M elements;
     # sp_slot is int32 scratch already)
     sp_idx32 = sp_idx.astype(np.int32)
+    ahead = PREFETCH_SPRINGS_AHEAD if pairs.shape[0] >= PREFETCH_MIN_SPRINGS else 0
     nb_tot = 0
     nf_tot = 0
     max_cells = max_cells_factor * n + 64
@@ -1453,7 +1489,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
         nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                         slot_ft, sp_torque, sp_stretch, sp_angle, sp_broke)
+                         slot_ft, sp_torque, sp_stretch, sp_angle, sp_broke, ahead)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.

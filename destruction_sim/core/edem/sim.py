@@ -755,7 +755,7 @@ class EdemSim:
         K.spring_slots(s.sp_ptr, s.sp_idx, s.sp_sign, sc["sp_slot"])
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const,
                       s.intact.copy(), sc["sp_slot"], sc["slot_ft"], sc["sp_torque"], sc["sp_stretch"],
-                      sc["sp_angle"], sc["sp_broke"])
+                      sc["sp_angle"], sc["sp_broke"], 0)
         energy = sc["slot_ft"][sc["sp_slot"][:, 0], 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
