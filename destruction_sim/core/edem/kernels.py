@@ -743,8 +743,10 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         if ahead > 0 and s + ahead < S:
             _prefetch_row(slot_ft, sp_slot[s + ahead, 1])
         broke[s] = 0
-        qa = sp_slot[s, 0]
-        qb = sp_slot[s, 1]
+        # indices read from arrays, as unsigned: numba then emits no negative-index
+        # wraparound (a compare and select per array and index; -10 % on this pass)
+        qa = np.uint64(sp_slot[s, 0])
+        qb = np.uint64(sp_slot[s, 1])
         if not intact[s]:
             for c in range(4):
                 slot_ft[qa, c] = 0.0
@@ -752,8 +754,8 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
             for c in range(3):
                 sp_torque[s, c] = 0.0
             continue
-        a = pairs[s, 0]
-        b = pairs[s, 1]
+        a = np.uint64(pairs[s, 0])
+        b = np.uint64(pairs[s, 1])
         ax, ay, az, aw = quat[a, 0], quat[a, 1], quat[a, 2], quat[a, 3]
         bx, by, bz, bw = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
         dot = ax * bx + ay * by + az * bz + aw * bw
@@ -966,11 +968,11 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         # run_substeps leave zero force and torque on every spring that is not intact, so
         # no test is needed)
         w = 0.0
-        for q in range(sp_ptr[i], sp_ptr[i + 1]):
+        for q in range(np.uint64(sp_ptr[i]), np.uint64(sp_ptr[i + 1])):   # unsigned, as s below
             fx += slot_ft[q, 0]
             fy += slot_ft[q, 1]
             fz += slot_ft[q, 2]
-            s = sp_idx[q]
+            s = np.uint64(sp_idx[q])   # unsigned: no wraparound code (see spring_pass)
             tx += sp_torque[s, 0]
             ty += sp_torque[s, 1]
             tz += sp_torque[s, 2]
