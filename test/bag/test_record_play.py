@@ -50,16 +50,18 @@ def run_netns(script: str, domain: int, cwd: Path, timeout: float = 90) -> subpr
 
 
 def _slope(bag_ns: list[int], wall_s: list[float]) -> float:
-    """Least-squares d(arrival wall time)/d(bag time): 1/rate when timing is kept.
-    Fitted over the second half of the messages: the first ones can arrive in one burst
-    when the subscriber matched the player's writer just after they were sent (seen once
-    in a full-suite run: slope 0.24 for 0.5), which says nothing about the pacing."""
+    """d(arrival wall time)/d(bag time): 1/rate when timing is kept. Theil-Sen (the
+    median of the pairwise slopes), over the second half of the messages: arrivals come
+    in bursts whenever the subscriber's process waits for a core (2 cores, several
+    processes), and a least-squares fit followed them (full-suite runs: 0.24 for 0.5 over
+    all messages; 0.207 for 0.333 over the second half), which says nothing about the
+    player's pacing. A player that ignores the rate (1) or does not pace (~0) still fails."""
     h = len(bag_ns) // 2
-    bag_ns, wall_s = bag_ns[h:], wall_s[h:]
-    xs = [(t - bag_ns[0]) / 1e9 for t in bag_ns]
-    mx, my = sum(xs) / len(xs), sum(wall_s) / len(wall_s)
-    return sum((x - mx) * (y - my) for x, y in zip(xs, wall_s)) / \
-        sum((x - mx) ** 2 for x in xs)
+    xs = [(t - bag_ns[h]) / 1e9 for t in bag_ns[h:]]
+    ys = wall_s[h:]
+    slopes = sorted((ys[j] - ys[i]) / (xs[j] - xs[i]) for i in range(len(xs)) for j in range(i + 1, len(xs))
+                    if xs[j] > xs[i])
+    return slopes[len(slopes) // 2]
 
 
 def _json_lines(path: Path) -> list[dict]:
