@@ -171,6 +171,13 @@ def _qintegrate(qx, qy, qz, qw, wx, wy, wz, dt):
 
 
 @njit(cache=True, inline="always")
+def _disp2(pos, pos_ref, i):
+    """|x_i - pos_ref_i|^2 (m^2): an element's displacement since its candidate row was built."""
+    return ((pos[i, 0] - pos_ref[i, 0]) ** 2 + (pos[i, 1] - pos_ref[i, 1]) ** 2
+            + (pos[i, 2] - pos_ref[i, 2]) ** 2)
+
+
+@njit(cache=True, inline="always")
 def _mix(a, b):
     """Pair value of two per-object constants: harmonic mean (= a when a == b)."""
     if a + b <= 0.0:
@@ -887,8 +894,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             pos_o[i, 0] = kin_next[b, 0] + rx
             pos_o[i, 1] = kin_next[b, 1] + ry
             pos_o[i, 2] = kin_next[b, 2] + rz
-            d2 = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
-                  + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+            d2 = _disp2(pos_o, pos_ref, i)
             disp2[i] = d2
             if not (d2 <= half_skin2):   # also catches NaN
                 n_moved += 1
@@ -1045,8 +1051,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         pos_o[i, 0] = pos[i, 0] + dt * vx
         pos_o[i, 1] = pos[i, 1] + dt * vy
         pos_o[i, 2] = pos[i, 2] + dt * vz
-        d2 = ((pos_o[i, 0] - pos_ref[i, 0]) ** 2 + (pos_o[i, 1] - pos_ref[i, 1]) ** 2
-              + (pos_o[i, 2] - pos_ref[i, 2]) ** 2)
+        d2 = _disp2(pos_o, pos_ref, i)
         disp2[i] = d2
         if not (d2 <= half_skin2):       # also catches NaN
             n_moved += 1
@@ -1475,8 +1480,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     n_moved = 0              # listed elements moved more than skin/2 (or not finite)
     if not rebuild:
         for i in range(n):   # |x - pos_ref|^2 (m^2), as the element pass leaves it
-            d2 = ((pos[i, 0] - pos_ref[i, 0]) ** 2 + (pos[i, 1] - pos_ref[i, 1]) ** 2
-                  + (pos[i, 2] - pos_ref[i, 2]) ** 2) if use[i] else 0.0
+            d2 = _disp2(pos, pos_ref, i) if use[i] else 0.0
             disp2[i] = d2
             if not (d2 <= half_skin2):
                 n_moved += 1
