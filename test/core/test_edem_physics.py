@@ -789,26 +789,96 @@ def test_quaternion_kernels_match_the_exact_rotation():
     assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
 
 
-def test_spring_pass_prefetch_changes_no_result(block):
-    # run_substeps turns the prefetch on only from PREFETCH_MIN_SPRINGS springs; here the
-    # kernel itself, with and without it, on springs intact, cut, and breaking now
-    sim = _free_block(block, _mat())
+def _spring_rows_reference(s, mat):
+    """spring_pass's documented formula, per spring in numpy (rotation matrices, arccos)."""
+    a, b = s.pairs[:, 0], s.pairs[:, 1]
+    qa, qb = s.quat[a], s.quat[b]
+    dot = np.sum(qa * qb, axis=1)
+    qm = qa + np.where(dot[:, None] < 0, -qb, qb)
+    qm /= np.linalg.norm(qm, axis=1)[:, None]
+    x, y, z, w = qm.T
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]).transpose(2, 0, 1)
+    lvec = s.pos[b] - s.pos[a]
+    dx = lvec - np.einsum("sij,sj->si", rot, s.rest)
+    d2 = np.sum(dx * dx, axis=1)
+    m = mat[s.object_id[a]]
+    energy = 0.5 * m[:, K.K_P] * d2
+    rel = s.vel[b] - s.vel[a] - np.cross(0.5 * (s.omega[a] + s.omega[b]), lvec)
+    force = m[:, K.K_P, None] * dx + m[:, K.ETA_P, None] * rel
+    torque = np.cross(0.5 * lvec, force)
+    angle = 2 * np.arccos(np.minimum(np.abs(dot), 1.0))
+    cause = np.where(d2 > (m[:, K.BREAK_STRAIN] * s.rest_len) ** 2, 1, np.where(angle > m[:, K.BREAK_ANGLE], 2, 0))
+    return force, torque, energy, cause, np.sqrt(d2), angle
+
+
+def test_spring_pass_and_the_gather_match_a_direct_computation(block):
+    """spring_pass's rows against the formula in numpy, on springs intact, cut, stretched
+    past the break strain and twisted past the break angle; then the element pass's
+    gather of the rows (force -F on end b, the same torque on both ends, W_I) against
+    sums over each element's springs."""
+    sim = _free_block(block, _mat(break_angle=0.3))
     s = sim.state
     rng = np.random.default_rng(5)
     s.intact[rng.random(s.n_springs) < 0.2] = 0
     s.pos[3] += [0.02, 0.0, 0.0]            # stretches its springs past the break strain
-    sc = sim._ensure_scratch()
+    s.pos += rng.normal(0, 2e-4, s.pos.shape)
+    # a spring away from element 3, twisted about its own axis: its ends turned by +-0.25
+    # rad (relative rotation 0.5 > break angle 0.3), its mean frame unturned: no stretch
+    k0 = next(k for k in range(s.n_springs) if 3 not in s.pairs[k])
+    s.intact[k0] = 1
+    u = s.rest[k0] / np.linalg.norm(s.rest[k0])
+    for i in range(s.n_elements):
+        ang = rng.normal(0, 0.02, 3)
+        if i in s.pairs[k0]:
+            ang = (0.25 if i == s.pairs[k0, 0] else -0.25) * u
+        h = np.linalg.norm(ang)
+        q = np.concatenate([np.sin(h / 2) * ang / h, [np.cos(h / 2)]])
+        s.quat[i] = q if rng.random() < 0.5 else -q     # either sign of the same rotation
     const = np.empty((s.n_springs, 4))
     K.spring_constants(s.pairs, s.object_id, sim._mat, s.rest_len, const)
-    K.spring_slots(s.sp_ptr, s.sp_idx, s.sp_sign, sc["sp_slot"])
-    out = []
-    for ahead in (0, K.PREFETCH_SPRINGS_AHEAD, 3):
-        bufs = [np.zeros_like(sc[k]) for k in ("slot_ft", "sp_torque", "sp_stretch", "sp_angle", "sp_broke")]
-        nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact, sc["sp_slot"], *bufs,
-                           ahead)
-        out.append((nb, bufs))
-    assert out[0][0] > 0
-    for nb, bufs in out[1:]:
-        assert nb == out[0][0]
-        for x, y in zip(bufs, out[0][1]):
-            assert np.array_equal(x, y)
+    row = K.aligned_rows(s.n_springs)
+    assert row.ctypes.data % 64 == 0
+    stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
+    broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
+    nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact, row, stretch, angle, broke)
+    force, torque, energy, cause, st_ref, ang_ref = _spring_rows_reference(s, sim._mat)
+    on = s.intact.astype(bool)
+    cause[~on] = 0
+    assert cause[k0] == 2 and 1 in cause and nb == np.count_nonzero(cause)
+    np.testing.assert_array_equal(broke[:s.n_springs], cause)
+    acting = on & (cause == 0)
+    scale = np.abs(force[acting]).max()
+    assert np.abs(row[acting, 0:3] - force[acting]).max() < 1e-9 * scale
+    assert np.abs(row[acting, 4:7] - torque[acting]).max() < 1e-9 * scale * R
+    assert np.all(row[~acting][:, [0, 1, 2, 4, 5, 6]] == 0.0)
+    np.testing.assert_allclose(row[on, 3], energy[on], rtol=1e-9, atol=1e-12 * energy[on].max())
+    assert np.all(row[~on, 3] == 0.0)
+    br = cause > 0
+    np.testing.assert_allclose(stretch[br], st_ref[br], rtol=1e-9)
+    np.testing.assert_allclose(angle[br], ang_ref[br], rtol=1e-6)
+    # the gather: one element pass on these rows, no gravity, contacts or damping
+    n = s.n_elements
+    code = np.empty(s.sp_idx.shape[0], np.int32)
+    K.spring_codes(s.sp_idx, s.sp_sign, code)
+    ref_f, ref_t, ref_w = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    f_rows, t_rows = row[:, 0:3].copy(), row[:, 4:7].copy()
+    np.add.at(ref_f, s.pairs[:, 0], f_rows)
+    np.add.at(ref_f, s.pairs[:, 1], -f_rows)
+    for e in (0, 1):
+        np.add.at(ref_t, s.pairs[:, e], t_rows)
+        np.add.at(ref_w, s.pairs[:, e], row[:, 3])
+    dt = 1e-6
+    po, vo, qo, oo = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
+    w_out, frac = np.zeros(n), np.zeros(n, np.uint8)
+    z3 = np.zeros((0, 3))
+    K.element_pass(dt, 0.0, 0.0, 0.0, 0.0, s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia,
+                   s.object_id, s.active, s.small, s.kinematic, s.kin_body, s.kin_local, s.kin_pose,
+                   np.zeros((n, 3)), sim._mat, s.sp_ptr, code, row, np.zeros(n, np.int64), 1,
+                   np.zeros(n + 1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8), z3,
+                   z3, np.zeros(0), np.zeros(1, np.int64), z3, z3, po, vo, qo, oo,
+                   s.pos.copy(), np.zeros(n), 1.0, s.edem, False, w_out, frac)
+    np.testing.assert_allclose((vo - s.vel) * s.mass[:, None] / dt, ref_f, rtol=1e-6, atol=1e-9 * scale)
+    np.testing.assert_allclose((oo - s.omega) * s.inertia[:, None] / dt, ref_t, rtol=1e-6, atol=1e-9 * scale * R)
+    np.testing.assert_allclose(w_out, ref_w, rtol=1e-12, atol=0)

@@ -9,13 +9,13 @@ float64 costs 2x the memory traffic, which at these sizes (<= 1M elements, ~0.5 
 element in all) is affordable: the benchmark meets its targets in float64.
 
 Determinism: every kernel that runs in parallel writes only its own index (or its own
-candidate row, or its spring's two CSR slots). Forces are gathered: each element sums, in
+candidate row, or its spring's row). Forces are gathered: each element sums, in
 a fixed order, gravity, contacts with elements of its own object (its candidate row: the
 27 grid cells in a fixed order, elements of a cell in index order, then the pairs that
 serial updates appended, in the order they were made), its pore springs (CSR order),
 contacts with other objects (same loop), large bodies (index order) and floor polygons
-(index order). A spring's force is computed once per spring and written to both ends'
-slots with opposite signs. Integer reductions only. So a run is bit-identical for any
+(index order). A spring's force is computed once per spring, written to the spring's row
+and read by both ends, with opposite signs. Integer reductions only. So a run is bit-identical for any
 thread count.
 
 Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and apply
@@ -36,10 +36,7 @@ import os
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import njit, prange, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit, prange
 
 # Threading layer: on the 2-core development VM, TBB made a 2-thread prange 6x *slower*
 # than one thread (200k-element loop: 230 us vs 36 us) while OpenMP gave the expected 2x
@@ -73,37 +70,7 @@ REFRESH_FRACTION = 0.6
 LARGE_SPHERE = 0
 LARGE_BOX = 1
 
-# spring_pass: software prefetch of the b end's force slot, this many springs ahead.
-# The b ends' slots are the pass's only scattered writes; once the slots no longer fit
-# the caches each one waits for its line (a read for ownership). Measured, spring pass
-# alone, 1 thread, AMD EPYC VM: 131k elements 167 -> 143 ns/element at 16 springs
-# ahead (8: 146, 32: 147); 2048 elements 97 -> 101 (the lines are cached: the extra
-# instructions only cost), hence the threshold in springs below which it is off
-# (2048 elements have 11k springs, 16k elements 88k).
-PREFETCH_SPRINGS_AHEAD = 16
-PREFETCH_MIN_SPRINGS = 65536
-
-
 # ------------------------------------------------------------------ small vector helpers
-@intrinsic
-def _prefetch_row(typingctx, arr, row):
-    """Hint (llvm.prefetch, for writing, high locality) that row ``row`` of the
-    C-contiguous 2D array ``arr`` will be written soon. No effect on results."""
-    sig = types.void(arr, row)
-
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        r = context.cast(builder, args[1], signature.args[1], types.intp)
-        ptr = builder.gep(ary.data, [builder.mul(r, builder.extract_value(ary.shape, 1))])
-        i8p = ir.IntType(8).as_pointer()
-        i32 = ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0")
-        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
-        return context.get_dummy_value()
-    return sig, codegen
-
-
 @njit(cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -720,8 +687,7 @@ def spring_constants(pairs, obj, mat, rest_len, out):
 
 
 @njit(cache=True, parallel=True, fastmath={"contract"})
-def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                slot_ft, sp_torque, stretch, angle, broke, ahead):
+def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -731,36 +697,28 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
     and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
-    2 acos|q_a . q_b| > break_angle (cause 2). The energy k_p/2 |dx|^2 (J) is written
-    for every spring intact at the start of the step, including those that break now,
-    and 0 for the others, into the energy column of both slots.
-    Output per spring end: the spring's two CSR slots q = sp_slot[s, 0] (end a) and
-    sp_slot[s, 1] (end b) get slot_ft[q] = (force on that end (N), energy (J)), and
-    sp_torque[s] = the torque (N m), the same on both ends: (mid - x_a) x F =
-    (mid - x_b) x (-F); zero force and torque for a spring not intact or breaking now.
-    The element pass then reads an element's forces as one contiguous run of rows instead
-    of gathering them per spring (83 -> 60 ns per element on the 2048-element wall) and
-    gathers only the torques; rows of 4 instead of 8 values (force, torque, energy) keep
-    the cost per element from growing at 1M elements, where the rows no longer fit a cache.
-    ahead > 0: prefetch the b-end slot of spring s + ahead (see PREFETCH_SPRINGS_AHEAD).
+    2 acos|q_a . q_b| > break_angle (cause 2).
+    Output, the spring's row sp_row[s] (S, 8), one 64-byte line when the array is 64-byte
+    aligned: columns 0-2 the force on end a (N; end b gets its negative), 3 the energy
+    k_p/2 |dx|^2 (J), 4-6 the torque (N m), the same on both ends: (mid - x_a) x F =
+    (mid - x_b) x (-F); column 7 is not written. The energy is written for every spring
+    intact at the start of the step, including those that break now, and 0 for the
+    others; force and torque are 0 for a spring not intact or breaking now.
+    The element pass gathers each of an element's rows (spring_codes). The writes here
+    are contiguous: on the b ends' CSR slots they were scattered, and once the slots no
+    longer fit a cache each waited for its line (spring + element pass, 1 thread, AMD
+    EPYC VM: 131k elements 219-225 -> 195-199 ns/element, 1M 215 -> 194; 2048 the same).
     Returns the number of springs that break."""
     S = pairs.shape[0]
     nb = 0
     for s in prange(S):
-        if ahead > 0 and s + ahead < S:
-            _prefetch_row(slot_ft, sp_slot[s + ahead, 1])
         broke[s] = 0
+        if not intact[s]:
+            for c in range(7):
+                sp_row[s, c] = 0.0
+            continue
         # indices read from arrays, as unsigned: numba then emits no negative-index
         # wraparound (a compare and select per array and index; -10 % on this pass)
-        qa = np.uint64(sp_slot[s, 0])
-        qb = np.uint64(sp_slot[s, 1])
-        if not intact[s]:
-            for c in range(4):
-                slot_ft[qa, c] = 0.0
-                slot_ft[qb, c] = 0.0
-            for c in range(3):
-                sp_torque[s, c] = 0.0
-            continue
         a = np.uint64(pairs[s, 0])
         b = np.uint64(pairs[s, 1])
         ax, ay, az, aw = quat[a, 0], quat[a, 1], quat[a, 2], quat[a, 3]
@@ -781,6 +739,7 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         d2 = dx * dx + dy * dy + dz * dz
         kp = sp_const[s, 0]
         e = 0.5 * kp * d2
+        sp_row[s, 3] = e
         br = 1 if d2 > sp_const[s, 2] else (2 if dot < sp_const[s, 3] else 0)
         if br != 0:
             broke[s] = br
@@ -788,11 +747,8 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
             stretch[s] = np.sqrt(d2)
             angle[s] = 2.0 * np.arccos(min(dot, 1.0))
             for c in range(3):
-                slot_ft[qa, c] = 0.0
-                slot_ft[qb, c] = 0.0
-                sp_torque[s, c] = 0.0
-            slot_ft[qa, 3] = e
-            slot_ft[qb, 3] = e
+                sp_row[s, c] = 0.0
+                sp_row[s, 4 + c] = 0.0
             continue
         wmx = 0.5 * (omega[a, 0] + omega[b, 0])
         wmy = 0.5 * (omega[a, 1] + omega[b, 1])
@@ -806,33 +762,38 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
         fy = kp * dy + ep * Dy
         fz = kp * dz + ep * Dz
         tx, ty, tz = _cross(0.5 * lx, 0.5 * ly, 0.5 * lz, fx, fy, fz)
-        sp_torque[s, 0] = tx
-        sp_torque[s, 1] = ty
-        sp_torque[s, 2] = tz
-        slot_ft[qa, 0] = fx
-        slot_ft[qa, 1] = fy
-        slot_ft[qa, 2] = fz
-        slot_ft[qa, 3] = e
-        slot_ft[qb, 0] = -fx
-        slot_ft[qb, 1] = -fy
-        slot_ft[qb, 2] = -fz
-        slot_ft[qb, 3] = e
+        sp_row[s, 0] = fx
+        sp_row[s, 1] = fy
+        sp_row[s, 2] = fz
+        sp_row[s, 4] = tx
+        sp_row[s, 5] = ty
+        sp_row[s, 6] = tz
     return nb
 
 
 @njit(cache=True)
-def spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot):
-    """sp_slot (S, 2): the CSR slot q (sp_idx[q] == s) of spring s at its end a (sign +1)
-    and at its end b (sign -1)."""
-    for q in range(sp_ptr[sp_ptr.shape[0] - 1]):
-        sp_slot[sp_idx[q], 0 if sp_sign[q] > 0 else 1] = q
+def spring_codes(sp_idx, sp_sign, sp_code):
+    """sp_code (2 S,) int32: for CSR slot q, 2 s + (1 if the slot's element is end b of
+    spring s = sp_idx[q], 0 if end a): the element pass reads the spring's row and the
+    sign of its force from one 4-byte index."""
+    for q in range(sp_idx.shape[0]):
+        sp_code[q] = 2 * sp_idx[q] + (1 if sp_sign[q] < 0 else 0)
+
+
+def aligned_rows(n_rows, width=8, align=64):
+    """np.zeros((n_rows, width)) float64 whose data starts on an ``align``-byte boundary,
+    so that rows of 64 bytes are one cache line each (spring_pass's sp_row)."""
+    pad = align // 8
+    buf = np.zeros(n_rows * width + pad)
+    off = (-buf.ctypes.data % align) // 8
+    return buf[off:off + n_rows * width].reshape(n_rows, width)
 
 
 # ------------------------------------------------------------------ element forces and integration
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
-                 ext_force, mat, sp_ptr, sp_idx, slot_ft, sp_torque,
+                 ext_force, mat, sp_ptr, sp_code, sp_row,
                  nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
@@ -853,10 +814,13 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     n_moved = the number of them with disp2 > half_skin2 (m^2) or not finite, counted here
     to save a serial pass over the elements.
 
+    Pore springs: for each CSR slot q of element i, the row of spring s = sp_code[q] >> 1
+    (spring_codes; spring_pass's sp_row): force + or - (end a or b) columns 0-2, torque
+    columns 4-6.
     Fracture energy, eq. (3)-(4), gathered with the spring forces: w_out[i] = W_I = the
-    sum of the energy column slot_ft[q, 3] over the element's CSR slots, i.e. over its
-    springs intact at the start of the step (those breaking in this step count with their
-    energy at break; spring_pass writes 0 for the others). With detect, an active EDEM
+    sum of the energy column sp_row[s, 3] over the element's springs intact at the start
+    of the step (those breaking in this step count with their energy at break;
+    spring_pass writes 0 for the others). With detect, an active EDEM
     element with R_max = (C_B / (W_I / m))^2 < r gets frac[i] = 1; returns how many.
     The caller then removes them and runs the pass again without detect (the outputs of
     this pass are discarded: it reads the start-of-step state only), so a fracturing
@@ -970,19 +934,22 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         tx += t1x
         ty += t1y
         tz += t1z
-        # 3. pore springs, in CSR order from the element's own slots (spring_pass and
-        # run_substeps leave zero force and torque on every spring that is not intact, so
-        # no test is needed)
+        # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
+        # torque on every spring that is not intact, so no test is needed). Indices
+        # unsigned: no wraparound code (see spring_pass). -F is added as (-1.0) F: the
+        # same sum, bit for bit, as adding -F.
         w = 0.0
-        for q in range(np.uint64(sp_ptr[i]), np.uint64(sp_ptr[i + 1])):   # unsigned, as s below
-            fx += slot_ft[q, 0]
-            fy += slot_ft[q, 1]
-            fz += slot_ft[q, 2]
-            s = np.uint64(sp_idx[q])   # unsigned: no wraparound code (see spring_pass)
-            tx += sp_torque[s, 0]
-            ty += sp_torque[s, 1]
-            tz += sp_torque[s, 2]
-            w += slot_ft[q, 3]
+        for q in range(np.uint64(sp_ptr[i]), np.uint64(sp_ptr[i + 1])):
+            cd = np.uint64(sp_code[q])
+            s = cd >> np.uint64(1)
+            sg = -1.0 if cd & np.uint64(1) else 1.0
+            fx += sg * sp_row[s, 0]
+            fy += sg * sp_row[s, 1]
+            fz += sg * sp_row[s, 2]
+            tx += sp_row[s, 4]
+            ty += sp_row[s, 5]
+            tz += sp_row[s, 6]
+            w += sp_row[s, 3]
         w_out[i] = w
         if detect and edem[i] and w > 0.0:
             if (mat[oi, C_B] / (w / m)) ** 2 < ri:
@@ -1395,7 +1362,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 slot_ft, sp_torque, sp_slot, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
@@ -1403,8 +1370,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  cell_start, cell_elems, elem_cell):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
-    slot_ft (2 S, 4), sp_torque (S, 3) and sp_slot (S, 2) int32: scratch of spring_pass's output
-    (the energy of spring s at its last step is slot_ft[sp_slot[s, 0], 3]).
+    sp_row (S, 8): scratch of spring_pass's output, best 64-byte aligned (aligned_rows; the
+    energy of spring s at its last step is sp_row[s, 3]).
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1440,11 +1407,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     kin_next = np.empty_like(kin_pose)
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
-    spring_slots(sp_ptr, sp_idx, sp_sign, sp_slot)
-    # an int32 copy of the index read every substep (less memory traffic at 1M elements;
-    # sp_slot is int32 scratch already)
-    sp_idx32 = sp_idx.astype(np.int32)
-    ahead = PREFETCH_SPRINGS_AHEAD if pairs.shape[0] >= PREFETCH_MIN_SPRINGS else 0
+    # the element pass's index into the spring rows, with the sign: int32, as it is read
+    # every substep (memory traffic at 1M elements)
+    sp_code = np.empty(sp_idx.shape[0], np.int32)
+    spring_codes(sp_idx, sp_sign, sp_code)
     nb_tot = 0
     nf_tot = 0
     max_cells = max_cells_factor * n + 64
@@ -1494,8 +1460,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
-        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_slot,
-                         slot_ft, sp_torque, sp_stretch, sp_angle, sp_broke, ahead)
+        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, sp_stretch, sp_angle,
+                         sp_broke)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1528,7 +1494,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
                     ev_b_real[nb_tot, 4] = sp_stretch[s]
                     ev_b_real[nb_tot, 5] = sp_angle[s]
-                    ev_b_real[nb_tot, 6] = slot_ft[sp_slot[s, 0], 3]
+                    ev_b_real[nb_tot, 6] = sp_row[s, 3]
                     ev_b_real[nb_tot, 7] = 0.0
                     nb_tot += 1
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed;
@@ -1578,7 +1544,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         detect = True
         while True:
             nf, n_moved = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_idx32, slot_ft, sp_torque,
+                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_code, sp_row,
                               counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                               poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
                               pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf)
@@ -1616,10 +1582,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                         s = sp_idx[q]
                         if intact[s]:
                             intact[s] = 0
-                            for c in range(3):
-                                slot_ft[sp_slot[s, 0], c] = 0.0
-                                slot_ft[sp_slot[s, 1], c] = 0.0
-                                sp_torque[s, c] = 0.0
+                            for c in range(3):     # force and torque (the energy is kept)
+                                sp_row[s, c] = 0.0
+                                sp_row[s, 4 + c] = 0.0
                             if nb_tot + 1 > ev_b_int.shape[0]:
                                 ev_b_int = _grow2(ev_b_int, nb_tot + 1)
                                 ev_b_real = _grow2(ev_b_real, nb_tot + 1)
@@ -1633,7 +1598,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                             for c in range(3):
                                 ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
                             kp = mat[obj[a], K_P]
-                            es = slot_ft[sp_slot[s, 0], 3]
+                            es = sp_row[s, 3]
                             ev_b_real[nb_tot, 4] = np.sqrt(2.0 * es / kp) if kp > 0 else 0.0
                             dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
                                      + quat[a, 3] * quat[b, 3])

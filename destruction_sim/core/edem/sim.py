@@ -495,7 +495,7 @@ class EdemSim:
             # (a new scratch has no candidate lists: the next call builds them)
             self._scratch = dict(
                 n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
-                omega_o=np.empty((n, 3)), slot_ft=np.zeros((2 * S, 4)), sp_torque=np.zeros((S, 3)), sp_slot=np.zeros((S, 2), np.int32),
+                omega_o=np.empty((n, 3)), sp_row=K.aligned_rows(S),
                 sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
                 sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
                 w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
@@ -548,7 +548,7 @@ class EdemSim:
             s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body,
             s.kin_local, s.kin_pose, self.external_force, self._mat,
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
-            sc["slot_ft"], sc["sp_torque"], sc["sp_slot"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
+            sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
             bool(self.verify_candidate_lists), sc["lists_i"], sc["lists_f"], sc["counts"], sc["nbr_idx"],
@@ -752,11 +752,9 @@ class EdemSim:
         sc = self._ensure_scratch()
         const = np.empty((s.n_springs, 4))
         K.spring_constants(s.pairs, s.object_id, self._mat, s.rest_len, const)
-        K.spring_slots(s.sp_ptr, s.sp_idx, s.sp_sign, sc["sp_slot"])
-        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const,
-                      s.intact.copy(), sc["sp_slot"], sc["slot_ft"], sc["sp_torque"], sc["sp_stretch"],
-                      sc["sp_angle"], sc["sp_broke"], 0)
-        energy = sc["slot_ft"][sc["sp_slot"][:, 0], 3]
+        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact.copy(), sc["sp_row"],
+                      sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"])
+        energy = sc["sp_row"][:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
         np.add.at(w, s.pairs[on, 0], energy[on])
