@@ -21,8 +21,9 @@ thread count.
 Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and apply
 the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
 (forces, fracture test, integration; again without the test if elements fractured)
--> large_pass. Cost on the 2048-element wall, 1 thread, ~350 us per substep: spring_pass
-~58 %, element_pass ~35 %, list updates ~3 %, the rest serial bookkeeping.
+-> large_pass. Cost on the 2048-element wall_ball (impact included), 1 thread, AMD EPYC VM,
+~330-350 us per substep: spring_pass ~50 %, element_pass ~45 %, candidate-list updates
+~4 %, large_pass ~2 %, recording the breaks ~1 % (rdtsc timers around each part).
 
 Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
 velocities in world axes (rad/s).
