@@ -37,7 +37,10 @@ import os
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # Threading layer: on the 2-core development VM, TBB made a 2-thread prange 6x *slower*
 # than one thread (200k-element loop: 230 us vs 36 us) while OpenMP gave the expected 2x
@@ -71,7 +74,35 @@ REFRESH_FRACTION = 0.6
 LARGE_SPHERE = 0
 LARGE_BOX = 1
 
+# element_pass: software prefetch of the candidate row of the element this many elements
+# ahead. Only ~1/4 of the elements of a standing wall have a candidate (counts > 0), so
+# the rows (17 slots = 136 bytes apart) are read sparsely and the hardware prefetcher
+# does not fetch them; from 131k elements on, where they no longer fit a cache, every
+# row read waited for memory. Element pass alone, 1 thread, AMD EPYC VM: 131k elements
+# 91-94 -> 73-75 ns/element (16 ahead: 73; prefetching only rows with a candidate: the
+# same), 2048 elements 55 -> 54.
+CANDIDATE_PREFETCH_AHEAD = 8
+
 # ------------------------------------------------------------------ small vector helpers
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """Hint (llvm.prefetch: read, high locality, data cache) that element ``idx`` of the
+    1-D array ``arr`` will be read soon. No effect on results; never faults."""
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        k = context.cast(builder, args[1], signature.args[1], types.intp)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(builder.gep(ary.data, [k]), i8p), ir.Constant(i32, 0), ir.Constant(i32, 3),
+                          ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
 @njit(cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -900,6 +931,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
+        _prefetch(nbr_idx, min(i + CANDIDATE_PREFETCH_AHEAD, n - 1) * nbr_stride)
         for q in range(i * nbr_stride, i * nbr_stride + nbr_cnt[i]):
             j = nbr_idx[q]
             ddx = pos[j, 0] - xi
