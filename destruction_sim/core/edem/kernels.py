@@ -9,14 +9,14 @@ float64 costs 2x the memory traffic, which at these sizes (<= 1M elements, ~0.5 
 element in all) is affordable: the benchmark meets its targets in float64.
 
 Determinism: every kernel that runs in parallel writes only its own index (or its own
-candidate row, or its spring's row). Forces are gathered: each element sums, in
-a fixed order, gravity, contacts with elements of its own object (its candidate row: the
-27 grid cells in a fixed order, elements of a cell in index order, then the pairs that
-serial updates appended, in the order they were made), its pore springs (CSR order),
-contacts with other objects (same loop), large bodies (index order) and floor polygons
-(index order). A spring's force is computed once per spring, written to the spring's row
-and read by both ends, with opposite signs. Integer reductions only. So a run is bit-identical for any
-thread count.
+candidate row, or its spring's row). Forces are gathered: each element sums, in a fixed
+order, gravity, contacts with elements of its own object (its candidate row: the 27 grid
+cells in a fixed order, elements of a cell in index order, then the pairs that serial
+updates appended, in the order they were made), its pore springs (CSR order), contacts
+with other objects (same loop), large bodies (index order) and floor polygons (index
+order). A spring's force is computed once per spring, written to the spring's row and
+read by both ends, with opposite signs. Integer reductions only. So a run is
+bit-identical for any thread count.
 
 Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and apply
 the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
