@@ -83,6 +83,9 @@ LARGE_BOX = 1
 # same), 2048 elements 55 -> 54.
 CANDIDATE_PREFETCH_AHEAD = 8
 
+# spring_codes: the largest int32 code 2 s + end; the element pass's index holds 2**30 springs
+MAX_SPRING_CODE = 2 ** 31 - 1
+
 # ------------------------------------------------------------------ small vector helpers
 @intrinsic
 def _prefetch(typingctx, arr, idx):
@@ -1437,6 +1440,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
+    if 2 * pairs.shape[0] - 1 > MAX_SPRING_CODE:
+        raise ValueError("run_substeps: more than 2**30 pore springs: the int32 spring codes (spring_codes) "
+                         "cannot index them")
     kin_next = np.empty_like(kin_pose)
     sp_const = np.empty((pairs.shape[0], 4))
     spring_constants(pairs, obj, mat, rest_len, sp_const)
