@@ -762,8 +762,7 @@ def test_quaternion_kernels_match_the_exact_rotation():
     # _qintegrate against the exponential map exp(w dt / 2) (x) q, over both of its
     # branches (the Taylor series below |w| dt / 2 = 0.02, sin/cos above), from unit
     # quaternions and from ones off unit by up to 1e-3 (normalised by the exact 1/sqrt
-    # beyond |e| = 1e-6, by the series below); _qrot_scaled (the spring pass's rotation
-    # by q / |q| without a square root) against _qrot of the normalised q
+    # beyond |e| = 1e-6, by the series below)
     rng = np.random.default_rng(11)
     for k in range(3000):
         q = rng.normal(size=4)
@@ -780,11 +779,6 @@ def test_quaternion_kernels_match_the_exact_rotation():
         want = _quat_mul(a, q / np.linalg.norm(q))
         assert np.abs(got - want).max() < 1e-14, (k, ang)
         assert abs(np.dot(got, got) - 1.0) < 1e-15
-        m = rng.normal(size=4) * rng.uniform(0.5, 2.0)
-        v = rng.normal(size=3)
-        r = np.array(K._qrot_scaled(*m, *v, 2.0 / np.dot(m, m)))
-        mu = m / np.linalg.norm(m)
-        assert np.abs(r - np.array(K._qrot(*mu, *v))).max() < 1e-14 * (1 + np.linalg.norm(v))
     # no rotation: returned as it is
     assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
 
@@ -858,6 +852,24 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     br = cause > 0
     np.testing.assert_allclose(stretch[br], st_ref[br], rtol=1e-9)
     np.testing.assert_allclose(angle[br], ang_ref[br], rtol=1e-6)
+    # four springs per vector lane: every tail length (S mod 4), a block with no intact
+    # spring, and nothing written past the last spring
+    assert s.n_springs >= 12
+    for m in (s.n_springs - 1, s.n_springs - 2, s.n_springs - 3):
+        it = s.intact[:m].copy()
+        it[4:8] = 0
+        rows = np.full((m + 1, 8), 7.0)
+        st2, an2 = np.zeros(m), np.zeros(m)
+        br2 = np.zeros(-(-m // 8) * 8, np.uint8)
+        nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs[:m], s.rest[:m], const[:m], it, rows[:m],
+                            st2, an2, br2)
+        on2 = it.astype(bool)
+        act2 = on2 & (cause[:m] == 0)
+        assert nb2 == np.count_nonzero(cause[:m][on2])
+        np.testing.assert_array_equal(br2[:m], np.where(on2, cause[:m], 0))
+        np.testing.assert_array_equal(rows[:m][act2], row[:m][act2])
+        assert np.all(rows[:m][~on2][:, :7] == 0.0)
+        assert np.all(rows[m] == 7.0)
     # the gather: one element pass on these rows, no gravity, contacts or damping
     n = s.n_elements
     code = np.empty(s.sp_idx.shape[0], np.int32)

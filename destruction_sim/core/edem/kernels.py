@@ -22,8 +22,10 @@ Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and
 the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
 (forces, fracture test, integration; again without the test if elements fractured)
 -> large_pass. Cost on the 2048-element wall_ball (impact included), 1 thread, AMD EPYC VM,
-~330-350 us per substep: spring_pass ~50 %, element_pass ~45 %, candidate-list updates
-~4 %, large_pass ~2 %, recording the breaks ~1 % (rdtsc timers around each part).
+~285 us per substep: spring_pass ~45 %, element_pass ~48 %, candidate-list updates
+~4.5 %, large_pass ~2 %, recording the breaks ~1 % (rdtsc timers around each part). The
+spring pass and the element pass's gather of the spring rows are 4-wide vector code
+(LLVM IR intrinsics, below); before them a substep cost ~330-350 us.
 
 Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
 velocities in world axes (rad/s).
@@ -106,6 +108,228 @@ def _prefetch(typingctx, arr, idx):
     return sig, codegen
 
 
+# ------------------------------------------------------------------ 4-wide vector intrinsics
+# LLVM IR written through numba.extending.intrinsic, for the two loops that numba's scalar
+# code left slow: LLVM does not vectorise them itself (numba leaves LLVM's SLP vectoriser
+# off, after miscompilations, and the loop vectoriser cannot handle the indexed loads).
+# <4 x double> maps to one AVX register (two SSE registers without AVX). They are defined
+# here and not in a module of their own because numba's on-disk cache of a kernel is
+# keyed on the kernel's own source file only: an edit elsewhere would leave stale kernels.
+_D = ir.DoubleType()
+_I32 = ir.IntType(32)
+_I64 = ir.IntType(64)
+_V4 = ir.VectorType(_D, 4)
+_V4I = ir.VectorType(_I64, 4)
+_M4 = ir.VectorType(ir.IntType(1), 4)
+
+
+def _c32(k):
+    return ir.Constant(_I32, k)
+
+
+def _c64(k):
+    return ir.Constant(_I64, k)
+
+
+def _shuffle(b, x, y, idx):
+    return b.shuffle_vector(x, y, ir.Constant(ir.VectorType(_I32, 4), idx))
+
+
+def _transpose4(b, rows, ncols):
+    """Rows rows[0..3] (<4 x double> each) -> their first ncols columns, each a
+    <4 x double> over the four rows (unpack low/high, then swap 128-bit halves)."""
+    t0 = _shuffle(b, rows[0], rows[1], [0, 4, 2, 6])
+    t1 = _shuffle(b, rows[0], rows[1], [1, 5, 3, 7])
+    t2 = _shuffle(b, rows[2], rows[3], [0, 4, 2, 6])
+    t3 = _shuffle(b, rows[2], rows[3], [1, 5, 3, 7])
+    cols = (_shuffle(b, t0, t2, [0, 1, 4, 5]), _shuffle(b, t1, t3, [0, 1, 4, 5]),
+            _shuffle(b, t0, t2, [2, 3, 6, 7]), _shuffle(b, t1, t3, [2, 3, 6, 7]))
+    return cols[:ncols]
+
+
+def _vfma(b, x, y, z):
+    """x * y + z, rounded once (llvm.fma)."""
+    fn = cgutils.get_or_insert_function(b.module, ir.FunctionType(_V4, [_V4, _V4, _V4]), "llvm.fma.v4f64")
+    return b.call(fn, [x, y, z])
+
+
+def _vcross(b, ax, ay, az, bx, by, bz):
+    """a x b over four lanes, each component a_i b_j - a_j b_i with the first product
+    fused: the rounding spring_pass's scalar code had (fastmath 'contract'), so the
+    spring rows stayed bit-identical."""
+    return (_vfma(b, ay, bz, b.fneg(b.fmul(az, by))), _vfma(b, az, bx, b.fneg(b.fmul(ax, bz))),
+            _vfma(b, ax, by, b.fneg(b.fmul(ay, bx))))
+
+
+def _row_ptr(b, ary, k):
+    """<4 x double>* to row k of a C-contiguous 2-D float64 array (its runtime row stride)."""
+    st = cgutils.unpack_tuple(b, ary.strides)[0]
+    p = b.gep(b.bitcast(ary.data, ir.IntType(8).as_pointer()), [b.mul(k, st)])
+    return b.bitcast(p, _V4.as_pointer())
+
+
+def _load_row(b, ary, k, width):
+    """Row k of a C 2-D float64 array as <4 x double>: width 4 reads 4 doubles; width 3
+    reads 3 (llvm.masked.load: never past the row, so never past the array) and lane 3 is 0."""
+    p = _row_ptr(b, ary, k)
+    if width == 4:
+        return b.load(p, align=8)
+    fn = cgutils.get_or_insert_function(b.module, ir.FunctionType(_V4, [_V4.as_pointer(), _I32, _M4, _V4]),
+                                        "llvm.masked.load.v4f64.p0")
+    return b.call(fn, [p, _c32(8), ir.Constant(_M4, [1, 1, 1, 0]), ir.Constant(_V4, [0.0] * 4)])
+
+
+def _is_c_array(t, ndim, dtype):
+    return isinstance(t, types.Array) and t.ndim == ndim and t.layout == "C" and t.dtype == dtype
+
+
+@intrinsic
+def _gather_rows(typingctx, sp_row, sp_code, q0, q1, fx, fy, fz, tx, ty, tz):
+    """The element pass's sum over its CSR slots q0 <= q < q1 of the spring rows
+    (spring_pass): s = sp_code[q] >> 1, force columns 0-2 negated when sp_code[q] & 1
+    (end b), energy column 3, torque columns 4-6, added in slot order onto the running
+    force (fx, fy, fz) and torque (tx, ty, tz), the energy onto 0. Returns (fx, fy, fz,
+    W, tx, ty, tz). Two <4 x double> accumulators (columns 0-3 and 4-7, the sign as an
+    XOR of the sign bit, exactly a product with -1.0): the same additions in the same
+    order as the scalar loop it replaced, so bit for bit the same sums; column 7 is
+    read and dropped. sp_row: C (S, >= 8) float64; sp_code: C int32."""
+    if not (_is_c_array(sp_row, 2, types.float64) and _is_c_array(sp_code, 1, types.int32)):
+        return None
+    f64 = types.float64
+    sig = types.UniTuple(f64, 7)(sp_row, sp_code, q0, q1, f64, f64, f64, f64, f64, f64)
+
+    def codegen(context, builder, signature, args):
+        b = builder
+        row = context.make_array(signature.args[0])(context, b, args[0])
+        code = context.make_array(signature.args[1])(context, b, args[1])
+        lo = context.cast(b, args[2], signature.args[2], types.intp)
+        hi = context.cast(b, args[3], signature.args[3], types.intp)
+        zero = ir.Constant(_V4, [0.0] * 4)
+        acc0 = cgutils.alloca_once(b, _V4)
+        acc1 = cgutils.alloca_once(b, _V4)
+        a0, a1 = zero, zero
+        for k in range(3):
+            a0 = b.insert_element(a0, args[4 + k], _c32(k))
+            a1 = b.insert_element(a1, args[7 + k], _c32(k))
+        b.store(a0, acc0)
+        b.store(a1, acc1)
+        force_lanes = ir.Constant(_V4I, [-1, -1, -1, 0])
+        with cgutils.for_range_slice(b, lo, hi, ir.Constant(lo.type, 1), inc=True) as (q, _):
+            c = b.zext(b.load(b.gep(code.data, [q])), _I64)
+            sign = b.shl(b.and_(c, _c64(1)), _c64(63))
+            sv = b.insert_element(ir.Constant(_V4I, ir.Undefined), sign, _c32(0))
+            sv = b.and_(_shuffle(b, sv, ir.Constant(_V4I, ir.Undefined), [0, 0, 0, 0]), force_lanes)
+            p = _row_ptr(b, row, b.lshr(c, _c64(1)))
+            r0 = b.bitcast(b.xor(b.bitcast(b.load(p, align=8), _V4I), sv), _V4)
+            r1 = b.load(b.gep(p, [_c64(1)]), align=8)
+            b.store(b.fadd(b.load(acc0), r0), acc0)
+            b.store(b.fadd(b.load(acc1), r1), acc1)
+        a0 = b.load(acc0)
+        a1 = b.load(acc1)
+        out = [b.extract_element(a0, _c32(k)) for k in range(4)] + [b.extract_element(a1, _c32(k)) for k in range(3)]
+        return context.make_tuple(b, signature.return_type, out)
+    return sig, codegen
+
+
+@intrinsic
+def _spring_rows4(typingctx, pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv):
+    """Springs s0 .. s0 + nv - 1 (nv in 1..4), one per lane: spring_pass's formula (see
+    there) and its row, written for each of the nv springs: columns 0-2 the force on end
+    a, 3 the energy, 4-6 the torque, 7 zero; all 0 for a spring not intact, force and
+    torque 0 for one that breaks. Returns (break mask: bit k set when spring s0 + k is
+    intact and |dx|^2 > sp_const[s, 2] or the aligned q_a . q_b < sp_const[s, 3],
+    (|dx|^2 per lane), (q_a . q_b, sign-aligned, per lane)). Each element row is read
+    once per lane and the four rows transposed to one vector per component, so the
+    ~80 floating-point operations of a spring serve four springs. Lanes past nv repeat
+    spring s0 + nv - 1 and store nothing. Every product and sum is rounded as in the
+    scalar code it replaced. Arrays: C-contiguous, float64 pos, vel, omega (n, >= 3),
+    quat (n, >= 4), rest (S, >= 3), sp_const (S, >= 4), sp_row (S, >= 8); pairs int64
+    (S, 2); intact uint8 (S,)."""
+    for arr in (pos, vel, quat, omega, rest, sp_const, sp_row):
+        if not _is_c_array(arr, 2, types.float64):
+            return None
+    if not (_is_c_array(pairs, 2, types.int64) and _is_c_array(intact, 1, types.uint8)):
+        return None
+    f64 = types.float64
+    sig = types.Tuple((types.int64, types.UniTuple(f64, 4), types.UniTuple(f64, 4)))(
+        pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv)
+
+    def codegen(context, builder, signature, args):
+        b = builder
+        apos, avel, aquat, aom, apairs, arest, aconst, aintact, arow = (
+            context.make_array(signature.args[k])(context, b, args[k]) for k in range(9))
+        first = context.cast(b, args[9], signature.args[9], types.intp)
+        nvalid = context.cast(b, args[10], signature.args[10], types.intp)
+        last = b.sub(nvalid, _c64(1))
+        sp = [b.add(first, b.select(b.icmp_signed("<", _c64(k), nvalid), _c64(k), last)) for k in range(4)]
+        pp = apairs.data
+        ia = [b.load(b.gep(pp, [b.shl(s, _c64(1))])) for s in sp]
+        ib = [b.load(b.gep(pp, [b.add(b.shl(s, _c64(1)), _c64(1))])) for s in sp]
+
+        def gather(ary, idx, width, ncols):
+            return _transpose4(b, [_load_row(b, ary, k, width) for k in idx], ncols)
+
+        zero = ir.Constant(_V4, [0.0] * 4)
+        half = ir.Constant(_V4, [0.5] * 4)
+        # orientation: q_b sign-aligned with q_a, mean frame q_m = q_a + q_b (unnormalised)
+        qax, qay, qaz, qaw = gather(aquat, ia, 4, 4)
+        qbx, qby, qbz, qbw = gather(aquat, ib, 4, 4)
+        dot = _vfma(b, qaw, qbw, _vfma(b, qaz, qbz, _vfma(b, qax, qbx, b.fmul(qay, qby))))
+        neg = b.fcmp_ordered("<", dot, zero)
+        qbx, qby, qbz, qbw = (b.select(neg, b.fneg(v), v) for v in (qbx, qby, qbz, qbw))
+        dot = b.select(neg, b.fneg(dot), dot)
+        mx, my, mz, mw = b.fadd(qax, qbx), b.fadd(qay, qby), b.fadd(qaz, qbz), b.fadd(qaw, qbw)
+        c = b.fdiv(ir.Constant(_V4, [2.0] * 4), _vfma(b, mw, mw, _vfma(b, mz, mz, _vfma(b, mx, mx, b.fmul(my, my)))))
+        # rest offset in the mean frame: v + c (w p + u x p), p = u x v, c = 2 / |q_m|^2;
+        # c applied last, so the cross products do not wait for the division
+        vx, vy, vz = gather(arest, sp, 3, 3)
+        px, py, pz = _vcross(b, mx, my, mz, vx, vy, vz)
+        cx, cy, cz = _vcross(b, mx, my, mz, px, py, pz)
+        r0x = _vfma(b, c, _vfma(b, mw, px, cx), vx)
+        r0y = _vfma(b, c, _vfma(b, mw, py, cy), vy)
+        r0z = _vfma(b, c, _vfma(b, mw, pz, cz), vz)
+        # stretch and energy
+        xax, xay, xaz = gather(apos, ia, 3, 3)
+        xbx, xby, xbz = gather(apos, ib, 3, 3)
+        lx, ly, lz = b.fsub(xbx, xax), b.fsub(xby, xay), b.fsub(xbz, xaz)
+        dx, dy, dz = b.fsub(lx, r0x), b.fsub(ly, r0y), b.fsub(lz, r0z)
+        d2 = _vfma(b, dz, dz, _vfma(b, dx, dx, b.fmul(dy, dy)))
+        kp, ep, lim2, cos_half = gather(aconst, sp, 4, 4)
+        e = b.fmul(b.fmul(half, kp), d2)
+        # dashpot on the relative velocity less the mean spin, force and midpoint torque
+        wax, way, waz = gather(aom, ia, 3, 3)
+        wbx, wby, wbz = gather(aom, ib, 3, 3)
+        rx, ry, rz = _vcross(b, b.fmul(half, b.fadd(wax, wbx)), b.fmul(half, b.fadd(way, wby)),
+                             b.fmul(half, b.fadd(waz, wbz)), lx, ly, lz)
+        vax, vay, vaz = gather(avel, ia, 3, 3)
+        vbx, vby, vbz = gather(avel, ib, 3, 3)
+        fx = _vfma(b, kp, dx, b.fmul(ep, b.fsub(b.fsub(vbx, vax), rx)))
+        fy = _vfma(b, kp, dy, b.fmul(ep, b.fsub(b.fsub(vby, vay), ry)))
+        fz = _vfma(b, kp, dz, b.fmul(ep, b.fsub(b.fsub(vbz, vaz), rz)))
+        tx, ty, tz = _vcross(b, b.fmul(half, lx), b.fmul(half, ly), b.fmul(half, lz), fx, fy, fz)
+        # which lanes are intact, which break
+        itv = ir.Constant(_V4, ir.Undefined)
+        for k in range(4):
+            itv = b.insert_element(itv, b.uitofp(b.load(b.gep(aintact.data, [sp[k]])), _D), _c32(k))
+        ok = b.fcmp_ordered("!=", itv, zero)
+        brk = b.and_(ok, b.or_(b.fcmp_ordered(">", d2, lim2), b.fcmp_ordered("<", dot, cos_half)))
+        live = b.and_(ok, b.not_(brk))
+        fx, fy, fz, tx, ty, tz = (b.select(live, v, zero) for v in (fx, fy, fz, tx, ty, tz))
+        out0 = _transpose4(b, [fx, fy, fz, b.select(ok, e, zero)], 4)
+        out1 = _transpose4(b, [tx, ty, tz, zero], 4)
+        for k in range(4):
+            with b.if_then(b.icmp_signed("<", _c64(k), nvalid), likely=True):
+                rp = _row_ptr(b, arow, sp[k])
+                b.store(out0[k], rp, align=8)
+                b.store(out1[k], b.gep(rp, [_c64(1)]), align=8)
+        mask = b.zext(b.bitcast(brk, ir.IntType(4)), _I64)
+        t4 = signature.return_type.types[1]
+        return context.make_tuple(b, signature.return_type, [
+            mask, context.make_tuple(b, t4, [b.extract_element(d2, _c32(k)) for k in range(4)]),
+            context.make_tuple(b, t4, [b.extract_element(dot, _c32(k)) for k in range(4)])])
+    return sig, codegen
+
+
 @njit(cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -120,16 +344,6 @@ def _qrot(qx, qy, qz, qw, vx, vy, vz):
     tz *= 2.0
     cx, cy, cz = _cross(qx, qy, qz, tx, ty, tz)
     return vx + qw * tx + cx, vy + qw * ty + cy, vz + qw * tz + cz
-
-
-@njit(cache=True, inline="always")
-def _qrot_scaled(qx, qy, qz, qw, vx, vy, vz, c):
-    """The rotation of the unit quaternion q / |q| applied to v, given c = 2 / |q|^2
-    (no square root): v' = v + c (w p + u x p) with p = u x v. c is applied last, so the
-    two cross products do not wait for the division (spring_pass: -7 %)."""
-    px, py, pz = _cross(qx, qy, qz, vx, vy, vz)
-    cx, cy, cz = _cross(qx, qy, qz, px, py, pz)
-    return vx + c * (qw * px + cx), vy + c * (qw * py + cy), vz + c * (qw * pz + cz)
 
 
 @njit(cache=True, inline="always")
@@ -721,14 +935,19 @@ def spring_constants(pairs, obj, mat, rest_len, out):
         out[s, 3] = mat[o, COS_HALF_BREAK]
 
 
-@njit(cache=True, parallel=True, fastmath={"contract"})
+# spring_pass: springs per vector lane (_spring_rows4)
+SPRING_LANES = 4
+
+
+@njit(cache=True, parallel=True)
 def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
     frame at creation and R_m the rotation of q_m = normalise(q_a + q_b) (q_b sign-aligned
-    with q_a; applied as _qrot_scaled of q_a + q_b, without the square root). Force on a:
-    F = k_p dx + eta_p D, on b: -F, both applied at the bond midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
+    with q_a; applied as v + c (w p + u x p), p = u x v, c = 2 / |q_a + q_b|^2, without
+    the square root). Force on a: F = k_p dx + eta_p D, on b: -F, both applied at the
+    bond midpoint (torque 0.5 (x_b - x_a) x F on each), with D = (v_b - v_a) - w_m x (x_b - x_a)
     and w_m = (w_a + w_b) / 2: the spring conserves energy and the dashpot dissipates
     -eta_p |D|^2; linear and angular momentum are conserved exactly.
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
@@ -736,73 +955,51 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, st
     Output, the spring's row sp_row[s] (S, 8), one 64-byte line when the array is 64-byte
     aligned: columns 0-2 the force on end a (N; end b gets its negative), 3 the energy
     k_p/2 |dx|^2 (J), 4-6 the torque (N m), the same on both ends: (mid - x_a) x F =
-    (mid - x_b) x (-F); column 7 is not written. The energy is written for every spring
+    (mid - x_b) x (-F); column 7 is 0. The energy is written for every spring
     intact at the start of the step, including those that break now, and 0 for the
     others; force and torque are 0 for a spring not intact or breaking now.
     The element pass gathers each of an element's rows (spring_codes). The writes here
     are contiguous: on the b ends' CSR slots they were scattered, and once the slots no
     longer fit a cache each waited for its line (spring + element pass, 1 thread, AMD
     EPYC VM: 131k elements 219-225 -> 195-199 ns/element, 1M 215 -> 194; 2048 the same).
+    Four springs at a time, one per vector lane (_spring_rows4): the scalar loop was
+    bound by the latency of each spring's chain (quaternions -> division -> rotation ->
+    stretch), ~50 cycles a spring at ~3 instructions per cycle; four chains in one
+    cost about what one did (1 thread, AMD EPYC VM, 2048-element wall: 83-85 -> 61
+    ns/element). Rows bit-identical to the scalar loop on the three paper scenes.
+    Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), pairs (S, 2) int64, rest
+    (S, 3), sp_const (S, 4) (spring_constants), intact (S,) uint8, sp_row (S, 8).
     Returns the number of springs that break."""
+    if pos.shape[1] != 3 or vel.shape[1] != 3 or omega.shape[1] != 3 or quat.shape[1] != 4:
+        raise ValueError("spring_pass: pos, vel, omega need 3 columns and quat 4")
+    if rest.shape[1] != 3 or sp_const.shape[1] != 4 or sp_row.shape[1] != 8 or pairs.shape[1] != 2:
+        raise ValueError("spring_pass: rest needs 3 columns, sp_const 4, sp_row 8 and pairs 2")
     S = pairs.shape[0]
+    if rest.shape[0] != S or sp_const.shape[0] != S or sp_row.shape[0] != S or intact.shape[0] != S:
+        raise ValueError("spring_pass: rest, sp_const, sp_row and intact need one row per spring")
     nb = 0
-    for s in prange(S):
-        broke[s] = 0
-        if not intact[s]:
-            for c in range(7):
-                sp_row[s, c] = 0.0
+    for blk in prange((S + SPRING_LANES - 1) // SPRING_LANES):
+        s0 = SPRING_LANES * blk
+        nv = min(SPRING_LANES, S - s0)
+        any_intact = 0
+        for k in range(nv):
+            broke[s0 + k] = 0
+            any_intact |= intact[s0 + k]
+        if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
+            for k in range(nv):
+                for c in range(7):
+                    sp_row[s0 + k, c] = 0.0
             continue
-        # indices read from arrays, as unsigned: numba then emits no negative-index
-        # wraparound (a compare and select per array and index; -10 % on this pass)
-        a = np.uint64(pairs[s, 0])
-        b = np.uint64(pairs[s, 1])
-        ax, ay, az, aw = quat[a, 0], quat[a, 1], quat[a, 2], quat[a, 3]
-        bx, by, bz, bw = quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3]
-        dot = ax * bx + ay * by + az * bz + aw * bw
-        if dot < 0.0:
-            bx, by, bz, bw = -bx, -by, -bz, -bw
-            dot = -dot
-        mx, my, mz, mw = ax + bx, ay + by, az + bz, aw + bw
-        r0x, r0y, r0z = _qrot_scaled(mx, my, mz, mw, rest[s, 0], rest[s, 1], rest[s, 2],
-                                     2.0 / (mx * mx + my * my + mz * mz + mw * mw))
-        lx = pos[b, 0] - pos[a, 0]
-        ly = pos[b, 1] - pos[a, 1]
-        lz = pos[b, 2] - pos[a, 2]
-        dx = lx - r0x
-        dy = ly - r0y
-        dz = lz - r0z
-        d2 = dx * dx + dy * dy + dz * dz
-        kp = sp_const[s, 0]
-        e = 0.5 * kp * d2
-        sp_row[s, 3] = e
-        br = 1 if d2 > sp_const[s, 2] else (2 if dot < sp_const[s, 3] else 0)
-        if br != 0:
-            broke[s] = br
-            nb += 1
-            stretch[s] = np.sqrt(d2)
-            angle[s] = 2.0 * np.arccos(min(dot, 1.0))
-            for c in range(3):
-                sp_row[s, c] = 0.0
-                sp_row[s, 4 + c] = 0.0
+        mask, d2, dot = _spring_rows4(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv)
+        if mask == 0:
             continue
-        wmx = 0.5 * (omega[a, 0] + omega[b, 0])
-        wmy = 0.5 * (omega[a, 1] + omega[b, 1])
-        wmz = 0.5 * (omega[a, 2] + omega[b, 2])
-        rx, ry, rz = _cross(wmx, wmy, wmz, lx, ly, lz)
-        Dx = vel[b, 0] - vel[a, 0] - rx
-        Dy = vel[b, 1] - vel[a, 1] - ry
-        Dz = vel[b, 2] - vel[a, 2] - rz
-        ep = sp_const[s, 1]
-        fx = kp * dx + ep * Dx
-        fy = kp * dy + ep * Dy
-        fz = kp * dz + ep * Dz
-        tx, ty, tz = _cross(0.5 * lx, 0.5 * ly, 0.5 * lz, fx, fy, fz)
-        sp_row[s, 0] = fx
-        sp_row[s, 1] = fy
-        sp_row[s, 2] = fz
-        sp_row[s, 4] = tx
-        sp_row[s, 5] = ty
-        sp_row[s, 6] = tz
+        for k in range(nv):
+            if mask & (1 << k):
+                s = s0 + k
+                broke[s] = 1 if d2[k] > sp_const[s, 2] else 2
+                nb += 1
+                stretch[s] = np.sqrt(d2[k])
+                angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
     return nb
 
 
@@ -850,8 +1047,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     to save a serial pass over the elements.
 
     Pore springs: for each CSR slot q of element i, the row of spring s = sp_code[q] >> 1
-    (spring_codes; spring_pass's sp_row): force + or - (end a or b) columns 0-2, torque
-    columns 4-6.
+    (spring_codes; spring_pass's sp_row (S, 8), C-contiguous): force + or - (end a or b)
+    columns 0-2, torque columns 4-6.
     Fracture energy, eq. (3)-(4), gathered with the spring forces: w_out[i] = W_I = the
     sum of the energy column sp_row[s, 3] over the element's springs intact at the start
     of the step (those breaking in this step count with their energy at break;
@@ -861,6 +1058,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
     Returns (nf, n_moved)."""
+    if sp_row.shape[1] != 8:
+        raise ValueError("element_pass: sp_row needs 8 columns (spring_pass)")
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
@@ -971,21 +1170,11 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         ty += t1y
         tz += t1z
         # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
-        # torque on every spring that is not intact, so no test is needed). Indices
-        # unsigned: no wraparound code (see spring_pass). -F is added as (-1.0) F: the
-        # same sum, bit for bit, as adding -F.
-        w = 0.0
-        for q in range(np.uint64(sp_ptr[i]), np.uint64(sp_ptr[i + 1])):
-            cd = np.uint64(sp_code[q])
-            s = cd >> np.uint64(1)
-            sg = -1.0 if cd & np.uint64(1) else 1.0
-            fx += sg * sp_row[s, 0]
-            fy += sg * sp_row[s, 1]
-            fz += sg * sp_row[s, 2]
-            tx += sp_row[s, 4]
-            ty += sp_row[s, 5]
-            tz += sp_row[s, 6]
-            w += sp_row[s, 3]
+        # torque on every spring that is not intact, so no test is needed): the rows of
+        # the element's springs, -F on end b, summed four columns at a time (_gather_rows;
+        # the same sums, bit for bit, as the scalar loop it replaced: element pass, 1
+        # thread, AMD EPYC VM, 2048-element wall 56-58 -> 47 ns/element)
+        fx, fy, fz, w, tx, ty, tz = _gather_rows(sp_row, sp_code, sp_ptr[i], sp_ptr[i + 1], fx, fy, fz, tx, ty, tz)
         w_out[i] = w
         if detect and edem[i] and w > 0.0:
             if (mat[oi, C_B] / (w / m)) ** 2 < ri:
