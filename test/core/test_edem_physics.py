@@ -868,7 +868,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         assert nb2 == np.count_nonzero(cause[:m][on2])
         np.testing.assert_array_equal(br2[:m], np.where(on2, cause[:m], 0))
         np.testing.assert_array_equal(rows[:m][act2], row[:m][act2])
-        assert np.all(rows[:m][~on2][:, :7] == 0.0)
+        assert np.all(rows[:m][~on2] == 0.0) and np.all(rows[:m, 7] == 0.0)
         assert np.all(rows[m] == 7.0)
     # the gather: one element pass on these rows, no gravity, contacts or damping
     n = s.n_elements

@@ -987,7 +987,7 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, st
             any_intact |= intact[s0 + k]
         if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
             for k in range(nv):
-                for c in range(7):
+                for c in range(8):
                     sp_row[s0 + k, c] = 0.0
             continue
         mask, d2, dot = _spring_rows4(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv)
