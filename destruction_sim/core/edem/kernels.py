@@ -935,7 +935,8 @@ def spring_constants(pairs, obj, mat, rest_len, out):
         out[s, 3] = mat[o, COS_HALF_BREAK]
 
 
-# spring_pass: springs per vector lane (_spring_rows4)
+# spring_pass: springs per block, one per lane of _spring_rows4's <4 x double> (fixed by
+# that intrinsic: not a tuning knob)
 SPRING_LANES = 4
 
 
