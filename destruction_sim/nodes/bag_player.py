@@ -30,6 +30,10 @@ Contract
   one from which not a single message can be read and the reader says why (empty file,
   not MCAP, cut or damaged before its first complete chunk), refused with one line
   ``bag_player: error: nothing to play: <each problem>``.
+* ``timing_file`` (empty: off) writes one CSV line per published message,
+  ``topic,log_time_ns,wall_ns``, ``wall_ns`` being ``time.monotonic_ns()`` taken just
+  before the publish call: how well playback kept the recorded timing, measured where it
+  is decided rather than at a subscriber that may be waiting for a core.
 """
 from __future__ import annotations
 
@@ -119,6 +123,9 @@ class BagPlayer(Node):
                                    "topic whose messages are frames (field 'frame') for the lockstep")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 120.0, "give up waiting for an ack "
                                           "after this long", lo=0.1, hi=3600.0)
+        self.timing_file = declare(self, "timing_file", "", "write 'topic,log_time_ns,wall_ns' "
+                                   "(monotonic, just before publishing) per message to this CSV "
+                                   "file; empty = off")
         if not self.bag:
             raise ParameterError("parameter 'bag' is required (the bag directory to play)")
         self.lockstep = None
@@ -137,6 +144,7 @@ class BagPlayer(Node):
         self.skipped: dict[str, str] = {}
         self.problems: list[str] = []
         self._reported = 0
+        self._timing = None
         self.pubs: dict[str, object] = {}
         self.latched: set[str] = set()
         self._setup()
@@ -253,6 +261,8 @@ class BagPlayer(Node):
 
     def _publish(self, topic: str, data: bytes, t: int, frame: int | None = None) -> None:
         self._hold_for_lockstep(topic, data, frame)
+        if self._timing is not None:
+            self._timing.write(f"{topic},{t},{time.monotonic_ns()}\n")
         self.pubs[topic].publish(data)
         self.published[topic] += 1
 
@@ -304,6 +314,13 @@ class BagPlayer(Node):
 
     def play(self) -> dict:
         """Run the playback (blocking); return the report."""
+        if self.timing_file:
+            try:
+                self._timing = open(self.timing_file, "w", encoding="utf-8")
+            except OSError as exc:
+                raise ParameterError(f"parameter 'timing_file': cannot write "
+                                     f"{self.timing_file!r}: {exc.strerror}") from exc
+            self._timing.write("topic,log_time_ns,wall_ns\n")
         try:
             if self.delay_s:
                 self._sleep_until(time.monotonic() + self.delay_s, lambda: self.info.start_ns)
@@ -316,6 +333,10 @@ class BagPlayer(Node):
             self._finish()
         except _Stop:
             self.get_logger().info("stopped")
+        finally:
+            if self._timing is not None:
+                self._timing.close()
+                self._timing = None
         self._drain_problems()
         report = {"bag": str(self.bag), "published": self.published, "skipped": self.skipped,
                   "problems": self.problems}

@@ -50,18 +50,42 @@ def run_netns(script: str, domain: int, cwd: Path, timeout: float = 90) -> subpr
 
 
 def _slope(bag_ns: list[int], wall_s: list[float]) -> float:
-    """d(arrival wall time)/d(bag time): 1/rate when timing is kept. Theil-Sen (the
-    median of the pairwise slopes), over the second half of the messages: arrivals come
-    in bursts whenever the subscriber's process waits for a core (2 cores, several
-    processes), and a least-squares fit followed them (full-suite runs: 0.24 for 0.5 over
-    all messages; 0.207 for 0.333 over the second half), which says nothing about the
-    player's pacing. A player that ignores the rate (1) or does not pace (~0) still fails."""
-    h = len(bag_ns) // 2
-    xs = [(t - bag_ns[h]) / 1e9 for t in bag_ns[h:]]
-    ys = wall_s[h:]
+    """d(wall time)/d(bag time): 1/rate when timing is kept. Theil-Sen (the median of the
+    pairwise slopes), robust to the bursts a process makes when it waits for a core
+    (2 cores, several processes). A player that ignores the rate (1) or does not pace (~0)
+    fails."""
+    xs = [(t - bag_ns[0]) / 1e9 for t in bag_ns]
+    ys = wall_s
     slopes = sorted((ys[j] - ys[i]) / (xs[j] - xs[i]) for i in range(len(xs)) for j in range(i + 1, len(xs))
                     if xs[j] > xs[i])
     return slopes[len(slopes) // 2]
+
+
+def _player_timing(path: Path, topic: str) -> tuple[list[int], list[float]]:
+    """bag_player's timing_file for one topic: (log times in ns, publish wall times in s).
+
+    Pacing is judged here, where the player decides it. Subscriber arrival times were
+    used before and flaked under a loaded suite (slopes 0.197-0.23 for 1/3): the
+    subscriber's process bunches arrivals whenever it waits for a core, which says nothing
+    about the player."""
+    lines = path.read_text().splitlines()
+    assert lines[0] == "topic,log_time_ns,wall_ns", lines[:1]
+    rows = [ln.split(",") for ln in lines[1:]]
+    return ([int(r[1]) for r in rows if r[0] == topic],
+            [int(r[2]) / 1e9 for r in rows if r[0] == topic])
+
+
+def _check_pacing(timing: Path, topic: str, bag_ns: list[int], rate: float,
+                  arrivals: list[float]) -> None:
+    """The player published ``topic``'s messages at the recorded times over ``rate``, and
+    each arrival at the subscriber (the same CLOCK_MONOTONIC) came after its publish."""
+    log_ns, wall = _player_timing(timing, topic)
+    assert log_ns == bag_ns
+    slope = _slope(log_ns, wall)
+    assert 1 / rate * 0.75 < slope < 1 / rate * 1.25, slope
+    assert len(arrivals) == len(wall)
+    early = [k for k, (a, w) in enumerate(zip(arrivals, wall)) if a < w]
+    assert not early, f"arrived before publish: {early[:5]}"
 
 
 def _json_lines(path: Path) -> list[dict]:
@@ -154,7 +178,7 @@ def test_record_then_play(tmp_path):
     $PY sub.py sub1 '{json.dumps(want)}' 40 > sub1.out &
     SUB=$!
     $PY -m destruction_sim.nodes.bag_player --ros-args -p bag:=bag -p rate:=3.0 \\
-        -p wait_for_subscribers_s:=30.0 -p exit_at_end:=false > play.out 2> play.err &
+        -p wait_for_subscribers_s:=30.0 -p exit_at_end:=false -p timing_file:=timing.csv > play.out 2> play.err &
     PLAY=$!
     wait $SUB
     $PY sub.py late_joiner '{{"/static": 1}}' 30 > sub2.out
@@ -182,10 +206,10 @@ def test_record_then_play(tmp_path):
     assert sub1["/static"] == ["static geometry"]
     assert len(sub1["/clock"]) > 10 and sub1["/clock"] == sorted(sub1["/clock"])
     assert info.start_ns <= sub1["/clock"][0] and sub1["/clock"][-1] <= info.end_ns
-    # recorded timing at rate 3: arrival time against bag time has slope 1/3
+    # recorded timing at rate 3: publish time against bag time has slope 1/3
     chatter_times = [m.log_time for m in BagReader(tmp_path / "bag").messages(topics=["/chatter"])]
-    slope = _slope(chatter_times, [t for _d, t in sub1["/chatter"]])
-    assert 1 / 3 * 0.75 < slope < 1 / 3 * 1.25, slope
+    _check_pacing(tmp_path / "timing.csv", "/chatter", chatter_times, 3.0,
+                  [t for _d, t in sub1["/chatter"]])
     # a subscriber that joins after playback still gets the latched message
     assert _json_lines(tmp_path / "sub2.out")[-1]["/static"] == ["static geometry"]
     play = _json_lines(tmp_path / "play.out")[-1]
@@ -224,7 +248,7 @@ def test_play_damaged_bag(tmp_path):
     $PY sub.py sub '{json.dumps(want)}' 40 > sub.out &
     SUB=$!
     $PY -m destruction_sim.nodes.bag_player --ros-args -p bag:=damaged -p rate:=2.0 \\
-        -p wait_for_subscribers_s:=30.0 > play.out 2> play.err
+        -p wait_for_subscribers_s:=30.0 -p timing_file:=timing.csv > play.out 2> play.err
     wait $SUB
     """
     run_netns(textwrap.dedent(script), domain=112, cwd=tmp_path)
@@ -240,8 +264,7 @@ def test_play_damaged_bag(tmp_path):
     sub = _json_lines(tmp_path / "sub.out")[-1]
     assert [d for d, _ in sub["/chatter"]] == [f"msg {i}" for i in range(readable)]
     bag_ns = [5_000_000_000 + i * 10_000_000 for i in range(readable)]
-    slope = _slope(bag_ns, [t for _d, t in sub["/chatter"]])
-    assert 0.5 * 0.75 < slope < 0.5 * 1.25, slope
+    _check_pacing(tmp_path / "timing.csv", "/chatter", bag_ns, 2.0, [t for _d, t in sub["/chatter"]])
     # /clock came from the bag's times (the bag has none of its own)
     clock = sub["/clock"]
     assert clock and clock == sorted(clock) and clock[0] >= 5_000_000_000
@@ -502,3 +525,20 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_keeps_what_it_wrote(tmp_path)
     frames = [int(deserialize_message(m.data, Image).header.frame_id) for m in r.messages()]
     assert 10 <= len(frames) < 80 and frames == list(range(len(frames)))     # a readable prefix, ~2.5 MB
     assert r.problems                                                        # and it says it was cut short
+
+
+def test_player_refuses_an_unwritable_timing_file(tmp_path):
+    """A timing_file that cannot be written: exit 2 with a line naming the parameter,
+    before anything is published."""
+    bag, _readable = _damaged_bag(tmp_path / "damaged")
+    script = """
+    set +e
+    $PY -m destruction_sim.nodes.bag_player --ros-args -p bag:=damaged \\
+        -p timing_file:=no_such_dir/timing.csv > play.out 2> play.err
+    echo "rc=$?" > rc.txt
+    """
+    run_netns(textwrap.dedent(script), domain=119, cwd=tmp_path)
+    assert (tmp_path / "rc.txt").read_text().strip() == "rc=2"
+    err = (tmp_path / "play.err").read_text()
+    assert "timing_file" in err and "no_such_dir/timing.csv" in err, err
+    assert "Traceback" not in err
