@@ -871,6 +871,14 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         assert np.all(rows[:m][~on2] == 0.0) and np.all(rows[:m, 7] == 0.0)
         assert np.all(rows[m] == 7.0)
     # the gather: one element pass on these rows, no gravity, contacts or damping
+    _check_gather(sim, row, scale)
+
+
+def _check_gather(sim, row, scale):
+    """One element pass on the spring rows ``row`` of sim's state (no gravity, contacts or
+    damping) against sums over each element's springs: -F on end b, the same torque on
+    both ends, W_I."""
+    s = sim.state
     n = s.n_elements
     code = np.empty(s.sp_idx.shape[0], np.int32)
     K.spring_codes(s.sp_idx, s.sp_sign, code)
@@ -894,3 +902,21 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     np.testing.assert_allclose((vo - s.vel) * s.mass[:, None] / dt, ref_f, rtol=1e-6, atol=1e-9 * scale)
     np.testing.assert_allclose((oo - s.omega) * s.inertia[:, None] / dt, ref_t, rtol=1e-6, atol=1e-9 * scale * R)
     np.testing.assert_allclose(w_out, ref_w, rtol=1e-12, atol=0)
+
+
+def test_spring_tables_are_kept_and_follow_the_material_table(block):
+    """run_substeps's per-spring constants and codes are made once and kept between calls,
+    and made again when the material table changes."""
+    sim = _free_block(block, _mat())
+    sim._run(2)
+    sc = sim._scratch
+    const, code = sc["sp_const"], sc["sp_code"]
+    sim._run(1)
+    assert sc["sp_const"] is const and sc["sp_code"] is code
+    ref = np.empty_like(const)
+    K.spring_constants(sim.state.pairs, sim.state.object_id, sim._mat, sim.state.rest_len, ref)
+    np.testing.assert_array_equal(const, ref)
+    sim._mat[0, K.K_P] *= 2.0
+    sim._run(1)
+    np.testing.assert_array_equal(sc["sp_const"][:, 0], 2.0 * ref[:, 0])
+    np.testing.assert_array_equal(sc["sp_const"][:, 1:], ref[:, 1:])

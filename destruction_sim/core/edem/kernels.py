@@ -1008,7 +1008,12 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, st
 def spring_codes(sp_idx, sp_sign, sp_code):
     """sp_code (2 S,) int32: for CSR slot q, 2 s + (1 if the slot's element is end b of
     spring s = sp_idx[q], 0 if end a): the element pass reads the spring's row and the
-    sign of its force from one 4-byte index."""
+    sign of its force from one 4-byte index (int32: read every substep, memory traffic at
+    1M elements). Raises ValueError when a code would not fit (more than 2**30 springs)."""
+    if sp_idx.shape[0] != sp_code.shape[0] or sp_sign.shape[0] != sp_code.shape[0]:
+        raise ValueError("spring_codes: sp_idx, sp_sign and sp_code need one entry per CSR slot")
+    if sp_idx.shape[0] > 0 and 2 * sp_idx.max() + 1 > MAX_SPRING_CODE:
+        raise ValueError("spring_codes: more than 2**30 pore springs: the int32 spring codes cannot index them")
     for q in range(sp_idx.shape[0]):
         sp_code[q] = 2 * sp_idx[q] + (1 if sp_sign[q] < 0 else 0)
 
@@ -1588,7 +1593,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 sp_const, sp_code, sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
@@ -1598,6 +1603,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
     sp_row (S, 8): scratch of spring_pass's output, best 64-byte aligned (aligned_rows; the
     energy of spring s at its last step is sp_row[s, 3]).
+    sp_const (S, 4) = spring_constants(pairs, obj, mat, rest_len) and sp_code (2 S,) int32
+    = spring_codes(sp_idx, sp_sign), made by the caller and kept between calls while
+    those inputs stay the same: built here in every call they cost ~50 ms and ~225 MB
+    of fresh pages at 1M elements, about one substep.
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1630,16 +1639,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
-    if 2 * pairs.shape[0] - 1 > MAX_SPRING_CODE:
-        raise ValueError("run_substeps: more than 2**30 pore springs: the int32 spring codes (spring_codes) "
-                         "cannot index them")
+    if sp_const.shape[0] != pairs.shape[0] or sp_const.shape[1] != 4 or sp_code.shape[0] != sp_idx.shape[0]:
+        raise ValueError("run_substeps: sp_const needs (n_springs, 4) (spring_constants) and sp_code one "
+                         "entry per CSR slot (spring_codes)")
     kin_next = np.empty_like(kin_pose)
-    sp_const = np.empty((pairs.shape[0], 4))
-    spring_constants(pairs, obj, mat, rest_len, sp_const)
-    # the element pass's index into the spring rows, with the sign: int32, as it is read
-    # every substep (memory traffic at 1M elements)
-    sp_code = np.empty(sp_idx.shape[0], np.int32)
-    spring_codes(sp_idx, sp_sign, sp_code)
     nb_tot = 0
     nf_tot = 0
     max_cells = max_cells_factor * n + 64

@@ -507,6 +507,23 @@ class EdemSim:
                 cell_elems=np.zeros(n, np.int64), elem_cell=np.zeros(n, np.int64))
         return self._scratch
 
+    def _spring_tables(self, sc):
+        """(sp_const, sp_code) for run_substeps: the per-spring constants (spring_constants)
+        and the element pass's int32 codes (spring_codes), kept in the scratch and made
+        again only when the arrays they come from were replaced or the material table
+        changed (a few ms per 100k springs, and fresh pages, in every call otherwise)."""
+        s = self.state
+        key = (s.pairs, s.object_id, s.rest_len, s.sp_idx, s.sp_sign)
+        old = sc.get("tables_key")
+        if (old is None or any(a is not b for a, b in zip(old, key))
+                or not np.array_equal(sc["tables_mat"], self._mat)):
+            const = np.empty((s.n_springs, 4))
+            K.spring_constants(s.pairs, s.object_id, self._mat, s.rest_len, const)
+            code = np.empty(s.sp_idx.shape[0], np.int32)
+            K.spring_codes(s.sp_idx, s.sp_sign, code)
+            sc.update(sp_const=const, sp_code=code, tables_key=key, tables_mat=self._mat.copy())
+        return sc["sp_const"], sc["sp_code"]
+
     @property
     def external_force(self) -> np.ndarray:
         """(N, 3) float64 applied force per EDEM element (N), added to gravity every substep
@@ -548,7 +565,7 @@ class EdemSim:
             s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body,
             s.kin_local, s.kin_pose, self.external_force, self._mat,
             s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
-            sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
+            *self._spring_tables(sc), sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
             bool(self.verify_candidate_lists), sc["lists_i"], sc["lists_f"], sc["counts"], sc["nbr_idx"],
@@ -750,8 +767,7 @@ class EdemSim:
         """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
         s = self.state
         sc = self._ensure_scratch()
-        const = np.empty((s.n_springs, 4))
-        K.spring_constants(s.pairs, s.object_id, self._mat, s.rest_len, const)
+        const, _code = self._spring_tables(sc)
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact.copy(), sc["sp_row"],
                       sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"])
         energy = sc["sp_row"][:, 3]
