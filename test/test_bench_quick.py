@@ -111,6 +111,11 @@ def test_scaling(bench):
     for e in s["dust"]:
         positive(e, "step_ms")
     positive(s, "edem_cost_ratio_largest_to_2k")
+    positive(s, "edem_2k_drift")
+    assert s["edem_2k_again"]["elements"] == 2048
+    c = [e["ns_per_element_step"] for e in s["edem"]]
+    c2k = 0.5 * (c[0] + s["edem_2k_again"]["ns_per_element_step"])
+    assert math.isclose(s["edem_cost_ratio_largest_to_2k"], c[-1] / c2k)
 
 
 def test_graph(bench):

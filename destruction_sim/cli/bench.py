@@ -23,7 +23,9 @@ and the exit status is 1):
 * ``scaling``: EDEM (bench/bench_edem.py slab / tiled walls) and debris particles at
   2k .. 1M: ns per element-substep (per particle-step), memory per element (peak RSS
   growth, VmHWM reset through /proc/self/clear_refs, and EdemSim.memory_bytes); dust
-  32^3 .. 128^3 step times (bench/bench_debris_dust.py).
+  32^3 .. 128^3 step times (bench/bench_debris_dust.py). EDEM's 2048 runs again after
+  the largest size: ``edem_cost_ratio_largest_to_2k`` is against the mean of both 2048
+  runs, ``edem_2k_drift`` the second over the first (how much the machine's speed moved).
 * ``graph``: wall_ball at 640x360 (the render node's default) through ``dsim run`` vs
   the same loop in one process; ElementStates transport (bench/bench_transport.py);
   the recorder's write rate (bag bytes and messages over the run's frame wall time).
@@ -97,8 +99,15 @@ def _proc_status_kb(key):
 
 
 def _reset_peak_rss():
-    """Reset VmHWM to the current RSS (Linux >= 4.0); returns the RSS in bytes."""
+    """Reset VmHWM to the current RSS (Linux >= 4.0); returns the RSS in bytes. Freed heap
+    pages go back to the system first (glibc malloc_trim): left resident, they took the
+    2048-element objects' allocations without any growth (0 B/element reported)."""
     gc.collect()
+    try:
+        import ctypes
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):    # not glibc: growth may then be under-counted
+        pass
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")
     return _proc_status_kb("VmRSS") * 1024
@@ -478,6 +487,12 @@ def bench_scaling(quick, tmp):
         edem.append(r)
         print(f"scaling edem {r['elements']}: {r['ns_per_element_step']:.1f} ns/element-substep, "
               f"{r['memory_per_element_bytes']:.0f} B/element peak RSS", flush=True)
+    # 2048 again after the largest: the VM's speed drifts by 10-25 % over minutes, and a
+    # slow phase during one of the two runs moved the ratio by as much; the ratio below is
+    # against the mean of both 2048 runs, and their ratio is reported as the drift
+    again = _worker_call("edem", sizes[0], quick, base_file)
+    print(f"scaling edem {again['elements']} again: {again['ns_per_element_step']:.1f} ns/element-substep",
+          flush=True)
     for n in sizes:
         r = _worker_call("debris", n, quick, base_file)
         debris.append(r)
@@ -490,8 +505,10 @@ def bench_scaling(quick, tmp):
                      "ns_per_cell_step": r["median_ms"] * 1e6 / n ** 3})
         print(f"scaling dust {n}^3: {r['median_ms']:.1f} ms/step", flush=True)
     c = [e["ns_per_element_step"] for e in edem]
-    return {"edem": edem, "debris": debris, "dust": dust,
-            "edem_cost_ratio_largest_to_2k": c[-1] / c[0]}
+    c2k = 0.5 * (c[0] + again["ns_per_element_step"])
+    return {"edem": edem, "edem_2k_again": again, "debris": debris, "dust": dust,
+            "edem_cost_ratio_largest_to_2k": c[-1] / c2k,
+            "edem_2k_drift": again["ns_per_element_step"] / c[0]}
 
 
 # ----------------------------------------------------------------------------- graph, start-up
@@ -654,7 +671,9 @@ def markdown(res):
             L.append(f"| {a['elements']} | {a['ns_per_element_step']:.1f} | {a['memory_per_element_bytes']:.0f} | "
                      f"{a['state_bytes_per_element']:.0f} | {b['ns_per_particle_step']:.1f} | "
                      f"{b['memory_per_particle_bytes']:.0f} |")
-        L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f}", "",
+        L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f} "
+              f"(2k: the mean of a run before the sizes and one after; after / before = "
+              f"{sc['edem_2k_drift']:.2f})", "",
               "| dust grid (default parameters, detail on; numba threads: all) | ms/step | ns/cell-step |", "|---|---|---|"]
         L += [f"| {d['n']}^3 | {d['step_ms']:.1f} | {d['ns_per_cell_step']:.1f} |" for d in sc["dust"]]
         L.append("")
