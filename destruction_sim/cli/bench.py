@@ -487,7 +487,7 @@ def bench_scaling(quick, tmp):
         edem.append(r)
         print(f"scaling edem {r['elements']}: {r['ns_per_element_step']:.1f} ns/element-substep, "
               f"{r['memory_per_element_bytes']:.0f} B/element peak RSS", flush=True)
-    # 2048 again after the largest: the VM's speed drifts by 10-25 % over minutes, and a
+    # 2048 again after the largest: the VM's speed drifts by 10-40 % over minutes, and a
     # slow phase during one of the two runs moved the ratio by as much; the ratio below is
     # against the mean of both 2048 runs, and their ratio is reported as the drift
     again = _worker_call("edem", sizes[0], quick, base_file)
