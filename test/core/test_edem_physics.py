@@ -871,14 +871,6 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         assert np.all(rows[:m][~on2] == 0.0) and np.all(rows[:m, 7] == 0.0)
         assert np.all(rows[m] == 7.0)
     # the gather: one element pass on these rows, no gravity, contacts or damping
-    _check_gather(sim, row, scale)
-
-
-def _check_gather(sim, row, scale):
-    """One element pass on the spring rows ``row`` of sim's state (no gravity, contacts or
-    damping) against sums over each element's springs: -F on end b, the same torque on
-    both ends, W_I."""
-    s = sim.state
     n = s.n_elements
     code = np.empty(s.sp_idx.shape[0], np.int32)
     K.spring_codes(s.sp_idx, s.sp_sign, code)
