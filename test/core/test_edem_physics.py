@@ -783,8 +783,9 @@ def test_quaternion_kernels_match_the_exact_rotation():
     assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
 
 
-def _spring_rows_reference(s, mat):
-    """spring_pass's documented formula, per spring in numpy (rotation matrices, arccos)."""
+def _spring_rows_reference(s, mat, obj):
+    """spring_pass's documented formula, per spring in numpy (rotation matrices, arccos),
+    with the material of the object obj[a] of end a."""
     a, b = s.pairs[:, 0], s.pairs[:, 1]
     qa, qb = s.quat[a], s.quat[b]
     dot = np.sum(qa * qb, axis=1)
@@ -797,7 +798,7 @@ def _spring_rows_reference(s, mat):
     lvec = s.pos[b] - s.pos[a]
     dx = lvec - np.einsum("sij,sj->si", rot, s.rest)
     d2 = np.sum(dx * dx, axis=1)
-    m = mat[s.object_id[a]]
+    m = mat[obj[a]]
     energy = 0.5 * m[:, K.K_P] * d2
     rel = s.vel[b] - s.vel[a] - np.cross(0.5 * (s.omega[a] + s.omega[b]), lvec)
     force = m[:, K.K_P, None] * dx + m[:, K.ETA_P, None] * rel
@@ -830,14 +831,24 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         h = np.linalg.norm(ang)
         q = np.concatenate([np.sin(h / 2) * ang / h, [np.cos(h / 2)]])
         s.quat[i] = q if rng.random() < 0.5 else -q     # either sign of the same rotation
-    const = np.empty((s.n_springs, 4))
-    K.spring_constants(s.pairs, s.object_id, sim._mat, s.rest_len, const)
+    # two materials, by element parity: the pass takes a spring's constants from the
+    # object of its end a (per-object table), its break length from its own row
+    mat = np.vstack([sim._mat, sim._mat])
+    mat[1, K.K_P] *= 1.7
+    mat[1, K.ETA_P] *= 0.6
+    mat[1, K.BREAK_ANGLE] = 0.35
+    mat[1, K.COS_HALF_BREAK] = np.cos(0.35 / 2)
+    obj = (np.arange(s.n_elements) % 2).astype(np.int32)
+    geom, ends, obj_const = np.empty((s.n_springs, 4)), np.empty((s.n_springs, 2), np.int32), np.empty((2, 4))
+    K.spring_constants(s.pairs, obj, mat, s.rest, s.rest_len, geom, ends, obj_const)
     row = K.aligned_rows(s.n_springs)
     assert row.ctypes.data % 64 == 0
     stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
     broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
-    nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact, row, stretch, angle, broke)
-    force, torque, energy, cause, st_ref, ang_ref = _spring_rows_reference(s, sim._mat)
+    nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
+                       broke)
+    force, torque, energy, cause, st_ref, ang_ref = _spring_rows_reference(s, mat, obj)
+    assert len(set(obj[s.pairs[:, 0]])) == 2
     on = s.intact.astype(bool)
     cause[~on] = 0
     assert cause[k0] == 2 and 1 in cause and nb == np.count_nonzero(cause)
@@ -861,7 +872,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         rows = np.full((m + 1, 8), 7.0)
         st2, an2 = np.zeros(m), np.zeros(m)
         br2 = np.zeros(-(-m // 8) * 8, np.uint8)
-        nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs[:m], s.rest[:m], const[:m], it, rows[:m],
+        nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends[:m], geom[:m], obj, obj_const, it, rows[:m],
                             st2, an2, br2)
         on2 = it.astype(bool)
         act2 = on2 & (cause[:m] == 0)
@@ -897,18 +908,26 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
 
 
 def test_spring_tables_are_kept_and_follow_the_material_table(block):
-    """run_substeps's per-spring constants and codes are made once and kept between calls,
-    and made again when the material table changes."""
+    """run_substeps's spring tables (spring_constants) and codes are made once and kept
+    between calls, and made again when the material table changes."""
     sim = _free_block(block, _mat())
     sim._run(2)
     sc = sim._scratch
-    const, code = sc["sp_const"], sc["sp_code"]
+    names = ("sp_geom", "sp_ends", "obj_const", "sp_code")
+    kept = [sc[k] for k in names]
     sim._run(1)
-    assert sc["sp_const"] is const and sc["sp_code"] is code
-    ref = np.empty_like(const)
-    K.spring_constants(sim.state.pairs, sim.state.object_id, sim._mat, sim.state.rest_len, ref)
-    np.testing.assert_array_equal(const, ref)
+    assert all(sc[k] is a for k, a in zip(names, kept))
+    s = sim.state
+    geom, ends, obj_const = np.empty((s.n_springs, 4)), np.empty((s.n_springs, 2), np.int32), np.empty((1, 4))
+    K.spring_constants(s.pairs, s.object_id, sim._mat, s.rest, s.rest_len, geom, ends, obj_const)
+    np.testing.assert_array_equal(sc["sp_geom"], geom)
+    np.testing.assert_array_equal(sc["sp_geom"][:, :3], s.rest)
+    np.testing.assert_array_equal(sc["sp_ends"], s.pairs)
+    np.testing.assert_array_equal(sc["obj_const"], obj_const)
+    assert obj_const[0, 0] == sim._mat[0, K.K_P] and obj_const[0, 2] == sim._mat[0, K.COS_HALF_BREAK]
     sim._mat[0, K.K_P] *= 2.0
+    sim._mat[0, K.BREAK_STRAIN] *= 2.0
     sim._run(1)
-    np.testing.assert_array_equal(sc["sp_const"][:, 0], 2.0 * ref[:, 0])
-    np.testing.assert_array_equal(sc["sp_const"][:, 1:], ref[:, 1:])
+    np.testing.assert_array_equal(sc["obj_const"][0, 0], 2.0 * obj_const[0, 0])
+    np.testing.assert_array_equal(sc["obj_const"][0, 1:], obj_const[0, 1:])
+    np.testing.assert_array_equal(sc["sp_geom"][:, 3], 4.0 * geom[:, 3])

@@ -232,39 +232,41 @@ def _gather_rows(typingctx, sp_row, sp_code, q0, q1, fx, fy, fz, tx, ty, tz):
 
 
 @intrinsic
-def _spring_rows4(typingctx, pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv):
+def _spring_rows4(typingctx, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv):
     """Springs s0 .. s0 + nv - 1 (nv in 1..4), one per lane: spring_pass's formula (see
     there) and its row, written for each of the nv springs: columns 0-2 the force on end
     a, 3 the energy, 4-6 the torque, 7 zero; all 0 for a spring not intact, force and
     torque 0 for one that breaks. Returns (break mask: bit k set when spring s0 + k is
-    intact and |dx|^2 > sp_const[s, 2] or the aligned q_a . q_b < sp_const[s, 3],
+    intact and |dx|^2 > geom[s, 3] or the aligned q_a . q_b < obj_const[o, 2], o = obj[a]),
     (|dx|^2 per lane), (q_a . q_b, sign-aligned, per lane)). Each element row is read
     once per lane and the four rows transposed to one vector per component, so the
     ~80 floating-point operations of a spring serve four springs. Lanes past nv repeat
     spring s0 + nv - 1 and store nothing. Every product and sum is rounded as in the
-    scalar code it replaced. Arrays: C-contiguous, float64 pos, vel, omega (n, >= 3),
-    quat (n, >= 4), rest (S, >= 3), sp_const (S, >= 4), sp_row (S, >= 8); pairs int64
-    (S, 2); intact uint8 (S,)."""
-    for arr in (pos, vel, quat, omega, rest, sp_const, sp_row):
+    scalar code it replaced. Arrays (spring_constants): C-contiguous, float64 pos, vel,
+    omega (n, >= 3), quat (n, >= 4), geom (S, >= 4), obj_const (n_objects, >= 3), sp_row
+    (S, >= 8); int32 ends (S, 2) and obj (n,); intact uint8 (S,)."""
+    for arr in (pos, vel, quat, omega, geom, obj_const, sp_row):
         if not _is_c_array(arr, 2, types.float64):
             return None
-    if not (_is_c_array(pairs, 2, types.int64) and _is_c_array(intact, 1, types.uint8)):
+    if not (_is_c_array(ends, 2, types.int32) and _is_c_array(obj, 1, types.int32)
+            and _is_c_array(intact, 1, types.uint8)):
         return None
     f64 = types.float64
     sig = types.Tuple((types.int64, types.UniTuple(f64, 4), types.UniTuple(f64, 4)))(
-        pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv)
+        pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
 
     def codegen(context, builder, signature, args):
         b = builder
-        apos, avel, aquat, aom, apairs, arest, aconst, aintact, arow = (
-            context.make_array(signature.args[k])(context, b, args[k]) for k in range(9))
-        first = context.cast(b, args[9], signature.args[9], types.intp)
-        nvalid = context.cast(b, args[10], signature.args[10], types.intp)
+        apos, avel, aquat, aom, aends, ageom, aobj, aconst, aintact, arow = (
+            context.make_array(signature.args[k])(context, b, args[k]) for k in range(10))
+        first = context.cast(b, args[10], signature.args[10], types.intp)
+        nvalid = context.cast(b, args[11], signature.args[11], types.intp)
         last = b.sub(nvalid, _c64(1))
         sp = [b.add(first, b.select(b.icmp_signed("<", _c64(k), nvalid), _c64(k), last)) for k in range(4)]
-        pp = apairs.data
-        ia = [b.load(b.gep(pp, [b.shl(s, _c64(1))])) for s in sp]
-        ib = [b.load(b.gep(pp, [b.add(b.shl(s, _c64(1)), _c64(1))])) for s in sp]
+        pp = aends.data
+        ia = [b.sext(b.load(b.gep(pp, [b.shl(s, _c64(1))])), _I64) for s in sp]
+        ib = [b.sext(b.load(b.gep(pp, [b.add(b.shl(s, _c64(1)), _c64(1))])), _I64) for s in sp]
+        oa = [b.sext(b.load(b.gep(aobj.data, [i])), _I64) for i in ia]
 
         def gather(ary, idx, width, ncols):
             return _transpose4(b, [_load_row(b, ary, k, width) for k in idx], ncols)
@@ -282,7 +284,7 @@ def _spring_rows4(typingctx, pos, vel, quat, omega, pairs, rest, sp_const, intac
         c = b.fdiv(ir.Constant(_V4, [2.0] * 4), _vfma(b, mw, mw, _vfma(b, mz, mz, _vfma(b, mx, mx, b.fmul(my, my)))))
         # rest offset in the mean frame: v + c (w p + u x p), p = u x v, c = 2 / |q_m|^2;
         # c applied last, so the cross products do not wait for the division
-        vx, vy, vz = gather(arest, sp, 3, 3)
+        vx, vy, vz, lim2 = gather(ageom, sp, 4, 4)
         px, py, pz = _vcross(b, mx, my, mz, vx, vy, vz)
         cx, cy, cz = _vcross(b, mx, my, mz, px, py, pz)
         r0x = _vfma(b, c, _vfma(b, mw, px, cx), vx)
@@ -294,7 +296,7 @@ def _spring_rows4(typingctx, pos, vel, quat, omega, pairs, rest, sp_const, intac
         lx, ly, lz = b.fsub(xbx, xax), b.fsub(xby, xay), b.fsub(xbz, xaz)
         dx, dy, dz = b.fsub(lx, r0x), b.fsub(ly, r0y), b.fsub(lz, r0z)
         d2 = _vfma(b, dz, dz, _vfma(b, dx, dx, b.fmul(dy, dy)))
-        kp, ep, lim2, cos_half = gather(aconst, sp, 4, 4)
+        kp, ep, cos_half = gather(aconst, oa, 4, 3)
         e = b.fmul(b.fmul(half, kp), d2)
         # dashpot on the relative velocity less the mean spin, force and midpoint torque
         wax, way, waz = gather(aom, ia, 3, 3)
@@ -922,17 +924,34 @@ def verify_candidates(pos, radius, use, sp_ptr, sp_other, sp_idx, intact, counts
 
 # ------------------------------------------------------------------ pore springs
 @njit(cache=True)
-def spring_constants(pairs, obj, mat, rest_len, out):
-    """out (S, 4): per spring k_p (N/m), eta_p (N s/m), (break_strain * rest length)^2 (m^2)
-    and cos(break_angle / 2), from the material of its object (read once per call of
-    run_substeps instead of a table lookup per spring and substep)."""
-    for s in range(pairs.shape[0]):
+def spring_constants(pairs, obj, mat, rest, rest_len, geom, ends, obj_const):
+    """The spring pass's inputs, made once per call of run_substeps (or kept by the caller)
+    instead of a material lookup per spring and substep: geom (S, 4) per spring the rest
+    offset (rest, m) and (break_strain * rest length)^2 (m^2); ends (S, 2) int32 the
+    pairs (4 bytes an index: the pass reads them every substep); obj_const (n_objects, 4)
+    per object k_p (N/m), eta_p (N s/m), cos(break_angle / 2) and 0."""
+    S = pairs.shape[0]
+    if (rest.shape[0] != S or rest_len.shape[0] != S or geom.shape[0] != S or ends.shape[0] != S
+            or geom.shape[1] != 4 or ends.shape[1] != 2 or obj_const.shape[0] != mat.shape[0]
+            or obj_const.shape[1] != 4):
+        raise ValueError("spring_constants: rest, rest_len, geom (S, 4) and ends (S, 2) need one row per "
+                         "spring and obj_const (n_objects, 4) one per object")
+    if obj.shape[0] > 2 ** 31 - 1:
+        raise ValueError("spring_constants: more than 2**31 - 1 elements: int32 spring ends cannot index them")
+    for s in range(S):
         o = obj[pairs[s, 0]]
         lim = mat[o, BREAK_STRAIN] * rest_len[s]
-        out[s, 0] = mat[o, K_P]
-        out[s, 1] = mat[o, ETA_P]
-        out[s, 2] = lim * lim
-        out[s, 3] = mat[o, COS_HALF_BREAK]
+        geom[s, 0] = rest[s, 0]
+        geom[s, 1] = rest[s, 1]
+        geom[s, 2] = rest[s, 2]
+        geom[s, 3] = lim * lim
+        ends[s, 0] = pairs[s, 0]
+        ends[s, 1] = pairs[s, 1]
+    for o in range(mat.shape[0]):
+        obj_const[o, 0] = mat[o, K_P]
+        obj_const[o, 1] = mat[o, ETA_P]
+        obj_const[o, 2] = mat[o, COS_HALF_BREAK]
+        obj_const[o, 3] = 0.0
 
 
 # spring_pass: springs per block, one per lane of _spring_rows4's <4 x double> (fixed by
@@ -941,7 +960,7 @@ SPRING_LANES = 4
 
 
 @njit(cache=True, parallel=True)
-def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, stretch, angle, broke):
+def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -968,16 +987,18 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, st
     stretch), ~50 cycles a spring at ~3 instructions per cycle; four chains in one
     cost about what one did (1 thread, AMD EPYC VM, 2048-element wall: 83-85 -> 61
     ns/element). Rows bit-identical to the scalar loop on the three paper scenes.
-    Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), pairs (S, 2) int64, rest
-    (S, 3), sp_const (S, 4) (spring_constants), intact (S,) uint8, sp_row (S, 8).
-    Returns the number of springs that break."""
+    Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), obj (n,) int32 and, from
+    spring_constants, ends (S, 2) int32, geom (S, 4), obj_const (n_objects, 4); intact (S,)
+    uint8, sp_row (S, 8). Returns the number of springs that break."""
     if pos.shape[1] != 3 or vel.shape[1] != 3 or omega.shape[1] != 3 or quat.shape[1] != 4:
         raise ValueError("spring_pass: pos, vel, omega need 3 columns and quat 4")
-    if rest.shape[1] != 3 or sp_const.shape[1] != 4 or sp_row.shape[1] != 8 or pairs.shape[1] != 2:
-        raise ValueError("spring_pass: rest needs 3 columns, sp_const 4, sp_row 8 and pairs 2")
-    S = pairs.shape[0]
-    if rest.shape[0] != S or sp_const.shape[0] != S or sp_row.shape[0] != S or intact.shape[0] != S:
-        raise ValueError("spring_pass: rest, sp_const, sp_row and intact need one row per spring")
+    if geom.shape[1] != 4 or obj_const.shape[1] != 4 or sp_row.shape[1] != 8 or ends.shape[1] != 2:
+        raise ValueError("spring_pass: geom and obj_const need 4 columns, sp_row 8 and ends 2")
+    S = ends.shape[0]
+    if geom.shape[0] != S or sp_row.shape[0] != S or intact.shape[0] != S:
+        raise ValueError("spring_pass: ends, geom, sp_row and intact need one row per spring")
+    if obj.shape[0] != pos.shape[0]:
+        raise ValueError("spring_pass: obj needs one entry per element")
     nb = 0
     for blk in prange((S + SPRING_LANES - 1) // SPRING_LANES):
         s0 = SPRING_LANES * blk
@@ -991,13 +1012,13 @@ def spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, st
                 for c in range(8):
                     sp_row[s0 + k, c] = 0.0
             continue
-        mask, d2, dot = _spring_rows4(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, s0, nv)
+        mask, d2, dot = _spring_rows4(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
         if mask == 0:
             continue
         for k in range(nv):
             if mask & (1 << k):
                 s = s0 + k
-                broke[s] = 1 if d2[k] > sp_const[s, 2] else 2
+                broke[s] = 1 if d2[k] > geom[s, 3] else 2
                 nb += 1
                 stretch[s] = np.sqrt(d2[k])
                 angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
@@ -1593,7 +1614,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 sp_const, sp_code, sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 sp_geom, sp_ends, obj_const, sp_code, sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
@@ -1603,8 +1624,9 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
     sp_row (S, 8): scratch of spring_pass's output, best 64-byte aligned (aligned_rows; the
     energy of spring s at its last step is sp_row[s, 3]).
-    sp_const (S, 4) = spring_constants(pairs, obj, mat, rest_len) and sp_code (2 S,) int32
-    = spring_codes(sp_idx, sp_sign), made by the caller and kept between calls while
+    sp_geom (S, 4), sp_ends (S, 2) int32 and obj_const (n_objects, 4) =
+    spring_constants(pairs, obj, mat, rest, rest_len) and sp_code (2 S,) int32 =
+    spring_codes(sp_idx, sp_sign), made by the caller and kept between calls while
     those inputs stay the same: built here in every call they cost ~50 ms and ~225 MB
     of fresh pages at 1M elements, about one substep.
     Events are appended to growable buffers:
@@ -1639,9 +1661,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
-    if sp_const.shape[0] != pairs.shape[0] or sp_const.shape[1] != 4 or sp_code.shape[0] != sp_idx.shape[0]:
-        raise ValueError("run_substeps: sp_const needs (n_springs, 4) (spring_constants) and sp_code one "
-                         "entry per CSR slot (spring_codes)")
+    if (sp_geom.shape[0] != pairs.shape[0] or sp_ends.shape[0] != pairs.shape[0]
+            or obj_const.shape[0] != mat.shape[0] or sp_code.shape[0] != sp_idx.shape[0]):
+        raise ValueError("run_substeps: sp_geom and sp_ends need one row per spring, obj_const one per object "
+                         "(spring_constants) and sp_code one entry per CSR slot (spring_codes)")
     kin_next = np.empty_like(kin_pose)
     nb_tot = 0
     nf_tot = 0
@@ -1692,8 +1715,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     for st in range(nsteps):
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
-        nb = spring_pass(pos, vel, quat, omega, pairs, rest, sp_const, intact, sp_row, sp_stretch, sp_angle,
-                         sp_broke)
+        nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
+                         sp_angle, sp_broke)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.

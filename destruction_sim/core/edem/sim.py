@@ -508,21 +508,25 @@ class EdemSim:
         return self._scratch
 
     def _spring_tables(self, sc):
-        """(sp_const, sp_code) for run_substeps: the per-spring constants (spring_constants)
-        and the element pass's int32 codes (spring_codes), kept in the scratch and made
-        again only when the arrays they come from were replaced or the material table
-        changed (a few ms per 100k springs, and fresh pages, in every call otherwise)."""
+        """(sp_geom, sp_ends, obj_const, sp_code) for run_substeps: the spring pass's inputs
+        (spring_constants) and the element pass's int32 codes (spring_codes), kept in the
+        scratch and made again only when the arrays they come from were replaced or the
+        material table changed (a few ms per 100k springs, and fresh pages, in every call
+        otherwise)."""
         s = self.state
-        key = (s.pairs, s.object_id, s.rest_len, s.sp_idx, s.sp_sign)
+        key = (s.pairs, s.object_id, s.rest, s.rest_len, s.sp_idx, s.sp_sign)
         old = sc.get("tables_key")
         if (old is None or any(a is not b for a, b in zip(old, key))
                 or not np.array_equal(sc["tables_mat"], self._mat)):
-            const = np.empty((s.n_springs, 4))
-            K.spring_constants(s.pairs, s.object_id, self._mat, s.rest_len, const)
+            geom = np.empty((s.n_springs, 4))
+            ends = np.empty((s.n_springs, 2), np.int32)
+            obj_const = np.empty((self._mat.shape[0], 4))
+            K.spring_constants(s.pairs, s.object_id, self._mat, s.rest, s.rest_len, geom, ends, obj_const)
             code = np.empty(s.sp_idx.shape[0], np.int32)
             K.spring_codes(s.sp_idx, s.sp_sign, code)
-            sc.update(sp_const=const, sp_code=code, tables_key=key, tables_mat=self._mat.copy())
-        return sc["sp_const"], sc["sp_code"]
+            sc.update(sp_geom=geom, sp_ends=ends, obj_const=obj_const, sp_code=code, tables_key=key,
+                      tables_mat=self._mat.copy())
+        return sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"]
 
     @property
     def external_force(self) -> np.ndarray:
@@ -767,9 +771,9 @@ class EdemSim:
         """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
         s = self.state
         sc = self._ensure_scratch()
-        const, _code = self._spring_tables(sc)
-        K.spring_pass(s.pos, s.vel, s.quat, s.omega, s.pairs, s.rest, const, s.intact.copy(), sc["sp_row"],
-                      sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"])
+        geom, ends, obj_const, _code = self._spring_tables(sc)
+        K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
+                      sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"])
         energy = sc["sp_row"][:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
