@@ -5,6 +5,9 @@
 #   3. rewrite the ROS wheels' CMake export files, which name their build machine's
 #      Python include dirs, to this venv's (inside .venv only)
 #   4. colcon build of msg_defs (destruction_sim_msgs) and the package into install/
+#   5. compile the numba kernels into their on-disk cache (dsim warm, ~3 min the first
+#      time): otherwise the first node or test to start pays it, and nodes started
+#      together each compile the same kernels
 # A second run with nothing changed only checks stamps (a few seconds) and changes nothing.
 # Options: --update-lock  re-resolve requirements.txt and rewrite constraints.txt
 set -euo pipefail
@@ -94,6 +97,15 @@ if [ "$(cat install/.ds_build 2>/dev/null)" != "$BUILD_HASH" ] || [ ! -d install
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       > log/colcon-build.txt 2>&1 || { tail -40 log/colcon-build.txt >&2; fail "colcon build failed (full log: log/colcon-build.txt)" "read the CMake/setuptools error above"; }
   echo "$BUILD_HASH" > install/.ds_build
+fi
+# ---------------------------------------------------------------- 5. numba kernel cache
+STEP="numba kernel cache"
+WARM_HASH="$(hash_of $(find destruction_sim -name '*.py' | LC_ALL=C sort) config/fragile_wall_ball.yaml)$REQ_HASH"
+if [ "$(cat install/.ds_warm 2>/dev/null)" != "$WARM_HASH" ] \
+    || ! ls destruction_sim/core/edem/__pycache__/kernels.run_substeps-*.nbi >/dev/null 2>&1; then
+  say "compiling the numba kernels into their cache (dsim warm; about 3 minutes the first time)"
+  ( . tools/env.sh && exec python -m destruction_sim.cli.warm ) > log/warm.txt 2>&1 || { tail -20 log/warm.txt >&2; fail "dsim warm failed (full log: log/warm.txt)" "run python -m destruction_sim.cli.warm to see why"; }
+  echo "$WARM_HASH" > install/.ds_warm
 fi
 STEP="done"
 say "ready. Run with ./dsim (e.g. ./dsim run, ./dsim test)."

@@ -6,6 +6,7 @@
     dsim info BAG
     dsim render BAG [--out DIR] [--scene FILE.yaml] [--png-every N] [--compare]
     dsim scenes
+    dsim warm [--scene NAME] [--max-frames N]
 
 ``dsim run`` with no scene runs ``wall_ball``. It starts one process per node (the
 recorder first), waits until the graph is connected, prints progress, stops cleanly and
@@ -73,6 +74,16 @@ def cmd_scenes(args) -> int:
 
 
 # ----------------------------------------------------------------------------- info / play
+def cmd_warm(args) -> int:
+    from destruction_sim.core.params import ConfigError
+    from .warm import warm
+    try:
+        warm(args.scene, args.max_frames)
+    except (RuntimeError, ConfigError) as e:
+        raise CliError(str(e)) from e
+    return 0
+
+
 def cmd_info(args) -> int:
     from destruction_sim.bag.reader import BagReader
     from destruction_sim.bag import reader as reader_mod
@@ -419,6 +430,10 @@ def parser() -> argparse.ArgumentParser:
     rr.set_defaults(func=cmd_render)
     s = sub.add_parser("scenes", help="the built-in scenes and what they show")
     s.set_defaults(func=cmd_scenes)
+    w = sub.add_parser("warm", help="compile the numba kernels into their on-disk cache (setup.sh runs it)")
+    w.add_argument("--scene", default="fragile_wall_ball", help="built-in scene to run (default fragile_wall_ball)")
+    w.add_argument("--max-frames", type=int, default=120, help="give up after this many frames (default 120)")
+    w.set_defaults(func=cmd_warm)
     b = sub.add_parser("bench", help="benchmarks: the paper's Table 1, Yade, scaling, the graph (bench.json, bench.md)")
     from . import bench as bench_mod
     bench_mod.add_arguments(b)

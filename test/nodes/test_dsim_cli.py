@@ -40,3 +40,19 @@ def test_recorded_topics_are_the_table_topics_of_the_started_nodes():
     t = dsim.recorded_topics(["edem_node"])
     assert "/edem/element_states" in t and "/clock" in t and "/dust/grid" not in t
     assert "/pipeline/ack" not in t
+
+
+def test_warm_runs_to_the_first_fracture_and_says_when_there_is_none(capsys):
+    """dsim warm (setup.sh's kernel-cache step): the fragile ball scene until an element
+    has fractured and its debris has been stepped; an exit status 2 that names the scene
+    when no element fractures in the frames allowed, or the scene does not exist."""
+    from destruction_sim.cli.warm import warm
+    import io
+    out = io.StringIO()
+    frames = warm(max_frames=120, out=out)
+    assert 1 < frames <= 121 and "elements fractured" in out.getvalue()
+    capsys.readouterr()
+    assert dsim.main(["warm", "--max-frames", "1"]) == 2
+    assert "no element of fragile_wall_ball fractured in 1 frames" in capsys.readouterr().err
+    assert dsim.main(["warm", "--scene", "wal_ball"]) == 2
+    assert "unknown scene 'wal_ball'" in capsys.readouterr().err

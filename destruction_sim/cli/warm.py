@@ -1,0 +1,68 @@
+"""Compile the numba kernels into their on-disk cache (``dsim warm``; setup.sh runs it).
+
+    python -m destruction_sim.cli.warm [--scene NAME] [--max-frames N]
+
+The kernels are ``@njit(cache=True)``: the first process that calls one compiles it
+(about two minutes in all on a 2-core VM) and writes it next to its source
+(``__pycache__``); every later process loads it in well under a second. Without this step
+that first process is whichever node or test starts first, and nodes started together
+each compile the same kernels at once. This runs the default path of a frame of every
+simulation in one process, without ROS (``pipeline.InProcess``, no renderer): the
+fragile-ball scene (256 elements, its default materials) until its first element
+fractures, so that EDEM, fracture, debris spawning and stepping, and the dust step with
+its default solver are all compiled. Other dust solvers and advection schemes compile on
+first use. Prints one line per stage with its time; exit status 1 if no element fractured
+within ``--max-frames`` (the debris kernels would then be left cold).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+DEFAULT_SCENE = "fragile_wall_ball"
+
+
+def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int = 16, out=sys.stdout) -> int:
+    """Run ``scene`` in-process until its first fracture has been passed on to debris and
+    dust. Returns the number of frames run; raises RuntimeError when none fractured."""
+    from destruction_sim.core import scene as scene_mod
+    from destruction_sim.pipeline import InProcess
+
+    t0 = time.perf_counter()
+    cfg = scene_mod.load_scene_file(scene_mod.scene_path(scene))
+    p = InProcess(cfg, dust_resolution=dust_resolution)
+    print(f"warm: {scene} built (packing, springs) in {time.perf_counter() - t0:.1f} s", file=out, flush=True)
+    fractured = 0
+    for frame in range(1, max_frames + 1):
+        t = time.perf_counter()
+        ev = p.step()
+        fractured += len(ev.element_fractures)
+        if frame == 1 or fractured:
+            print(f"warm: frame {frame}: {time.perf_counter() - t:.1f} s", file=out, flush=True)
+        if fractured and p.debris.state.n:
+            p.step()     # debris and dust stepped with particles in flight
+            print(f"warm: kernels compiled and cached in {time.perf_counter() - t0:.1f} s "
+                  f"({frame + 1} frames, {fractured} elements fractured)", file=out, flush=True)
+            return frame + 1
+    raise RuntimeError(f"warm: no element of {scene} fractured in {max_frames} frames: the debris kernels "
+                       f"were not compiled (raise --max-frames)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="dsim warm", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default=DEFAULT_SCENE, help="built-in scene to run (default fragile_wall_ball)")
+    ap.add_argument("--max-frames", type=int, default=120, help="give up after this many frames (default 120)")
+    a = ap.parse_args(argv)
+    from destruction_sim.core.params import ConfigError
+    try:
+        warm(a.scene, a.max_frames)
+    except (RuntimeError, ConfigError) as e:
+        print(e, file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
