@@ -101,11 +101,11 @@ def run_sizes(max_n, threads_list):
         else:
             shape, pr = tiled(n // 2048, base_shape, base)
         sim = make_sim(shape, pr)
-        mem = sim.memory_bytes() / sim.state.n_elements
         for th in threads_list:
             numba.set_num_threads(th)
             sim.threads = th   # EdemSim sets numba's thread count from this on every call
             rate, first, steps = time_sim(sim, max(20, min(3000, int(3e7 / n))))
+            mem = sim.memory_bytes() / sim.state.n_elements   # after a run: the spring tables are made in it
             rows.append((n, th, rate, first, mem))
             print(f"N={sim.state.n_elements:8d} threads={th} element-substeps/s={rate / 1e6:8.2f} M "
                   f"ns/element-substep={1e9 / rate * th:7.1f} (x threads) steps={steps} first_call={first:6.2f} s "
