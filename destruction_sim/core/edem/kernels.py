@@ -1613,7 +1613,7 @@ def _grow2(a, n):
 def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_min, rmax_small, skin,
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
-                 ext_force, mat, pairs, rest, rest_len, intact, sp_ptr, sp_idx, sp_sign, sp_other,
+                 ext_force, mat, pairs, intact, sp_ptr, sp_idx, sp_sign, sp_other,
                  sp_geom, sp_ends, obj_const, sp_code, sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,

@@ -568,7 +568,7 @@ class EdemSim:
             h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
             s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body,
             s.kin_local, s.kin_pose, self.external_force, self._mat,
-            s.pairs, s.rest, s.rest_len, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
+            s.pairs, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
             *self._spring_tables(sc), sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
             sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
