@@ -74,16 +74,6 @@ def cmd_scenes(args) -> int:
 
 
 # ----------------------------------------------------------------------------- info / play
-def cmd_warm(args) -> int:
-    from destruction_sim.core.params import ConfigError
-    from .warm import warm
-    try:
-        warm(args.scene, args.max_frames)
-    except (RuntimeError, ConfigError) as e:
-        raise CliError(str(e)) from e
-    return 0
-
-
 def cmd_info(args) -> int:
     from destruction_sim.bag.reader import BagReader
     from destruction_sim.bag import reader as reader_mod
@@ -431,9 +421,9 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenes", help="the built-in scenes and what they show")
     s.set_defaults(func=cmd_scenes)
     w = sub.add_parser("warm", help="compile the numba kernels into their on-disk cache (setup.sh runs it)")
-    w.add_argument("--scene", default="fragile_wall_ball", help="built-in scene to run (default fragile_wall_ball)")
-    w.add_argument("--max-frames", type=int, default=120, help="give up after this many frames (default 120)")
-    w.set_defaults(func=cmd_warm)
+    from . import warm as warm_mod
+    warm_mod.add_arguments(w)
+    w.set_defaults(func=warm_mod.run)
     b = sub.add_parser("bench", help="benchmarks: the paper's Table 1, Yade, scaling, the graph (bench.json, bench.md)")
     from . import bench as bench_mod
     bench_mod.add_arguments(b)

@@ -11,7 +11,7 @@ simulation in one process, without ROS (``pipeline.InProcess``, no renderer): th
 fragile-ball scene (256 elements, its default materials) until its first element
 fractures, so that EDEM, fracture, debris spawning and stepping, and the dust step with
 its default solver are all compiled. Other dust solvers and advection schemes compile on
-first use. Prints one line per stage with its time; exit status 1 if no element fractured
+first use. Prints one line per stage with its time; exit status 2 if no element fractured
 within ``--max-frames`` (the debris kernels would then be left cold).
 """
 from __future__ import annotations
@@ -23,12 +23,13 @@ import time
 DEFAULT_SCENE = "fragile_wall_ball"
 
 
-def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int = 16, out=sys.stdout) -> int:
+def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int = 16, out=None) -> int:
     """Run ``scene`` in-process until its first fracture has been passed on to debris and
     dust. Returns the number of frames run; raises RuntimeError when none fractured."""
     from destruction_sim.core import scene as scene_mod
     from destruction_sim.pipeline import InProcess
 
+    out = sys.stdout if out is None else out    # (at call time: sys.stdout may have been replaced)
     t0 = time.perf_counter()
     cfg = scene_mod.load_scene_file(scene_mod.scene_path(scene))
     p = InProcess(cfg, dust_resolution=dust_resolution)
@@ -49,19 +50,27 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
                        f"were not compiled (raise --max-frames)")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="dsim warm", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default=DEFAULT_SCENE, help="built-in scene to run (default fragile_wall_ball)")
-    ap.add_argument("--max-frames", type=int, default=120, help="give up after this many frames (default 120)")
-    a = ap.parse_args(argv)
+def add_arguments(parser):
+    parser.add_argument("--scene", default=DEFAULT_SCENE, help=f"built-in scene to run (default {DEFAULT_SCENE})")
+    parser.add_argument("--max-frames", type=int, default=120, help="give up after this many frames (default 120)")
+    return parser
+
+
+def run(args) -> int:
+    """``dsim warm``: 0, or 2 with the reason on stderr (no fracture, unknown scene)."""
     from destruction_sim.core.params import ConfigError
     try:
-        warm(a.scene, a.max_frames)
+        warm(args.scene, args.max_frames)
     except (RuntimeError, ConfigError) as e:
-        print(e, file=sys.stderr)
-        return 1
+        print(f"dsim: {e}", file=sys.stderr)
+        return 2
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m destruction_sim.cli.warm", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    return run(add_arguments(ap).parse_args(argv))
 
 
 if __name__ == "__main__":
