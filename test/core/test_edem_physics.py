@@ -846,7 +846,17 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
     broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
     nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
-                       broke)
+                       broke, 1)
+    # shared among more threads (chunks of the springs claimed at run time; more shares
+    # than numba threads run one after the other): the same output, bit for bit
+    for nth in (2, 3, 7):
+        out = (K.aligned_rows(s.n_springs), np.zeros(s.n_springs), np.zeros(s.n_springs), np.zeros_like(broke))
+        assert K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, *out, nth) == nb
+        for x, y in zip(out, (row, stretch, angle, broke)):
+            np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="nth"):
+        K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
+                      broke, 0)
     force, torque, energy, cause, st_ref, ang_ref = _spring_rows_reference(s, mat, obj)
     assert len(set(obj[s.pairs[:, 0]])) == 2
     on = s.intact.astype(bool)
@@ -873,7 +883,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         st2, an2 = np.zeros(m), np.zeros(m)
         br2 = np.zeros(-(-m // 8) * 8, np.uint8)
         nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends[:m], geom[:m], obj, obj_const, it, rows[:m],
-                            st2, an2, br2)
+                            st2, an2, br2, 1)
         on2 = it.astype(bool)
         act2 = on2 & (cause[:m] == 0)
         assert nb2 == np.count_nonzero(cause[:m][on2])
@@ -896,15 +906,65 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     po, vo, qo, oo = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
     w_out, frac = np.zeros(n), np.zeros(n, np.uint8)
     z3 = np.zeros((0, 3))
-    K.element_pass(dt, 0.0, 0.0, 0.0, 0.0, s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia,
-                   s.object_id, s.active, s.small, s.kinematic, s.kin_body, s.kin_local, s.kin_pose,
-                   np.zeros((n, 3)), sim._mat, s.sp_ptr, code, row, np.zeros(n, np.int64), 1,
-                   np.zeros(n + 1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8), z3,
-                   z3, np.zeros(0), np.zeros(1, np.int64), z3, z3, po, vo, qo, oo,
-                   s.pos.copy(), np.zeros(n), 1.0, s.edem, False, w_out, frac)
+    def element_pass(nth, po, vo, qo, oo, w_out, frac):
+        return K.element_pass(dt, 0.0, 0.0, 0.0, 0.0, s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia,
+                              s.object_id, s.active, s.small, s.kinematic, s.kin_body, s.kin_local, s.kin_pose,
+                              np.zeros((n, 3)), sim._mat, s.sp_ptr, code, row, np.zeros(n, np.int64), 1,
+                              np.zeros(n + 1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8), z3,
+                              z3, np.zeros(0), np.zeros(1, np.int64), z3, z3, po, vo, qo, oo,
+                              s.pos.copy(), np.zeros(n), 1.0, s.edem, False, w_out, frac, nth)
+
+    element_pass(1, po, vo, qo, oo, w_out, frac)
+    for nth in (2, 5):      # the elements shared among more threads: the same, bit for bit
+        out = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.zeros(n),
+               np.zeros(n, np.uint8))
+        element_pass(nth, *out)
+        for x, y in zip(out, (po, vo, qo, oo, w_out, frac)):
+            np.testing.assert_array_equal(x, y)
     np.testing.assert_allclose((vo - s.vel) * s.mass[:, None] / dt, ref_f, rtol=1e-6, atol=1e-9 * scale)
     np.testing.assert_allclose((oo - s.omega) * s.inertia[:, None] / dt, ref_t, rtol=1e-6, atol=1e-9 * scale * R)
     np.testing.assert_allclose(w_out, ref_w, rtol=1e-12, atol=0)
+
+
+@numba.njit(parallel=True)
+def _claim_all(nchunks, nth, work, owner, claims):
+    """Chunks handed out by the passes' scheduler (kernels._shares / _claim): owner[c] the
+    prange iteration that claimed chunk c, claims[c] how often it was claimed."""
+    ctr = K._shares(nchunks, nth)
+    for t in numba.prange(nth):
+        while True:
+            c = K._claim(ctr, t, nth, nchunks)
+            if c < 0:
+                break
+            owner[c] = t
+            claims[c] += 1
+            x = 1.0
+            for _ in range(work[c]):      # work to hold the thread (time, no memory)
+                x = x * 1.0000001 + 1e-9
+            ctr[K.PART_STRIDE * t + 1] += 1 if x > 0 else 0
+    return K._share_sum(ctr, nth, 1)
+
+
+def test_chunk_scheduler_hands_every_chunk_out_once():
+    """spring_pass and element_pass share their work through this scheduler: each chunk
+    exactly once, for any number of shares (more than numba's threads included), and a
+    thread done with its own share goes on to the chunks left in the others."""
+    for nchunks in (0, 1, 5, 64, 201):
+        for nth in (1, 2, 3, 5):
+            work = np.full(nchunks, 200, np.int64)
+            owner, claims = np.full(nchunks, -1), np.zeros(nchunks, np.int64)
+            assert _claim_all(nchunks, nth, work, owner, claims) == nchunks
+            assert np.all(claims == 1), (nchunks, nth)
+    # two shares, the second 20x the work of the first: a thread goes on to the other share
+    # (the one of share 0, done first; or, if the system held it back, the other; on one
+    # numba thread, iteration 0 takes them all)
+    nchunks = 64
+    half = nchunks // 2
+    work = np.where(np.arange(nchunks) < half, 2000, 40000)
+    owner, claims = np.full(nchunks, -1), np.zeros(nchunks, np.int64)
+    assert _claim_all(nchunks, 2, work, owner, claims) == nchunks
+    assert np.all(claims == 1)
+    assert np.any(owner[half:] == 0) or np.any(owner[:half] == 1)
 
 
 def test_spring_tables_are_kept_and_follow_the_material_table(block):

@@ -108,6 +108,22 @@ def _prefetch(typingctx, arr, idx):
     return sig, codegen
 
 
+@intrinsic
+def _fetch_add(typingctx, arr, idx, val):
+    """Atomically add ``val`` to element ``idx`` of the 1-D int64 array ``arr`` and return
+    the value it had (llvm atomicrmw add, monotonic: a counter, no other memory ordered)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
+        return None
+    sig = types.int64(arr, idx, val)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        k = context.cast(builder, args[1], signature.args[1], types.intp)
+        v = context.cast(builder, args[2], signature.args[2], types.int64)
+        return builder.atomic_rmw("add", builder.gep(ary.data, [k]), v, "monotonic")
+    return sig, codegen
+
+
 # ------------------------------------------------------------------ 4-wide vector intrinsics
 # LLVM IR written through numba.extending.intrinsic, for the two loops that numba's scalar
 # code left slow: LLVM does not vectorise them itself (numba leaves LLVM's SLP vectoriser
@@ -958,9 +974,70 @@ def spring_constants(pairs, obj, mat, rest, rest_len, geom, ends, obj_const):
 # that intrinsic: not a tuning knob)
 SPRING_LANES = 4
 
+# ------------------------------------------------------------------ load balance of the parallel passes
+# spring_pass and element_pass hand out their work in chunks: each thread first takes the
+# chunks of its own contiguous share, in order (the share numba's static split would give
+# it, so the rows one pass writes are mostly read by the same core in the next), then
+# helps with what is left of the other shares. numba's OpenMP backend splits a prange
+# statically, so a thread that ran slower finished last while the other waited: on the
+# 2-core VM the two vCPUs often run at different speeds (a neighbour on the host), and
+# per-thread timers on the 2048-element wall_ball showed one share taking 68 us of the
+# spring pass and the other 104 us (element pass 78 and 121). Which thread gets which
+# chunk changes nothing in the results: every chunk writes only its own rows and
+# elements, and the counts summed over chunks are integers.
+# The loops over a chunk run on an unsigned index (np.uint64 range bounds): numba indexes
+# arrays with a signed index through a negative-index fix-up, which the prange index had
+# been spared; with a signed index the element pass ran 7 % slower on 1 thread.
+BALANCE_SPRING_BLOCKS = 32     # spring_pass: blocks of SPRING_LANES springs per chunk
+BALANCE_ELEMENTS = 32          # element_pass: elements per chunk
+PART_STRIDE = 16               # int64 slots from one share to the next: 128 bytes, so no two shares
+                               # touch one 64-byte line whatever the alignment of the array
+
+
+@njit(cache=True)
+def _shares(nchunks, nth):
+    """Scheduler state for nth threads over nchunks chunks, one 64-byte line per share p:
+    slot PART_STRIDE p holds the next chunk of share p, which owns chunks
+    [p nchunks / nth, (p + 1) nchunks / nth); slot PART_STRIDE p + 3 the share thread p
+    takes from now; slots + 1 and + 2 are free for the thread's counts."""
+    ctr = np.zeros(PART_STRIDE * nth, np.int64)
+    for p in range(nth):
+        ctr[PART_STRIDE * p] = p * nchunks // nth
+        ctr[PART_STRIDE * p + 3] = p
+    return ctr
+
+
+@njit(cache=True, inline="always")
+def _share_sum(ctr, nth, k):
+    """Sum over the shares of the per-thread count kept in slot k of each share's line."""
+    tot = 0
+    for p in range(nth):
+        tot += ctr[PART_STRIDE * p + k]
+    return tot
+
+
+@njit(cache=True)
+def _claim(ctr, t, nth, nchunks):
+    """The next chunk for thread t (its own share first, then what is left of the others,
+    in turn), or -1 when no share has chunks left. Each chunk goes to exactly one claim.
+    The share thread t takes from lives in ctr: a first version kept it in a variable of
+    the prange body, set from a (chunk, share) tuple returned from here, and under
+    numba's parfor lowering one thread then stopped claiming with chunks left while the
+    other took a chunk past the end."""
+    p = ctr[PART_STRIDE * t + 3]
+    while True:
+        c = _fetch_add(ctr, PART_STRIDE * p, 1)
+        if c < (p + 1) * nchunks // nth:
+            ctr[PART_STRIDE * t + 3] = p
+            return c
+        p = p + 1 if p + 1 < nth else 0
+        if p == t:
+            ctr[PART_STRIDE * t + 3] = p
+            return -1
+
 
 @njit(cache=True, parallel=True)
-def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke):
+def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, nth):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -989,7 +1066,9 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     ns/element). Rows bit-identical to the scalar loop on the three paper scenes.
     Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), obj (n,) int32 and, from
     spring_constants, ends (S, 2) int32, geom (S, 4), obj_const (n_objects, 4); intact (S,)
-    uint8, sp_row (S, 8). Returns the number of springs that break."""
+    uint8, sp_row (S, 8). nth: the number of threads to share the springs among (the
+    caller's numba.get_num_threads(); see "load balance" above: the results do not depend
+    on it). Returns the number of springs that break."""
     if pos.shape[1] != 3 or vel.shape[1] != 3 or omega.shape[1] != 3 or quat.shape[1] != 4:
         raise ValueError("spring_pass: pos, vel, omega need 3 columns and quat 4")
     if geom.shape[1] != 4 or obj_const.shape[1] != 4 or sp_row.shape[1] != 8 or ends.shape[1] != 2:
@@ -999,30 +1078,42 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
         raise ValueError("spring_pass: ends, geom, sp_row and intact need one row per spring")
     if obj.shape[0] != pos.shape[0]:
         raise ValueError("spring_pass: obj needs one entry per element")
-    nb = 0
-    for blk in prange((S + SPRING_LANES - 1) // SPRING_LANES):
-        s0 = SPRING_LANES * blk
-        nv = min(SPRING_LANES, S - s0)
-        any_intact = 0
-        for k in range(nv):
-            broke[s0 + k] = 0
-            any_intact |= intact[s0 + k]
-        if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
-            for k in range(nv):
-                for c in range(8):
-                    sp_row[s0 + k, c] = 0.0
-            continue
-        mask, d2, dot = _spring_rows4(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
-        if mask == 0:
-            continue
-        for k in range(nv):
-            if mask & (1 << k):
-                s = s0 + k
-                broke[s] = 1 if d2[k] > geom[s, 3] else 2
-                nb += 1
-                stretch[s] = np.sqrt(d2[k])
-                angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
-    return nb
+    if nth < 1:
+        raise ValueError("spring_pass: nth (the number of threads) must be at least 1")
+    nblk = (S + SPRING_LANES - 1) // SPRING_LANES
+    nch = (nblk + BALANCE_SPRING_BLOCKS - 1) // BALANCE_SPRING_BLOCKS
+    ctr = _shares(nch, nth)
+    for t in prange(nth):
+        nb_t = 0
+        while True:
+            ch = _claim(ctr, t, nth, nch)
+            if ch < 0:
+                break
+            for blk in range(np.uint64(ch * BALANCE_SPRING_BLOCKS),
+                             np.uint64(min(ch * BALANCE_SPRING_BLOCKS + BALANCE_SPRING_BLOCKS, nblk))):
+                s0 = SPRING_LANES * np.int64(blk)
+                nv = min(SPRING_LANES, S - s0)
+                any_intact = 0
+                for k in range(nv):
+                    broke[s0 + k] = 0
+                    any_intact |= intact[s0 + k]
+                if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
+                    for k in range(nv):
+                        for c in range(8):
+                            sp_row[s0 + k, c] = 0.0
+                    continue
+                mask, d2, dot = _spring_rows4(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
+                if mask == 0:
+                    continue
+                for k in range(nv):
+                    if mask & (1 << k):
+                        s = s0 + k
+                        broke[s] = 1 if d2[k] > geom[s, 3] else 2
+                        nb_t += 1
+                        stretch[s] = np.sqrt(d2[k])
+                        angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
+        ctr[PART_STRIDE * t + 1] = nb_t
+    return _share_sum(ctr, nth, 1)
 
 
 @njit(cache=True)
@@ -1056,7 +1147,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                  nbr_cnt, nbr_stride, nbr_idx,
                  large_idx, large_kind, large_half,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
-                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, half_skin2, edem, detect, w_out, frac):
+                 pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, half_skin2, edem, detect, w_out, frac, nth):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -1084,209 +1175,224 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     The caller then removes them and runs the pass again without detect (the outputs of
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
+    nth: the number of threads to share the elements among, as in spring_pass.
     Returns (nf, n_moved)."""
     if sp_row.shape[1] != 8:
         raise ValueError("element_pass: sp_row needs 8 columns (spring_pass)")
     n = pos.shape[0]
     B = large_idx.shape[0]
     P = poly_d.shape[0]
-    nf = 0
-    n_moved = 0
-    for i in prange(n):
-        disp2[i] = 0.0
-        frac[i] = 0
-        if not (active[i] and small[i]):
-            if not small[i]:
-                continue  # large bodies: written by large_pass
-            for c in range(3):
-                pos_o[i, c] = pos[i, c]
-                vel_o[i, c] = vel[i, c]
-                omega_o[i, c] = omega[i, c]
-            for c in range(4):
-                quat_o[i, c] = quat[i, c]
-            continue
-        if kinematic[i]:
-            b = kin_body[i]
-            bqx = kin_next[b, 3]
-            bqy = kin_next[b, 4]
-            bqz = kin_next[b, 5]
-            bqw = kin_next[b, 6]
-            rx, ry, rz = _qrot(bqx, bqy, bqz, bqw, kin_local[i, 0], kin_local[i, 1], kin_local[i, 2])
-            bwx = kin_next[b, 10]
-            bwy = kin_next[b, 11]
-            bwz = kin_next[b, 12]
-            ux, uy, uz = _cross(bwx, bwy, bwz, rx, ry, rz)
-            pos_o[i, 0] = kin_next[b, 0] + rx
-            pos_o[i, 1] = kin_next[b, 1] + ry
-            pos_o[i, 2] = kin_next[b, 2] + rz
-            d2 = _disp2(pos_o, pos_ref, i)
-            disp2[i] = d2
-            if not (d2 <= half_skin2):   # also catches NaN
-                n_moved += 1
-            vel_o[i, 0] = kin_next[b, 7] + ux
-            vel_o[i, 1] = kin_next[b, 8] + uy
-            vel_o[i, 2] = kin_next[b, 9] + uz
-            omega_o[i, 0] = bwx
-            omega_o[i, 1] = bwy
-            omega_o[i, 2] = bwz
-            quat_o[i, 0] = bqx
-            quat_o[i, 1] = bqy
-            quat_o[i, 2] = bqz
-            quat_o[i, 3] = bqw
-            continue
-        oi = obj[i]
-        m = mass[i]
-        ri = radius[i]
-        # 1. external force: gravity and any applied load (N)
-        fx = m * gx + ext_force[i, 0]
-        fy = m * gy + ext_force[i, 1]
-        fz = m * gz + ext_force[i, 2]
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        # 2./4. contacts in the object and with other objects: one grid loop, two sums
-        f1x = 0.0
-        f1y = 0.0
-        f1z = 0.0
-        t1x = 0.0
-        t1y = 0.0
-        t1z = 0.0
-        f2x = 0.0
-        f2y = 0.0
-        f2z = 0.0
-        t2x = 0.0
-        t2y = 0.0
-        t2z = 0.0
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        zi = pos[i, 2]
-        _prefetch(nbr_idx, min(i + CANDIDATE_PREFETCH_AHEAD, n - 1) * nbr_stride)
-        for q in range(i * nbr_stride, i * nbr_stride + nbr_cnt[i]):
-            j = nbr_idx[q]
-            ddx = pos[j, 0] - xi
-            ddy = pos[j, 1] - yi
-            ddz = pos[j, 2] - zi
-            rs = ri + radius[j]
-            if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
-                continue
-            oj = obj[j]
-            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
-            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
-            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
-            r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
-            if not r[0]:
-                continue
-            if oj == oi:
-                f1x += r[1]
-                f1y += r[2]
-                f1z += r[3]
-                t1x += r[4]
-                t1y += r[5]
-                t1z += r[6]
-            else:
-                f2x += r[1]
-                f2y += r[2]
-                f2z += r[3]
-                t2x += r[4]
-                t2y += r[5]
-                t2z += r[6]
-        fx += f1x
-        fy += f1y
-        fz += f1z
-        tx += t1x
-        ty += t1y
-        tz += t1z
-        # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
-        # torque on every spring that is not intact, so no test is needed): the rows of
-        # the element's springs, -F on end b, summed four columns at a time (_gather_rows;
-        # the same sums, bit for bit, as the scalar loop it replaced: element pass, 1
-        # thread, AMD EPYC VM, 2048-element wall 56-58 -> 47 ns/element)
-        fx, fy, fz, w, tx, ty, tz = _gather_rows(sp_row, sp_code, sp_ptr[i], sp_ptr[i + 1], fx, fy, fz, tx, ty, tz)
-        w_out[i] = w
-        if detect and edem[i] and w > 0.0:
-            if (mat[oi, C_B] / (w / m)) ** 2 < ri:
-                frac[i] = 1
-                nf += 1
-        # 4. other objects: elements (summed above), then large bodies
-        fx += f2x
-        fy += f2y
-        fz += f2z
-        tx += t2x
-        ty += t2y
-        tz += t2z
-        for bb in range(B):
-            j = large_idx[bb]
-            if not active[j]:
-                continue
-            bdx = pos[j, 0] - xi
-            bdy = pos[j, 1] - yi
-            bdz = pos[j, 2] - zi
-            brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
-            if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
-                continue
-            oj = obj[j]
-            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
-            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
-            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
-            if large_kind[bb] == LARGE_SPHERE:
-                r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
-            else:
-                r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
-                                        pos, vel, quat, omega, radius, k, en, et)
-            if r[0]:
-                fx += r[1]
-                fy += r[2]
-                fz += r[3]
-                tx += r[4]
-                ty += r[5]
-                tz += r[6]
-        # 5. floor and wall polygons (static)
-        for p in range(P):
-            hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[i, 0], pos[i, 1], pos[i, 2], ri, p,
-                                                                poly_n, poly_d, poly_ptr, poly_verts)
-            if hit:
-                li = ri - 0.5 * delta
-                r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
-                                      vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
-                                      0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                      poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
-                fx += r2[0]
-                fy += r2[1]
-                fz += r2[2]
-                tx += r2[3]
-                ty += r2[4]
-                tz += r2[5]
-        # integrate
-        fx -= lin_damp * m * vel[i, 0]
-        fy -= lin_damp * m * vel[i, 1]
-        fz -= lin_damp * m * vel[i, 2]
-        im = dt / m
-        vx = vel[i, 0] + fx * im
-        vy = vel[i, 1] + fy * im
-        vz = vel[i, 2] + fz * im
-        vel_o[i, 0] = vx
-        vel_o[i, 1] = vy
-        vel_o[i, 2] = vz
-        pos_o[i, 0] = pos[i, 0] + dt * vx
-        pos_o[i, 1] = pos[i, 1] + dt * vy
-        pos_o[i, 2] = pos[i, 2] + dt * vz
-        d2 = _disp2(pos_o, pos_ref, i)
-        disp2[i] = d2
-        if not (d2 <= half_skin2):       # also catches NaN
-            n_moved += 1
-        ii = dt / inertia[i]
-        wx = omega[i, 0] + tx * ii
-        wy = omega[i, 1] + ty * ii
-        wz = omega[i, 2] + tz * ii
-        omega_o[i, 0] = wx
-        omega_o[i, 1] = wy
-        omega_o[i, 2] = wz
-        q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
-        quat_o[i, 0] = q0
-        quat_o[i, 1] = q1
-        quat_o[i, 2] = q2
-        quat_o[i, 3] = q3
-    return nf, n_moved
+    if nth < 1:
+        raise ValueError("element_pass: nth (the number of threads) must be at least 1")
+    nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
+    ctr = _shares(nch, nth)
+    for t in prange(nth):
+        nf_t = 0
+        moved_t = 0
+        while True:
+            ch = _claim(ctr, t, nth, nch)
+            if ch < 0:
+                break
+            for i in range(np.uint64(ch * BALANCE_ELEMENTS),
+                           np.uint64(min(ch * BALANCE_ELEMENTS + BALANCE_ELEMENTS, n))):
+                si = np.int64(i)    # i for arithmetic (uint64 with int64 would give float64)
+                disp2[i] = 0.0
+                frac[i] = 0
+                if not (active[i] and small[i]):
+                    if not small[i]:
+                        continue  # large bodies: written by large_pass
+                    for c in range(3):
+                        pos_o[i, c] = pos[i, c]
+                        vel_o[i, c] = vel[i, c]
+                        omega_o[i, c] = omega[i, c]
+                    for c in range(4):
+                        quat_o[i, c] = quat[i, c]
+                    continue
+                if kinematic[i]:
+                    b = kin_body[i]
+                    bqx = kin_next[b, 3]
+                    bqy = kin_next[b, 4]
+                    bqz = kin_next[b, 5]
+                    bqw = kin_next[b, 6]
+                    rx, ry, rz = _qrot(bqx, bqy, bqz, bqw, kin_local[i, 0], kin_local[i, 1], kin_local[i, 2])
+                    bwx = kin_next[b, 10]
+                    bwy = kin_next[b, 11]
+                    bwz = kin_next[b, 12]
+                    ux, uy, uz = _cross(bwx, bwy, bwz, rx, ry, rz)
+                    pos_o[i, 0] = kin_next[b, 0] + rx
+                    pos_o[i, 1] = kin_next[b, 1] + ry
+                    pos_o[i, 2] = kin_next[b, 2] + rz
+                    d2 = _disp2(pos_o, pos_ref, i)
+                    disp2[i] = d2
+                    if not (d2 <= half_skin2):   # also catches NaN
+                        moved_t += 1
+                    vel_o[i, 0] = kin_next[b, 7] + ux
+                    vel_o[i, 1] = kin_next[b, 8] + uy
+                    vel_o[i, 2] = kin_next[b, 9] + uz
+                    omega_o[i, 0] = bwx
+                    omega_o[i, 1] = bwy
+                    omega_o[i, 2] = bwz
+                    quat_o[i, 0] = bqx
+                    quat_o[i, 1] = bqy
+                    quat_o[i, 2] = bqz
+                    quat_o[i, 3] = bqw
+                    continue
+                oi = obj[i]
+                m = mass[i]
+                ri = radius[i]
+                # 1. external force: gravity and any applied load (N)
+                fx = m * gx + ext_force[i, 0]
+                fy = m * gy + ext_force[i, 1]
+                fz = m * gz + ext_force[i, 2]
+                tx = 0.0
+                ty = 0.0
+                tz = 0.0
+                # 2./4. contacts in the object and with other objects: one grid loop, two sums
+                f1x = 0.0
+                f1y = 0.0
+                f1z = 0.0
+                t1x = 0.0
+                t1y = 0.0
+                t1z = 0.0
+                f2x = 0.0
+                f2y = 0.0
+                f2z = 0.0
+                t2x = 0.0
+                t2y = 0.0
+                t2z = 0.0
+                xi = pos[i, 0]
+                yi = pos[i, 1]
+                zi = pos[i, 2]
+                _prefetch(nbr_idx, min(si + CANDIDATE_PREFETCH_AHEAD, n - 1) * nbr_stride)
+                for q in range(si * nbr_stride, si * nbr_stride + nbr_cnt[i]):
+                    j = nbr_idx[q]
+                    ddx = pos[j, 0] - xi
+                    ddy = pos[j, 1] - yi
+                    ddz = pos[j, 2] - zi
+                    rs = ri + radius[j]
+                    if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
+                        continue
+                    oj = obj[j]
+                    k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+                    en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+                    et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+                    r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+                    if not r[0]:
+                        continue
+                    if oj == oi:
+                        f1x += r[1]
+                        f1y += r[2]
+                        f1z += r[3]
+                        t1x += r[4]
+                        t1y += r[5]
+                        t1z += r[6]
+                    else:
+                        f2x += r[1]
+                        f2y += r[2]
+                        f2z += r[3]
+                        t2x += r[4]
+                        t2y += r[5]
+                        t2z += r[6]
+                fx += f1x
+                fy += f1y
+                fz += f1z
+                tx += t1x
+                ty += t1y
+                tz += t1z
+                # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
+                # torque on every spring that is not intact, so no test is needed): the rows of
+                # the element's springs, -F on end b, summed four columns at a time (_gather_rows;
+                # the same sums, bit for bit, as the scalar loop it replaced: element pass, 1
+                # thread, AMD EPYC VM, 2048-element wall 56-58 -> 47 ns/element)
+                fx, fy, fz, w, tx, ty, tz = _gather_rows(sp_row, sp_code, sp_ptr[i], sp_ptr[si + 1],
+                                                         fx, fy, fz, tx, ty, tz)
+                w_out[i] = w
+                if detect and edem[i] and w > 0.0:
+                    if (mat[oi, C_B] / (w / m)) ** 2 < ri:
+                        frac[i] = 1
+                        nf_t += 1
+                # 4. other objects: elements (summed above), then large bodies
+                fx += f2x
+                fy += f2y
+                fz += f2z
+                tx += t2x
+                ty += t2y
+                tz += t2z
+                for bb in range(B):
+                    j = large_idx[bb]
+                    if not active[j]:
+                        continue
+                    bdx = pos[j, 0] - xi
+                    bdy = pos[j, 1] - yi
+                    bdz = pos[j, 2] - zi
+                    brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
+                    if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
+                        continue
+                    oj = obj[j]
+                    k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+                    en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+                    et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+                    if large_kind[bb] == LARGE_SPHERE:
+                        r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+                    else:
+                        r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                                                pos, vel, quat, omega, radius, k, en, et)
+                    if r[0]:
+                        fx += r[1]
+                        fy += r[2]
+                        fz += r[3]
+                        tx += r[4]
+                        ty += r[5]
+                        tz += r[6]
+                # 5. floor and wall polygons (static)
+                for p in range(P):
+                    hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[i, 0], pos[i, 1], pos[i, 2], ri, p,
+                                                                        poly_n, poly_d, poly_ptr, poly_verts)
+                    if hit:
+                        li = ri - 0.5 * delta
+                        r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
+                                              vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                                              0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                              poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
+                        fx += r2[0]
+                        fy += r2[1]
+                        fz += r2[2]
+                        tx += r2[3]
+                        ty += r2[4]
+                        tz += r2[5]
+                # integrate
+                fx -= lin_damp * m * vel[i, 0]
+                fy -= lin_damp * m * vel[i, 1]
+                fz -= lin_damp * m * vel[i, 2]
+                im = dt / m
+                vx = vel[i, 0] + fx * im
+                vy = vel[i, 1] + fy * im
+                vz = vel[i, 2] + fz * im
+                vel_o[i, 0] = vx
+                vel_o[i, 1] = vy
+                vel_o[i, 2] = vz
+                pos_o[i, 0] = pos[i, 0] + dt * vx
+                pos_o[i, 1] = pos[i, 1] + dt * vy
+                pos_o[i, 2] = pos[i, 2] + dt * vz
+                d2 = _disp2(pos_o, pos_ref, i)
+                disp2[i] = d2
+                if not (d2 <= half_skin2):       # also catches NaN
+                    moved_t += 1
+                ii = dt / inertia[i]
+                wx = omega[i, 0] + tx * ii
+                wy = omega[i, 1] + ty * ii
+                wz = omega[i, 2] + tz * ii
+                omega_o[i, 0] = wx
+                omega_o[i, 1] = wy
+                omega_o[i, 2] = wz
+                q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
+                quat_o[i, 0] = q0
+                quat_o[i, 1] = q1
+                quat_o[i, 2] = q2
+                quat_o[i, 3] = q3
+        ctr[PART_STRIDE * t + 1] = nf_t
+        ctr[PART_STRIDE * t + 2] = moved_t
+    return _share_sum(ctr, nth, 1), _share_sum(ctr, nth, 2)
 
 
 @njit(cache=True)
@@ -1619,7 +1725,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
                  lists_i, lists_f, counts, nbr_idx, pos_ref, disp2, use, intact_ref,
-                 cell_start, cell_elems, elem_cell):
+                 cell_start, cell_elems, elem_cell, nth):
     """Run up to nsteps substeps. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
     sp_row (S, 8): scratch of spring_pass's output, best 64-byte aligned (aligned_rows; the
@@ -1656,6 +1762,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     substep per call costs what a substep in a long call costs (a full build is ~2x a
     substep).
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
+    nth: the number of threads of the spring and element passes (numba.get_num_threads()).
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
     nbr_idx, cell_start) with status 0 ok, 1 non-finite state."""
     n = pos.shape[0]
@@ -1716,7 +1823,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         t = (step0 + st) * dt
         # pore springs: stretch, break, force, energy
         nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
-                         sp_angle, sp_broke)
+                         sp_angle, sp_broke, nth)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -1802,7 +1909,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                               small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_code, sp_row,
                               counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
                               poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
-                              pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf)
+                              pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf, nth)
             if nf == 0:
                 break
             # elements fracture: record them, remove them and their springs, and do the

@@ -574,7 +574,7 @@ class EdemSim:
             s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
             bool(self.verify_candidate_lists), sc["lists_i"], sc["lists_f"], sc["counts"], sc["nbr_idx"],
             sc["pos_ref"], sc["disp2"], sc["use"], sc["intact_ref"], sc["cell_start"], sc["cell_elems"],
-            sc["elem_cell"])
+            sc["elem_cell"], numba.get_num_threads())
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
@@ -773,7 +773,7 @@ class EdemSim:
         sc = self._ensure_scratch()
         geom, ends, obj_const, _code = self._spring_tables(sc)
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
-                      sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"])
+                      sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"], numba.get_num_threads())
         energy = sc["sp_row"][:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
