@@ -6,6 +6,7 @@ import json
 import math
 import os
 import shutil
+import statistics
 import sys
 
 import pytest
@@ -88,6 +89,12 @@ def test_edem_vs_yade(bench):
             positive(y, k)
         assert abs(y["ratio"] - y["ours_element_steps_per_s"] / y["yade_element_steps_per_s"]) < 1e-9 * y["ratio"]
         assert "EDEM vs Yade" in md
+        for r in y["runs"]:     # the runs behind each median, ours and Yade's taken in turn
+            o, w = r["ours_runs_element_steps_per_s"], r["yade_runs_element_steps_per_s"]
+            assert len(o) == len(w) == r["repeats"]
+            assert r["ours_element_steps_per_s"] == statistics.median(o)
+            assert r["yade_element_steps_per_s"] == statistics.median(w)
+        assert "taken in turn" in md
         for b in y["best_vs_best"]:
             assert b["ours_element_steps_per_s"] == max(r["ours_element_steps_per_s"] for r in y["runs"]
                                                         if r["case"] == b["case"])

@@ -377,20 +377,20 @@ def bench_yade(quick):
                 t = time.perf_counter()
                 sim._run(5)   # compile / cache load, warm-up
                 first = time.perf_counter() - t
-                # several runs from the same start: the impact changes the work per step
+                # several runs from the same start (the impact changes the work per step),
+                # ours and Yade's taken in turn: the VM's speed drifts by tens of % over
+                # minutes, and runs of one code all before the other's compared two phases
                 snap = copy.deepcopy(sim)
-                rates = []
+                rates, yrates, ybonds = [], [], None
                 for _ in range(repeats):
                     s2 = copy.deepcopy(snap)
                     t = time.perf_counter()
                     s2._run(steps)
                     rates.append(n * steps / (time.perf_counter() - t))
-                ours = _median(rates)
-                ours_bonds_end = int(s2.spring_intact.sum())
-                yrates, ybonds = [], None
-                for _ in range(repeats):
                     yr, ybonds = _yade_run(p, steps, sim.dt, th, ball, pp)
                     yrates.append(yr)
+                ours = _median(rates)
+                ours_bonds_end = int(s2.spring_intact.sum())
             yade = _median(yrates)
             r = {"case": tag, "threads": th, "elements": int(n), "dt": float(sim.dt), "steps": steps,
                  "ours_element_steps_per_s": ours, "yade_element_steps_per_s": yade, "ratio": ours / yade,
@@ -398,14 +398,15 @@ def bench_yade(quick):
                  "yade_bonds_intact_at_end": ybonds,
                  "bonds_within_10pct": None if ybonds is None else
                  bool(abs(ybonds - ours_bonds_end) <= 0.1 * max(ours_bonds_end, 1)),
-                 "ours_first_call_s": first, "repeats": repeats}
+                 "ours_first_call_s": first, "repeats": repeats,
+                 "ours_runs_element_steps_per_s": rates, "yade_runs_element_steps_per_s": yrates}
             runs.append(r)
             print(f"edem_vs_yade {tag} threads={th}: ours {ours / 1e6:.2f} M, yade {yade / 1e6:.3f} M "
                   f"element-steps/s, ratio {r['ratio']:.1f}x; bonds ours {ours_bonds_end} yade {ybonds}", flush=True)
     top = dict(runs[0])
     top["runs"] = runs
     # the comparison the target is about: each code at its own best thread count on this
-    # machine (Yade is fastest on 1 thread here; its 2-thread runs are slower)
+    # machine (on the 2-core VM both are fastest on 2 threads, Yade by 1.4-2.0x)
     best = []
     for tag, _ in cases:
         rs = [r for r in runs if r["case"] == tag]
@@ -648,6 +649,14 @@ def markdown(res):
                      f"{r['steps']} | {_f(r['ours_element_steps_per_s'])} | {_f(r['yade_element_steps_per_s'])} | "
                      f"{r['ratio']:.1f}x |")
         L.append("")
+        if y["runs"] and y["runs"][0].get("ours_runs_element_steps_per_s"):
+            L += [f"Rates are medians of {y['runs'][0]['repeats']} runs each, ours and Yade's taken in turn; "
+                  "the runs (M element-steps/s, ours / yade):", ""]
+            for r in y["runs"]:
+                o = ", ".join(f"{v / 1e6:.2f}" for v in r["ours_runs_element_steps_per_s"])
+                w = ", ".join(f"{v / 1e6:.3f}" for v in r["yade_runs_element_steps_per_s"])
+                L.append(f"- {r['case']}, {r['threads']} thread(s): {o} / {w}")
+            L.append("")
         if y.get("best_vs_best"):
             L += ["Each code at its best thread count:", "",
                   "| case | ours element-steps/s (threads) | yade element-steps/s (threads) | ratio |",
