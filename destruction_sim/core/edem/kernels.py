@@ -25,7 +25,9 @@ the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
 ~285 us per substep: spring_pass ~45 %, element_pass ~48 %, candidate-list updates
 ~4.5 %, large_pass ~2 %, recording the breaks ~1 % (rdtsc timers around each part). The
 spring pass and the element pass's gather of the spring rows are 4-wide vector code
-(LLVM IR intrinsics, below); before them a substep cost ~330-350 us.
+(LLVM IR intrinsics, below); before them a substep cost ~330-350 us. On 2 threads the
+spring and element passes share their work in chunks claimed at run time ("load
+balance", below): the same wall_ball substep 198 -> 169 us against numba's static halves.
 
 Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
 velocities in world axes (rad/s).
