@@ -998,7 +998,7 @@ PART_STRIDE = 16               # int64 slots from one share to the next: 128 byt
 
 @njit(cache=True)
 def _shares(nchunks, nth):
-    """Scheduler state for nth threads over nchunks chunks, one 64-byte line per share p:
+    """Scheduler state for nth threads over nchunks chunks, PART_STRIDE slots per share p:
     slot PART_STRIDE p holds the next chunk of share p, which owns chunks
     [p nchunks / nth, (p + 1) nchunks / nth); slot PART_STRIDE p + 3 the share thread p
     takes from now; slots + 1 and + 2 are free for the thread's counts."""
