@@ -519,6 +519,21 @@ def _contact_sphere_box(i, j, hx, hy, hz, pos, vel, quat, omega, radius, k, en, 
 
 
 @njit(cache=True, inline="always")
+def _contact_large(i, j, bb, oi, oj, mat, large_kind, large_half, pos, vel, quat, omega, radius):
+    """Contact of small element i (object oi) with large body bb = element j (object oj):
+    the pair's mixed constants, then the sphere or box law by the body's kind. The
+    element pass (force on i) and the large pass (the reaction on j) both call this, so
+    the two sides of a contact come from one computation of the same law."""
+    k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+    en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+    et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+    if large_kind[bb] == LARGE_SPHERE:
+        return _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+    return _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
+                               pos, vel, quat, omega, radius, k, en, et)
+
+
+@njit(cache=True, inline="always")
 def _in_polygon(qx, qy, qz, p, poly_n, poly_ptr, poly_verts):
     """Is the point q (in the plane of convex polygon p) inside it?"""
     nx, ny, nz = poly_n[p, 0], poly_n[p, 1], poly_n[p, 2]
@@ -1011,7 +1026,7 @@ def _shares(nchunks, nth):
 
 @njit(cache=True, inline="always")
 def _share_sum(ctr, nth, k):
-    """Sum over the shares of the per-thread count kept in slot k of each share's line."""
+    """Sum over the shares of the per-thread count kept in slot k of each share's slots."""
     tot = 0
     for p in range(nth):
         tot += ctr[PART_STRIDE * p + k]
@@ -1330,15 +1345,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                     brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
                     if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
                         continue
-                    oj = obj[j]
-                    k = _mix(mat[oi, K_CN], mat[oj, K_CN])
-                    en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
-                    et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
-                    if large_kind[bb] == LARGE_SPHERE:
-                        r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
-                    else:
-                        r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
-                                                pos, vel, quat, omega, radius, k, en, et)
+                    r = _contact_large(i, j, bb, oi, obj[j], mat, large_kind, large_half, pos, vel, quat, omega,
+                                       radius)
                     if r[0]:
                         fx += r[1]
                         fy += r[2]
@@ -1539,15 +1547,8 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
                             i = cell_elems[q]
                             if not active[i]:
                                 continue    # fractured since the grid was built
-                            oi = obj[i]
-                            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
-                            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
-                            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
-                            if large_kind[bb] == LARGE_SPHERE:
-                                r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
-                            else:
-                                r = _contact_sphere_box(i, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
-                                                        pos, vel, quat, omega, radius, k, en, et)
+                            r = _contact_large(i, j, bb, obj[i], oj, mat, large_kind, large_half, pos, vel, quat,
+                                               omega, radius)
                             if r[0]:
                                 fx -= r[1]
                                 fy -= r[2]
