@@ -783,6 +783,97 @@ def test_quaternion_kernels_match_the_exact_rotation():
     assert K._qintegrate(0.0, 0.0, 0.6, 0.8, 0.0, 0.0, 0.0, 1e-4) == (0.0, 0.0, 0.6, 0.8)
 
 
+@numba.njit
+def _steps_4_and_1(dt, lin_damp, hs2, fb, i0, pos, vel, quat, omega, mass, inertia, pos_ref, out4, out1):
+    """Elements i0 .. i0 + len(fb) - 1 (force rows fb[k], k = i - i0) stepped by the
+    element pass's 4-lane _integrate4 (blocks of 4 from k = 0; the lanes it leaves to the
+    scalar _qintegrate are flagged in slow[k]) and by its scalar _integrate1 (each element
+    with fb[k, 7] != 0). Returns (moved by the 4-lane step, moved by the scalar one, slow)."""
+    po4, vo4, qo4, oo4, d4 = out4
+    po1, vo1, qo1, oo1, d1 = out1
+    m = fb.shape[0]
+    slow = np.zeros(m, np.uint8)
+    mv4 = 0
+    for k in range(0, m - m % 4, 4):
+        bits, mv = K._integrate4(dt, lin_damp, hs2, fb, k, i0 + k, pos, vel, quat, omega, mass, inertia, pos_ref,
+                                 po4, vo4, qo4, oo4, d4)
+        mv4 += mv
+        for ll in range(4):
+            if bits & (1 << ll):
+                slow[k + ll] = 1
+    mv1 = 0
+    for k in range(m):
+        if fb[k, 7] != 0.0:
+            mv1 += K._integrate1(dt, lin_damp, hs2, fb, k, i0 + k, pos, vel, quat, omega, mass, inertia, pos_ref,
+                                 po1, vo1, qo1, oo1, d1)
+    return mv4, mv1, slow
+
+
+def test_four_lane_integration_is_the_scalar_step_bit_for_bit():
+    # element_pass integrates four elements per call of _integrate4 (vector lanes); it must
+    # give the scalar step's outputs bit for bit, write nothing for lanes not integrated
+    # (kinematic, inactive, large), and leave to the scalar _qintegrate exactly the lanes
+    # off its series (|w| dt / 2 >= 0.02) or past its norm bound (|q'|^2 - 1 >= 1e-6).
+    # Rows start at an element that is not a multiple of 4, and fb is indexed apart from them.
+    rng = np.random.default_rng(5)
+    n, i0, m = 203, 3, 196
+    dt, lin_damp = 1e-4, 0.7
+    pos = rng.normal(size=(n, 3))
+    vel = rng.normal(size=(n, 3))
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1)[:, None]
+    quat[::7] *= 1.0 + 3e-6                 # norm drift past the bound on some
+    omega = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-4, 3, size=(n, 1))
+    omega[::11] = 0.0                       # no rotation
+    mass = rng.uniform(0.01, 0.05, n)
+    inertia = rng.uniform(1e-6, 5e-6, n)
+    pos_ref = pos + rng.normal(size=(n, 3)) * 1e-3
+    fb = np.zeros((m, 8))
+    fb[:, :6] = rng.normal(size=(m, 6)) * [1, 1, 1, 1e-3, 1e-3, 1e-3]
+    fb[:, 7] = rng.uniform(size=m) < 0.85
+    fb[0:4, 7] = 1.0                        # one block all on, one all off
+    fb[4:8, 7] = 0.0
+    still_k = np.arange(0, n, 11) - i0
+    fb[still_k[(still_k >= 0) & (still_k < m)], 3:6] = 0.0     # no torque on the ones not spinning
+    hs2 = 1e-6
+    sentinel = 7.25
+    def outs():
+        return (np.full((n, 3), sentinel), np.full((n, 3), sentinel), np.full((n, 4), sentinel),
+                np.full((n, 3), sentinel), np.full(n, sentinel))
+    out4, out1 = outs(), outs()
+    mv4, mv1, slow = _steps_4_and_1(dt, lin_damp, hs2, fb, i0, pos, vel, quat, omega, mass, inertia, pos_ref,
+                                    out4, out1)
+    on = np.zeros(n, bool)
+    on[i0:i0 + m] = fb[:, 7] != 0
+    on4 = on.copy()
+    on4[i0 + m - m % 4:] = False            # the tail is the scalar step's (element_pass does the same)
+    sl = np.zeros(n, bool)
+    sl[i0:i0 + m] = slow != 0
+    assert mv4 == np.count_nonzero(~(out1[4][on4] <= hs2))
+    assert mv1 == np.count_nonzero(~(out1[4][on] <= hs2)) and 0 < mv1 < np.count_nonzero(on)
+    for k, (a, b) in enumerate(zip(out4, out1)):
+        written = on4 & ~sl if k == 2 else on4
+        np.testing.assert_array_equal(a[written], b[written])
+        assert np.all(a[~written] == sentinel)
+    # which lanes are slow: exactly those off the scalar step's fast path
+    w2 = np.sum(out1[3] ** 2, axis=1)
+    h2 = 0.25 * dt * dt * w2
+    assert np.count_nonzero(sl & (h2 >= 0.0004)) > 0 and np.count_nonzero(sl & (h2 < 0.0004)) > 0
+    still = h2 < 0.25e-24
+    assert np.count_nonzero(on4 & still) > 0
+    ang = np.sqrt(w2[on4]) * dt
+    a = np.zeros((len(ang), 4))
+    ok = ang > 0
+    a[ok, :3] = (np.sin(ang[ok] / 2) / np.linalg.norm(out1[3][on4][ok], axis=1))[:, None] * out1[3][on4][ok]
+    a[:, 3] = np.cos(ang / 2)
+    q = quat[on4]
+    r = np.stack([_quat_mul(x, y) for x, y in zip(a, q)])
+    e = np.sum(r * r, axis=1) - 1.0
+    want_slow = ~still[on4] & ((h2[on4] >= 0.0004) | (np.abs(e) >= 1e-6))
+    np.testing.assert_array_equal(sl[on4], want_slow)
+    assert not np.any(sl & ~on4)
+
+
 def _spring_rows_reference(s, mat, obj):
     """spring_pass's documented formula, per spring in numpy (rotation matrices, arccos),
     with the material of the object obj[a] of end a."""

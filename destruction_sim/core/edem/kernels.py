@@ -127,9 +127,10 @@ def _fetch_add(typingctx, arr, idx, val):
 
 
 # ------------------------------------------------------------------ 4-wide vector intrinsics
-# LLVM IR written through numba.extending.intrinsic, for the two loops that numba's scalar
-# code left slow: LLVM does not vectorise them itself (numba leaves LLVM's SLP vectoriser
-# off, after miscompilations, and the loop vectoriser cannot handle the indexed loads).
+# LLVM IR written through numba.extending.intrinsic, for the loops that numba's scalar
+# code left slow (the spring rows, their gather, the integration step): LLVM does not
+# vectorise them itself (numba leaves LLVM's SLP vectoriser off, after miscompilations,
+# and the loop vectoriser cannot handle the indexed loads or the branches).
 # <4 x double> maps to one AVX register (two SSE registers without AVX). They are defined
 # here and not in a module of their own because numba's on-disk cache of a kernel is
 # keyed on the kernel's own source file only: an edit elsewhere would leave stale kernels.
@@ -350,6 +351,176 @@ def _spring_rows4(typingctx, pos, vel, quat, omega, ends, geom, obj, obj_const, 
     return sig, codegen
 
 
+def _vec_constant(x):
+    return ir.Constant(_V4, [float(x)] * 4)
+
+
+def _shuffle8(b, x, y, idx):
+    """4 lanes picked from the 8 of x ++ y (both <4 x double>)."""
+    return b.shuffle_vector(x, y, ir.Constant(ir.VectorType(_I32, len(idx)), idx))
+
+
+def _deinterleave3(b, v0, v1, v2):
+    """Three <4 x double> holding four consecutive rows of a C (n, 3) array
+    [a0 b0 c0 a1] [b1 c1 a2 b2] [c2 a3 b3 c3] -> the columns a, b, c over the four rows."""
+    v01 = _shuffle8(b, v0, v1, list(range(8)))
+    v2w = _shuffle8(b, v2, v2, list(range(8)))
+    return tuple(b.shuffle_vector(v01, v2w, ir.Constant(ir.VectorType(_I32, 4), [k, k + 3, k + 6, k + 9]))
+                 for k in range(3))
+
+
+def _interleave3(b, a, c1, c2):
+    """Columns a, c1, c2 (<4 x double> over four rows) -> the three vectors of the rows'
+    C (n, 3) layout (inverse of _deinterleave3)."""
+    ab = _shuffle8(b, a, c1, list(range(8)))
+    cc = _shuffle8(b, c2, c2, list(range(8)))
+    return tuple(b.shuffle_vector(ab, cc, ir.Constant(ir.VectorType(_I32, 4), idx))
+                 for idx in ([0, 4, 8, 1], [5, 9, 2, 6], [10, 3, 7, 11]))
+
+
+def _rows3_ptr(b, ary, i):
+    """double* to element [i, 0] of a C (n, 3) float64 array."""
+    return b.bitcast(_row_ptr(b, ary, i), _D.as_pointer())
+
+
+def _load_rows3(b, ary, i):
+    """Rows i .. i + 3 of a C (n, 3) float64 array as their three columns."""
+    p = _rows3_ptr(b, ary, i)
+    v = [b.load(b.bitcast(b.gep(p, [_c64(4 * k)]), _V4.as_pointer()), align=8) for k in range(3)]
+    return _deinterleave3(b, *v)
+
+
+def _masked_store(b, val, ptr, mask):
+    """Store the lanes of val set in mask (<4 x i1>) at ptr: a plain vector store when all
+    four are set (the common case; AMD's masked store is several times slower)."""
+    all_set = b.icmp_unsigned("==", b.bitcast(mask, ir.IntType(4)), ir.Constant(ir.IntType(4), 15))
+    with b.if_else(all_set, likely=True) as (full, part):
+        with full:
+            b.store(val, ptr, align=8)
+        with part:
+            fn = cgutils.get_or_insert_function(
+                b.module, ir.FunctionType(ir.VoidType(), [_V4, _V4.as_pointer(), _I32, _M4]),
+                "llvm.masked.store.v4f64.p0")
+            b.call(fn, [val, ptr, _c32(8), mask])
+
+
+def _store_rows3(b, ary, i, cols, lane_mask):
+    """Write columns cols (three <4 x double>) to rows i .. i + 3 of a C (n, 3) float64
+    array, only the rows whose lane is set in lane_mask (<4 x i1>)."""
+    p = _rows3_ptr(b, ary, i)
+    for k, (v, sel) in enumerate(zip(_interleave3(b, *cols), ([0, 0, 0, 1], [1, 1, 2, 2], [2, 3, 3, 3]))):
+        m = b.shuffle_vector(lane_mask, lane_mask, ir.Constant(ir.VectorType(_I32, 4), sel))
+        _masked_store(b, v, b.bitcast(b.gep(p, [_c64(4 * k)]), _V4.as_pointer()), m)
+
+
+@intrinsic
+def _integrate4(typingctx, dt, lin_damp, half_skin2, fb, k0, i, pos, vel, quat, omega, mass, inertia, pos_ref,
+                pos_o, vel_o, quat_o, omega_o, disp2):
+    """element_pass's semi-implicit Euler step for the four consecutive elements i .. i + 3,
+    one per vector lane, whose forces and torques are fb[k0 + l, 0:6] (N, N m), after the
+    linear damping, and that are integrated when fb[k0 + l, 7] != 0 (the lanes at 0 write
+    nothing). The same operations in the same order as the scalar step (_integrate1, no
+    fused multiply-add), so the outputs are bit for bit the scalar ones:
+    v' = v + (F - lin_damp m v) dt/m, x' = x + dt v', disp2 = |x' - pos_ref|^2,
+    w' = w + T dt/I, q' = _qintegrate(q, w', dt) on its common path (|w'| dt / 2 < 0.02,
+    normalised by the series). Returns (lanes, bit l set, whose q' needs the scalar
+    _qintegrate: a larger rotation or a norm drift past 1e-6; their quat_o row is not
+    written), (the number of written lanes with not disp2 <= half_skin2)). Each row
+    block (12 doubles of an (n, 3) array, 16 of quat) is read and written as whole
+    vectors. Arrays C-contiguous float64: pos, vel, omega, pos_ref, pos_o, vel_o, omega_o
+    (n, 3), quat, quat_o (n, 4), mass, inertia, disp2 (n,), fb (>= k0 + 4, 8)."""
+    for arr in (pos, vel, omega, pos_ref, pos_o, vel_o, omega_o, quat, quat_o, fb):
+        if not _is_c_array(arr, 2, types.float64):
+            return None
+    for arr in (mass, inertia, disp2):
+        if not _is_c_array(arr, 1, types.float64):
+            return None
+    sig = types.UniTuple(types.int64, 2)(dt, lin_damp, half_skin2, fb, k0, i, pos, vel, quat, omega, mass,
+                                         inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
+
+    def codegen(context, builder, signature, args):
+        b = builder
+        A = [context.make_array(signature.args[k])(context, b, args[k]) if k >= 3 and k not in (4, 5) else None
+             for k in range(len(args))]
+        (afb, apos, avel, aquat, aom, amass, ainer, aref, apos_o, avel_o, aquat_o, aom_o, ad2) = (
+            A[3], A[6], A[7], A[8], A[9], A[10], A[11], A[12], A[13], A[14], A[15], A[16], A[17])
+
+        def splat(k):
+            v = context.cast(b, args[k], signature.args[k], types.float64)
+            return _shuffle(b, b.insert_element(ir.Constant(_V4, ir.Undefined), v, _c32(0)),
+                            ir.Constant(_V4, ir.Undefined), [0, 0, 0, 0])
+        dt, lin_damp, hs2 = splat(0), splat(1), splat(2)
+        k0 = context.cast(b, args[4], signature.args[4], types.intp)
+        i = context.cast(b, args[5], signature.args[5], types.intp)
+        zero = _vec_constant(0.0)
+        one = _vec_constant(1.0)
+        rows = [b.gep(b.bitcast(_row_ptr(b, afb, b.add(k0, _c64(l))), _D.as_pointer()), [_c64(0)]) for l in range(4)]
+        lo = [b.load(b.bitcast(r, _V4.as_pointer()), align=8) for r in rows]
+        hi = [b.load(b.gep(b.bitcast(r, _V4.as_pointer()), [_c64(1)]), align=8) for r in rows]
+        fx, fy, fz, tx = _transpose4(b, lo, 4)
+        ty, tz, _, flag = _transpose4(b, hi, 4)
+        on = b.fcmp_unordered("!=", flag, zero)
+        m = b.load(b.bitcast(b.gep(amass.data, [i]), _V4.as_pointer()), align=8)
+        inert = b.load(b.bitcast(b.gep(ainer.data, [i]), _V4.as_pointer()), align=8)
+        # translation (as the scalar lines: f -= lin_damp * m * v; im = dt / m; ...)
+        vx, vy, vz = _load_rows3(b, avel, i)
+        ldm = b.fmul(lin_damp, m)
+        fx, fy, fz = (b.fsub(f, b.fmul(ldm, v)) for f, v in ((fx, vx), (fy, vy), (fz, vz)))
+        im = b.fdiv(dt, m)
+        nvx, nvy, nvz = (b.fadd(v, b.fmul(f, im)) for v, f in ((vx, fx), (vy, fy), (vz, fz)))
+        _store_rows3(b, avel_o, i, (nvx, nvy, nvz), on)
+        px, py, pz = _load_rows3(b, apos, i)
+        npx, npy, npz = (b.fadd(p, b.fmul(dt, v)) for p, v in ((px, nvx), (py, nvy), (pz, nvz)))
+        _store_rows3(b, apos_o, i, (npx, npy, npz), on)
+        rx, ry, rz = _load_rows3(b, aref, i)
+        ex, ey, ez = b.fsub(npx, rx), b.fsub(npy, ry), b.fsub(npz, rz)
+        d2 = b.fadd(b.fadd(b.fmul(ex, ex), b.fmul(ey, ey)), b.fmul(ez, ez))
+        _masked_store(b, d2, b.bitcast(b.gep(ad2.data, [i]), _V4.as_pointer()), on)
+        moved = b.and_(on, b.fcmp_unordered(">", d2, hs2))        # not (d2 <= half_skin2)
+        # rotation
+        ii = b.fdiv(dt, inert)
+        wx0, wy0, wz0 = _load_rows3(b, aom, i)
+        wx, wy, wz = (b.fadd(w, b.fmul(t, ii)) for w, t in ((wx0, tx), (wy0, ty), (wz0, tz)))
+        _store_rows3(b, aom_o, i, (wx, wy, wz), on)
+        # _qintegrate, its common path
+        w2 = b.fadd(b.fadd(b.fmul(wx, wx), b.fmul(wy, wy)), b.fmul(wz, wz))
+        h2 = b.fmul(b.fmul(_vec_constant(0.25), b.fmul(dt, dt)), w2)
+        still = b.fcmp_ordered("<", h2, _vec_constant(0.25e-24))
+        series = b.fcmp_ordered("<", h2, _vec_constant(0.0004))
+
+        def horner(c0, c1, c2, c3):     # c0 - h2 (c1 - h2 (c2 - h2 c3))
+            return b.fsub(_vec_constant(c0), b.fmul(h2, b.fsub(_vec_constant(c1), b.fmul(
+                h2, b.fsub(_vec_constant(c2), b.fmul(h2, _vec_constant(c3)))))))
+        s = b.fmul(b.fmul(_vec_constant(0.5), dt), horner(1.0, 1.0 / 6.0, 1.0 / 120.0, 1.0 / 5040.0))
+        aw = horner(1.0, 0.5, 1.0 / 24.0, 1.0 / 720.0)
+        ax, ay, az = b.fmul(wx, s), b.fmul(wy, s), b.fmul(wz, s)
+        qrows = [b.load(_row_ptr(b, aquat, b.add(i, _c64(l))), align=8) for l in range(4)]
+        qx, qy, qz, qw = _transpose4(b, qrows, 4)
+        add, sub, mul = b.fadd, b.fsub, b.fmul
+        qrx = sub(add(add(mul(aw, qx), mul(ax, qw)), mul(ay, qz)), mul(az, qy))
+        qry = add(add(sub(mul(aw, qy), mul(ax, qz)), mul(ay, qw)), mul(az, qx))
+        qrz = add(sub(add(mul(aw, qz), mul(ax, qy)), mul(ay, qx)), mul(az, qw))
+        qrw = sub(sub(sub(mul(aw, qw), mul(ax, qx)), mul(ay, qy)), mul(az, qz))
+        e = sub(add(add(add(mul(qrx, qrx), mul(qry, qry)), mul(qrz, qrz)), mul(qrw, qrw)), one)
+        fabs = cgutils.get_or_insert_function(b.module, ir.FunctionType(_V4, [_V4]), "llvm.fabs.v4f64")
+        near = b.fcmp_ordered("<", b.call(fabs, [e]), _vec_constant(1e-6))
+        nrm = sub(one, mul(e, sub(_vec_constant(0.5), mul(_vec_constant(0.375), e))))
+        out = [b.select(still, q, mul(r, nrm)) for q, r in ((qx, qrx), (qy, qry), (qz, qrz), (qw, qrw))]
+        # lanes for the scalar path: integrated, rotating, and off the series or its norm bound
+        slow = b.and_(b.and_(on, b.not_(still)), b.not_(b.and_(series, near)))
+        fast = b.and_(on, b.not_(slow))
+        qcols = _transpose4(b, out, 4)
+        for l in range(4):
+            with b.if_then(b.extract_element(fast, _c32(l)), likely=True):
+                b.store(qcols[l], _row_ptr(b, aquat_o, b.add(i, _c64(l))), align=8)
+        slow_bits = b.zext(b.bitcast(slow, ir.IntType(4)), _I64)
+        ctpop = cgutils.get_or_insert_function(b.module, ir.FunctionType(ir.IntType(4), [ir.IntType(4)]),
+                                               "llvm.ctpop.i4")
+        n_moved = b.zext(b.call(ctpop, [b.bitcast(moved, ir.IntType(4))]), _I64)
+        return context.make_tuple(b, signature.return_type, [slow_bits, n_moved])
+    return sig, codegen
+
+
 @njit(cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -404,6 +575,43 @@ def _qintegrate(qx, qy, qz, qw, wx, wy, wz, dt):
     else:
         n = 1.0 / np.sqrt(1.0 + e)
     return rx * n, ry * n, rz * n, rw * n
+
+
+@njit(cache=True, inline="always")
+def _integrate1(dt, lin_damp, half_skin2, fb, k, i, pos, vel, quat, omega, mass, inertia, pos_ref,
+                pos_o, vel_o, quat_o, omega_o, disp2):
+    """element_pass's semi-implicit Euler step of element i, its force and torque fb[k, 0:6]
+    (see _integrate4, which does the same four at a time). Returns 1 if not
+    disp2[i] <= half_skin2, else 0."""
+    m = mass[i]
+    fx = fb[k, 0] - lin_damp * m * vel[i, 0]
+    fy = fb[k, 1] - lin_damp * m * vel[i, 1]
+    fz = fb[k, 2] - lin_damp * m * vel[i, 2]
+    im = dt / m
+    vx = vel[i, 0] + fx * im
+    vy = vel[i, 1] + fy * im
+    vz = vel[i, 2] + fz * im
+    vel_o[i, 0] = vx
+    vel_o[i, 1] = vy
+    vel_o[i, 2] = vz
+    pos_o[i, 0] = pos[i, 0] + dt * vx
+    pos_o[i, 1] = pos[i, 1] + dt * vy
+    pos_o[i, 2] = pos[i, 2] + dt * vz
+    d2 = _disp2(pos_o, pos_ref, i)
+    disp2[i] = d2
+    ii = dt / inertia[i]
+    wx = omega[i, 0] + fb[k, 3] * ii
+    wy = omega[i, 1] + fb[k, 4] * ii
+    wz = omega[i, 2] + fb[k, 5] * ii
+    omega_o[i, 0] = wx
+    omega_o[i, 1] = wy
+    omega_o[i, 2] = wz
+    q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
+    quat_o[i, 0] = q0
+    quat_o[i, 1] = q1
+    quat_o[i, 2] = q2
+    quat_o[i, 3] = q3
+    return 0 if d2 <= half_skin2 else 1     # not (d2 <= ...) also counts NaN
 
 
 @njit(cache=True, inline="always")
@@ -1193,6 +1401,10 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
     nth: the number of threads to share the elements among, as in spring_pass.
+    The integration runs after the forces of a chunk's elements, four elements at a time
+    (_integrate4, vector lanes; the chunk's last nk % 4 and any lane off the common
+    quaternion path by the scalar code, bit for bit the same step): on the 2048-element
+    wall_ball, 1 thread, the pass went 150.2 -> 133.2 us (AMD EPYC VM, alternated calls).
     Returns (nf, n_moved)."""
     if sp_row.shape[1] != 8:
         raise ValueError("element_pass: sp_row needs 8 columns (spring_pass)")
@@ -1206,13 +1418,17 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     for t in prange(nth):
         nf_t = 0
         moved_t = 0
+        fb = np.empty((BALANCE_ELEMENTS, 8))    # the chunk's forces and torques, column 7: integrate
         while True:
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
-            for i in range(np.uint64(ch * BALANCE_ELEMENTS),
-                           np.uint64(min(ch * BALANCE_ELEMENTS + BALANCE_ELEMENTS, n))):
+            c0 = ch * BALANCE_ELEMENTS
+            nk = min(BALANCE_ELEMENTS, n - c0)
+            for i in range(np.uint64(c0), np.uint64(c0 + nk)):
                 si = np.int64(i)    # i for arithmetic (uint64 with int64 would give float64)
+                kk = si - c0
+                fb[kk, 7] = 0.0
                 disp2[i] = 0.0
                 frac[i] = 0
                 if not (active[i] and small[i]):
@@ -1370,36 +1586,34 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                         tx += r2[3]
                         ty += r2[4]
                         tz += r2[5]
-                # integrate
-                fx -= lin_damp * m * vel[i, 0]
-                fy -= lin_damp * m * vel[i, 1]
-                fz -= lin_damp * m * vel[i, 2]
-                im = dt / m
-                vx = vel[i, 0] + fx * im
-                vy = vel[i, 1] + fy * im
-                vz = vel[i, 2] + fz * im
-                vel_o[i, 0] = vx
-                vel_o[i, 1] = vy
-                vel_o[i, 2] = vz
-                pos_o[i, 0] = pos[i, 0] + dt * vx
-                pos_o[i, 1] = pos[i, 1] + dt * vy
-                pos_o[i, 2] = pos[i, 2] + dt * vz
-                d2 = _disp2(pos_o, pos_ref, i)
-                disp2[i] = d2
-                if not (d2 <= half_skin2):       # also catches NaN
-                    moved_t += 1
-                ii = dt / inertia[i]
-                wx = omega[i, 0] + tx * ii
-                wy = omega[i, 1] + ty * ii
-                wz = omega[i, 2] + tz * ii
-                omega_o[i, 0] = wx
-                omega_o[i, 1] = wy
-                omega_o[i, 2] = wz
-                q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
-                quat_o[i, 0] = q0
-                quat_o[i, 1] = q1
-                quat_o[i, 2] = q2
-                quat_o[i, 3] = q3
+                fb[kk, 0] = fx
+                fb[kk, 1] = fy
+                fb[kk, 2] = fz
+                fb[kk, 3] = tx
+                fb[kk, 4] = ty
+                fb[kk, 5] = tz
+                fb[kk, 7] = 1.0
+            # integrate: four elements a call, the rest one by one
+            kk = 0
+            while kk + 4 <= nk:
+                slow, mv = _integrate4(dt, lin_damp, half_skin2, fb, kk, c0 + kk, pos, vel, quat, omega, mass,
+                                       inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
+                moved_t += mv
+                if slow != 0:
+                    for ll in range(4):
+                        if slow & (1 << ll):
+                            e = c0 + kk + ll
+                            q0, q1, q2, q3 = _qintegrate(quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3],
+                                                         omega_o[e, 0], omega_o[e, 1], omega_o[e, 2], dt)
+                            quat_o[e, 0] = q0
+                            quat_o[e, 1] = q1
+                            quat_o[e, 2] = q2
+                            quat_o[e, 3] = q3
+                kk += 4
+            for k in range(kk, nk):
+                if fb[k, 7] != 0.0:
+                    moved_t += _integrate1(dt, lin_damp, half_skin2, fb, k, c0 + k, pos, vel, quat, omega, mass,
+                                           inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
         ctr[PART_STRIDE * t + 1] = nf_t
         ctr[PART_STRIDE * t + 2] = moved_t
     return _share_sum(ctr, nth, 1), _share_sum(ctr, nth, 2)
