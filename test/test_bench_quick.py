@@ -120,9 +120,15 @@ def test_scaling(bench):
     positive(s, "edem_cost_ratio_largest_to_2k")
     positive(s, "edem_2k_drift")
     assert s["edem_2k_again"]["elements"] == 2048
-    c = [e["ns_per_element_step"] for e in s["edem"]]
-    c2k = 0.5 * (c[0] + s["edem_2k_again"]["ns_per_element_step"])
-    assert math.isclose(s["edem_cost_ratio_largest_to_2k"], c[-1] / c2k)
+    # the largest size and 2048 in turn: each largest run against the 2048 runs either side
+    big, k2 = s["edem_largest_runs"], s["edem_2k_runs"]
+    assert big[0] == s["edem"][-1] and k2[0] == s["edem"][0] and k2[1] == s["edem_2k_again"]
+    assert len(k2) == len(big) + 1 >= 3 and {e["elements"] for e in k2} == {2048}
+    assert {e["elements"] for e in big} == {s["edem"][-1]["elements"]}
+    want = [x["ns_per_element_step"] / (0.5 * (a["ns_per_element_step"] + b["ns_per_element_step"]))
+            for x, a, b in zip(big, k2, k2[1:])]
+    assert all(math.isclose(x, y) for x, y in zip(s["edem_cost_ratios_largest_to_2k"], want, strict=True))
+    assert math.isclose(s["edem_cost_ratio_largest_to_2k"], statistics.median(want))
 
 
 def test_graph(bench):

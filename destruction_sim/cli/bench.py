@@ -24,8 +24,12 @@ and the exit status is 1):
   2k .. 1M: ns per element-substep (per particle-step), memory per element (peak RSS
   growth, VmHWM reset through /proc/self/clear_refs, and EdemSim.memory_bytes); dust
   32^3 .. 128^3 step times (bench/bench_debris_dust.py). EDEM's 2048 runs again after
-  the largest size: ``edem_cost_ratio_largest_to_2k`` is against the mean of both 2048
-  runs, ``edem_2k_drift`` the second over the first (how much the machine's speed moved).
+  the largest size, then the largest and 2048 in turn (SCALING_TURNS more rounds):
+  ``edem_cost_ratio_largest_to_2k`` is the median over the largest size's runs
+  (``edem_largest_runs``) of each against the mean of the 2048 runs (``edem_2k_runs``)
+  just before and after it, ``edem_cost_ratios_largest_to_2k`` those ratios;
+  ``edem_2k_drift`` is the 2048 run after the sizes over the first (how much the
+  machine's speed moved).
 * ``graph``: wall_ball at 640x360 (the render node's default) through ``dsim run`` vs
   the same loop in one process; ElementStates transport (bench/bench_transport.py);
   the recorder's write rate (bag bytes and messages over the run's frame wall time).
@@ -75,6 +79,7 @@ PAPER = {
     "d": {128: 320.0, 256: 160.0, 512: 75.0, 1024: 30.0, 2048: 9.0},
 }
 SECTIONS = ("table1", "yade", "scaling", "graph", "startup")
+SCALING_TURNS = 2     # scaling: extra rounds of (largest size, 2048) after the sweep
 
 
 def _load_bench(name):
@@ -488,12 +493,22 @@ def bench_scaling(quick, tmp):
         edem.append(r)
         print(f"scaling edem {r['elements']}: {r['ns_per_element_step']:.1f} ns/element-substep, "
               f"{r['memory_per_element_bytes']:.0f} B/element peak RSS", flush=True)
-    # 2048 again after the largest: the VM's speed drifts by 10-40 % over minutes, and a
-    # slow phase during one of the two runs moved the ratio by as much; the ratio below is
-    # against the mean of both 2048 runs, and their ratio is reported as the drift
+    # 2048 again after the largest, then the largest and 2048 in turn: the VM's speed drifts
+    # by 10-40 % over minutes, and a slow phase during one run moved a single ratio by as
+    # much (x1.16-1.60 in one session). Each run of the largest size is taken against the
+    # mean of the 2048 runs just before and after it, and the ratio is the median of those.
     again = _worker_call("edem", sizes[0], quick, base_file)
     print(f"scaling edem {again['elements']} again: {again['ns_per_element_step']:.1f} ns/element-substep",
           flush=True)
+    largest, small = [edem[-1]], [edem[0], again]
+    for _ in range(SCALING_TURNS):
+        for n, runs in ((sizes[-1], largest), (sizes[0], small)):
+            r = _worker_call("edem", n, quick, base_file)
+            runs.append(r)
+            print(f"scaling edem {r['elements']} in turn: {r['ns_per_element_step']:.1f} ns/element-substep",
+                  flush=True)
+    turns = [x["ns_per_element_step"] / (0.5 * (a["ns_per_element_step"] + b["ns_per_element_step"]))
+             for x, a, b in zip(largest, small, small[1:])]
     for n in sizes:
         r = _worker_call("debris", n, quick, base_file)
         debris.append(r)
@@ -505,11 +520,11 @@ def bench_scaling(quick, tmp):
         dust.append({"n": n, "cells": n ** 3, "step_ms": r["median_ms"], "min_ms": r["min_ms"],
                      "ns_per_cell_step": r["median_ms"] * 1e6 / n ** 3})
         print(f"scaling dust {n}^3: {r['median_ms']:.1f} ms/step", flush=True)
-    c = [e["ns_per_element_step"] for e in edem]
-    c2k = 0.5 * (c[0] + again["ns_per_element_step"])
     return {"edem": edem, "edem_2k_again": again, "debris": debris, "dust": dust,
-            "edem_cost_ratio_largest_to_2k": c[-1] / c2k,
-            "edem_2k_drift": again["ns_per_element_step"] / c[0]}
+            "edem_largest_runs": largest, "edem_2k_runs": small,
+            "edem_cost_ratios_largest_to_2k": turns,
+            "edem_cost_ratio_largest_to_2k": _median(turns),
+            "edem_2k_drift": again["ns_per_element_step"] / edem[0]["ns_per_element_step"]}
 
 
 # ----------------------------------------------------------------------------- graph, start-up
@@ -680,9 +695,13 @@ def markdown(res):
             L.append(f"| {a['elements']} | {a['ns_per_element_step']:.1f} | {a['memory_per_element_bytes']:.0f} | "
                      f"{a['state_bytes_per_element']:.0f} | {b['ns_per_particle_step']:.1f} | "
                      f"{b['memory_per_particle_bytes']:.0f} |")
-        L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f} "
-              f"(2k: the mean of a run before the sizes and one after; after / before = "
-              f"{sc['edem_2k_drift']:.2f})", "",
+        L += ["", f"EDEM cost per element-substep, largest / 2k: {sc['edem_cost_ratio_largest_to_2k']:.2f}, "
+              "the median over the largest size's runs, each against the mean of the 2048 runs just before "
+              "and after it (runs in order: 2048, the sizes, then 2048 and the largest in turn; ratios "
+              + ", ".join(f"{x:.2f}" for x in sc["edem_cost_ratios_largest_to_2k"]) + "; ns/element-substep, "
+              "largest: " + ", ".join(f"{x['ns_per_element_step']:.1f}" for x in sc["edem_largest_runs"])
+              + "; 2048: " + ", ".join(f"{x['ns_per_element_step']:.1f}" for x in sc["edem_2k_runs"])
+              + f"; 2048 after the sizes / before = {sc['edem_2k_drift']:.2f})", "",
               "| dust grid (default parameters, detail on; numba threads: all) | ms/step | ns/cell-step |", "|---|---|---|"]
         L += [f"| {d['n']}^3 | {d['step_ms']:.1f} | {d['ns_per_cell_step']:.1f} |" for d in sc["dust"]]
         L.append("")
