@@ -22,10 +22,10 @@ Per substep (run_substeps): spring_pass (forces, energies, breaks) -> record and
 the breaks -> candidate-list update (local_refresh or nbr_build) -> element_pass
 (forces, fracture test, integration; again without the test if elements fractured)
 -> large_pass. Cost on the 2048-element wall_ball (impact included), 1 thread, AMD EPYC VM,
-~285 us per substep: spring_pass ~45 %, element_pass ~48 %, candidate-list updates
-~4.5 %, large_pass ~2 %, recording the breaks ~1 % (rdtsc timers around each part). The
-spring pass and the element pass's gather of the spring rows are 4-wide vector code
-(LLVM IR intrinsics, below); before them a substep cost ~330-350 us. On 2 threads the
+~270-290 us per substep: spring_pass ~47 %, element_pass ~45 %, candidate-list updates
+~4.5 %, large_pass ~2.5 %, recording the breaks ~1 % (rdtsc timers around each part). The
+spring pass, the element pass's gather of the spring rows and its integration step are
+4-wide vector code (LLVM IR intrinsics, below); before them a substep cost ~330-350 us. On 2 threads the
 spring and element passes share their work in chunks claimed at run time ("load
 balance", below): the same wall_ball substep 198 -> 169 us against numba's static halves.
 
