@@ -796,6 +796,31 @@ def _point_polygon(px, py, pz, r, p, poly_n, poly_d, poly_ptr, poly_verts):
     return True, (bx - px) / d, (by - py) / d, (bz - pz) / d, r - d, bx, by, bz
 
 
+@njit(cache=True, inline="always")
+def _polygons_on_sphere(i, r, pos, vel, omega, poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+                        fx, fy, fz, tx, ty, tz):
+    """(fx, fy, fz, tx, ty, tz) plus the contact force and torque of each floor / wall
+    polygon on sphere i of radius r, added in polygon order (each polygon's own k_n,
+    eta_n, eta_t from poly_mat (P, 3); the polygon does not move). The element pass
+    (small elements) and the large pass (large spheres) both add theirs through this."""
+    for p in range(poly_d.shape[0]):
+        hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[i, 0], pos[i, 1], pos[i, 2], r, p,
+                                                            poly_n, poly_d, poly_ptr, poly_verts)
+        if hit:
+            li = r - 0.5 * delta
+            r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
+                                  vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
+                                  0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                  poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
+            fx += r2[0]
+            fy += r2[1]
+            fz += r2[2]
+            tx += r2[3]
+            ty += r2[4]
+            tz += r2[5]
+    return fx, fy, fz, tx, ty, tz
+
+
 # ------------------------------------------------------------------ uniform grid
 @njit(cache=True)
 def grid_params(pos, use, h_min, max_cells):
@@ -1410,7 +1435,6 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
         raise ValueError("element_pass: sp_row needs 8 columns (spring_pass)")
     n = pos.shape[0]
     B = large_idx.shape[0]
-    P = poly_d.shape[0]
     if nth < 1:
         raise ValueError("element_pass: nth (the number of threads) must be at least 1")
     nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
@@ -1571,21 +1595,8 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                         ty += r[5]
                         tz += r[6]
                 # 5. floor and wall polygons (static)
-                for p in range(P):
-                    hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[i, 0], pos[i, 1], pos[i, 2], ri, p,
-                                                                        poly_n, poly_d, poly_ptr, poly_verts)
-                    if hit:
-                        li = ri - 0.5 * delta
-                        r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
-                                              vel[i, 0], vel[i, 1], vel[i, 2], omega[i, 0], omega[i, 1], omega[i, 2],
-                                              0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                              poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
-                        fx += r2[0]
-                        fy += r2[1]
-                        fz += r2[2]
-                        tx += r2[3]
-                        ty += r2[4]
-                        tz += r2[5]
+                fx, fy, fz, tx, ty, tz = _polygons_on_sphere(i, ri, pos, vel, omega, poly_n, poly_d, poly_ptr,
+                                                             poly_verts, poly_mat, fx, fy, fz, tx, ty, tz)
                 fb[kk, 0] = fx
                 fb[kk, 1] = fy
                 fb[kk, 2] = fz
@@ -1712,7 +1723,6 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
     Kinematic bodies ignore forces and move with their set velocities.
     Rigid boxes integrate the full inertia tensor (Euler's equations, explicit)."""
     B = large_idx.shape[0]
-    P = poly_d.shape[0]
     for bb in range(B):
         j = large_idx[bb]
         if not active[j]:
@@ -1829,21 +1839,8 @@ def large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, in
                     tz += r[6]
         # polygons
         if large_kind[bb] == LARGE_SPHERE:
-            for p in range(P):
-                hit, nx, ny, nz, delta, qx, qy, qz = _point_polygon(pos[j, 0], pos[j, 1], pos[j, 2], radius[j], p,
-                                                                    poly_n, poly_d, poly_ptr, poly_verts)
-                if hit:
-                    li = radius[j] - 0.5 * delta
-                    r2 = _contact_general(nx, ny, nz, delta, li * nx, li * ny, li * nz, 0.0, 0.0, 0.0,
-                                          vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                                          0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                          poly_mat[p, 0], poly_mat[p, 1], poly_mat[p, 2])
-                    fx += r2[0]
-                    fy += r2[1]
-                    fz += r2[2]
-                    tx += r2[3]
-                    ty += r2[4]
-                    tz += r2[5]
+            fx, fy, fz, tx, ty, tz = _polygons_on_sphere(j, radius[j], pos, vel, omega, poly_n, poly_d, poly_ptr,
+                                                         poly_verts, poly_mat, fx, fy, fz, tx, ty, tz)
         else:
             r3 = _box_corner_floor(bb, j, large_half[bb, 0], large_half[bb, 1], large_half[bb, 2],
                                    pos, vel, quat, omega, poly_n, poly_d, poly_ptr, poly_verts, poly_mat)
