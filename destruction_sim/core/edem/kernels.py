@@ -440,10 +440,9 @@ def _integrate4(typingctx, dt, lin_damp, half_skin2, fb, k0, i, pos, vel, quat, 
 
     def codegen(context, builder, signature, args):
         b = builder
-        A = [context.make_array(signature.args[k])(context, b, args[k]) if k >= 3 and k not in (4, 5) else None
-             for k in range(len(args))]
-        (afb, apos, avel, aquat, aom, amass, ainer, aref, apos_o, avel_o, aquat_o, aom_o, ad2) = (
-            A[3], A[6], A[7], A[8], A[9], A[10], A[11], A[12], A[13], A[14], A[15], A[16], A[17])
+        afb = context.make_array(signature.args[3])(context, b, args[3])
+        (apos, avel, aquat, aom, amass, ainer, aref, apos_o, avel_o, aquat_o, aom_o, ad2) = (
+            context.make_array(signature.args[k])(context, b, args[k]) for k in range(6, 18))
 
         def splat(k):
             v = context.cast(b, args[k], signature.args[k], types.float64)
@@ -606,12 +605,19 @@ def _integrate1(dt, lin_damp, half_skin2, fb, k, i, pos, vel, quat, omega, mass,
     omega_o[i, 0] = wx
     omega_o[i, 1] = wy
     omega_o[i, 2] = wz
+    _rotate(i, quat, wx, wy, wz, dt, quat_o)
+    return 0 if d2 <= half_skin2 else 1     # not (d2 <= ...) also counts NaN
+
+
+@njit(cache=True, inline="always")
+def _rotate(i, quat, wx, wy, wz, dt, quat_o):
+    """quat_o[i] = _qintegrate(quat[i], w, dt): element_pass's orientation step (by
+    _integrate1, and for the lanes _integrate4 leaves to the scalar code)."""
     q0, q1, q2, q3 = _qintegrate(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], wx, wy, wz, dt)
     quat_o[i, 0] = q0
     quat_o[i, 1] = q1
     quat_o[i, 2] = q2
     quat_o[i, 3] = q3
-    return 0 if d2 <= half_skin2 else 1     # not (d2 <= ...) also counts NaN
 
 
 @njit(cache=True, inline="always")
@@ -1614,12 +1620,7 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
                     for ll in range(4):
                         if slow & (1 << ll):
                             e = c0 + kk + ll
-                            q0, q1, q2, q3 = _qintegrate(quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3],
-                                                         omega_o[e, 0], omega_o[e, 1], omega_o[e, 2], dt)
-                            quat_o[e, 0] = q0
-                            quat_o[e, 1] = q1
-                            quat_o[e, 2] = q2
-                            quat_o[e, 3] = q3
+                            _rotate(e, quat, omega_o[e, 0], omega_o[e, 1], omega_o[e, 2], dt, quat_o)
                 kk += 4
             for k in range(kk, nk):
                 if fb[k, 7] != 0.0:
