@@ -1082,3 +1082,91 @@ def test_spring_tables_are_kept_and_follow_the_material_table(block):
     np.testing.assert_array_equal(sc["obj_const"][0, 0], 2.0 * obj_const[0, 0])
     np.testing.assert_array_equal(sc["obj_const"][0, 1:], obj_const[0, 1:])
     np.testing.assert_array_equal(sc["sp_geom"][:, 3], 4.0 * geom[:, 3])
+
+
+def test_fuse_plan_matches_a_direct_count():
+    """fuse_plan against numpy on random sorted springs: the springs of each chunk (by end
+    a) and, for each chunk, the first and last chunk whose springs reach it; unsorted
+    springs, or ends out of range, give no plan."""
+    rng = np.random.default_rng(3)
+    C = K.FUSE_ELEMENTS
+    for n in (1, 7, C, 3 * C + 5):
+        a = np.sort(rng.integers(0, n, 4 * n))
+        b = np.minimum(a + rng.integers(0, 2 * C, a.size), n - 1)
+        ends = np.ascontiguousarray(np.stack([a, b], 1), np.int32)
+        nch = -(-n // C)
+        lo, rg = np.empty(nch + 1, np.int64), np.empty((nch, 2), np.int64)
+        assert K.fuse_plan(ends, n, lo, rg)
+        assert np.array_equal(lo, np.searchsorted(a, np.arange(nch + 1) * C))
+        for c in range(nch):
+            touch = np.concatenate([[c], a[(a // C == c) | (b // C == c)] // C])
+            assert (rg[c, 0], rg[c, 1]) == (touch.min(), touch.max()), (n, c)
+    ends = np.array([[0, 5], [3, 4], [1, 2]], np.int32)
+    lo, rg = np.empty(2, np.int64), np.empty((1, 2), np.int64)
+    assert not K.fuse_plan(ends, 6, lo, rg)
+    assert not K.fuse_plan(np.array([[0, 9]], np.int32), 6, lo, rg)
+    with pytest.raises(ValueError, match="fz_lo"):
+        K.fuse_plan(ends, 6, np.empty(5, np.int64), rg)
+
+
+def _pulled(block, fuse, force, c_b=None, fill_row=False, steps=300, threads=1):
+    """The block pulled apart by opposite loads on its top and bottom elements, one
+    substep per call; per call (fused?, springs broken, elements fractured)."""
+    shape, pr = block
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0), threads=threads)
+    sim.add_edem_object("block", shape, pr, _mat() if c_b is None else _mat(c_b=c_b))
+    sim.fuse_passes = fuse
+    z = sim.state.pos[:, 2]
+    f = sim.external_force
+    f[z > 0.38, 2] = force
+    f[z < 0.22, 2] = -force
+    log = []
+    for k in range(steps):
+        b0, f0, u0 = sim.springs_broken, sim.elements_fractured, sim.fused_substeps
+        if fill_row and k == 1:
+            # element i's candidate row filled up with elements far from it, and i pushed
+            # hard: when a spring of i breaks, its pair does not fit the row, and
+            # run_substeps rebuilds the lists before the element pass (after the
+            # sweep: then it does that pass again)
+            i = int(np.argmax(np.diff(sim.state.sp_ptr)))
+            sc = sim._scratch
+            stride = int(sc["lists_i"][1])
+            far = np.argsort(-np.linalg.norm(sim.state.pos - sim.state.pos[i], axis=1))[:stride - 1]
+            sc["nbr_idx"][i * stride:i * stride + stride - 1] = far
+            sc["counts"][i] = stride - 1
+            f[i] = [0.0, 2e5, 0.0]
+        sim._run(1)
+        log.append((sim.fused_substeps > u0, sim.springs_broken - b0, sim.elements_fractured - f0))
+    return sim, np.array(log)
+
+
+@pytest.mark.parametrize("case", ["breaks", "fractures", "full_row"])
+def test_fused_sweep_is_the_two_passes_bit_for_bit(block, case, monkeypatch):
+    """fused_pass (spring and element part chunk by chunk, the breaking springs' pairs
+    pending in the candidate rows) against spring_pass then element_pass: the same
+    state and events bit for bit, on 1 thread, on numba's threads, and on 5 shares
+    (more than the threads: a share waits for spring parts another claimed). The
+    substeps fused include ones where springs break, elements fracture (the pass done
+    again without them) and a row overflows (the lists rebuilt, the pass done again)."""
+    kw = {"breaks": dict(force=500.0), "fractures": dict(force=300.0, c_b=1e-3),
+          "full_row": dict(force=0.0, fill_row=True, steps=40)}[case]
+    ref, lref = _pulled(block, False, **kw)
+    assert ref.fused_substeps == 0
+    runs = [_pulled(block, True, **kw), _pulled(block, True, threads=numba.config.NUMBA_NUM_THREADS, **kw)]
+    with monkeypatch.context() as m:     # 5 shares (the kernels' nth) on numba's threads
+        rs = K.run_substeps
+        m.setattr(K, "run_substeps", lambda *a: rs(*a[:-1], 5))
+        runs.append(_pulled(block, True, threads=numba.config.NUMBA_NUM_THREADS, **kw))
+    for sim, log in runs:
+        for f in ("pos", "vel", "quat", "omega", "intact", "active"):
+            assert np.array_equal(getattr(sim.state, f), getattr(ref.state, f)), (case, f)
+        assert np.array_equal(log[:, 1:], lref[:, 1:])
+        assert sim.list_rebuilds == ref.list_rebuilds and sim.list_refreshes == ref.list_refreshes
+        fused = log[:, 0].astype(bool)
+        if case == "breaks":
+            assert fused.mean() > 0.8 and log[fused, 1].sum() > 100
+        elif case == "fractures":
+            assert fused.mean() > 0.8 and log[fused, 2].sum() > 20
+        else:   # the first break, in a fused substep, overflows i's row: the second build
+            first = np.flatnonzero(log[:, 1])[0]
+            assert fused[first] and ref.list_rebuilds == 2

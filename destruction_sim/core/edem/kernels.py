@@ -28,6 +28,11 @@ spring pass, the element pass's gather of the spring rows and its integration st
 4-wide vector code (LLVM IR intrinsics, below); before them a substep cost ~330-350 us. On 2 threads the
 spring and element passes share their work in chunks claimed at run time ("load
 balance", below): the same wall_ball substep 198 -> 169 us against numba's static halves.
+From FUSE_MIN_ELEMENTS elements (EdemSim), a substep whose candidate rows need no update
+runs fused_pass instead of spring_pass -> breaks -> element_pass: the spring part and the
+element part chunk after chunk, the same results bit for bit, with the spring rows and
+the state read back from cache (whole runs of the standing slab, 1 thread: 131k elements
+0.76, 1M 0.86 of the two passes).
 
 Conventions: quaternions (x, y, z, w), rotating body axes to world axes; angular
 velocities in world axes (rad/s).
@@ -123,6 +128,39 @@ def _fetch_add(typingctx, arr, idx, val):
         k = context.cast(builder, args[1], signature.args[1], types.intp)
         v = context.cast(builder, args[2], signature.args[2], types.int64)
         return builder.atomic_rmw("add", builder.gep(ary.data, [k]), v, "monotonic")
+    return sig, codegen
+
+
+@intrinsic
+def _load_acquire(typingctx, arr, idx):
+    """Element ``idx`` of the 1-D int64 array ``arr``, read atomically with acquire
+    ordering: what the thread that stored it with _store_release wrote before is visible
+    after it (fused_pass's hand-over of spring rows from thread to thread)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
+        return None
+    sig = types.int64(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        k = context.cast(builder, args[1], signature.args[1], types.intp)
+        return builder.load_atomic(builder.gep(ary.data, [k]), "acquire", 8)
+    return sig, codegen
+
+
+@intrinsic
+def _store_release(typingctx, arr, idx, val):
+    """Store ``val`` into element ``idx`` of the 1-D int64 array ``arr`` atomically with
+    release ordering (see _load_acquire)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1):
+        return None
+    sig = types.void(arr, idx, val)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        k = context.cast(builder, args[1], signature.args[1], types.intp)
+        v = context.cast(builder, args[2], signature.args[2], types.int64)
+        builder.store_atomic(v, builder.gep(ary.data, [k]), "release", 8)
+        return context.get_dummy_value()
     return sig, codegen
 
 
@@ -1147,18 +1185,41 @@ def local_refresh(pos, radius, use, skin, refresh2, lo, h, dims, cell_start, cel
 
 
 @njit(cache=True, inline="always")
-def _row_append(i, j, counts, stride, nbr_idx):
-    """Put j in i's candidate row unless it is there. False if the row is full."""
-    w = i * stride
-    c = counts[i]
+def _row_put(w, c, j, stride, nbr_idx):
+    """Put j in the candidate row at nbr_idx[w:] holding c entries, unless it is there.
+    The row's new count, or -1 if the row is full (stride - 1 entries)."""
     for k in range(w, w + c):
         if nbr_idx[k] == j:
-            return True
+            return c
     if c >= stride - 1:
-        return False
+        return -1
     nbr_idx[w + c] = j
-    counts[i] = c + 1
+    return c + 1
+
+
+@njit(cache=True, inline="always")
+def _row_append(i, j, counts, stride, nbr_idx):
+    """Put j in i's candidate row unless it is there. False if the row is full."""
+    c = _row_put(i * stride, counts[i], j, stride, nbr_idx)
+    if c < 0:
+        return False
+    counts[i] = c
     return True
+
+
+@njit(cache=True, inline="always")
+def _pending_pairs(i, c, stride, nbr_idx, sp_ptr, sp_code, sp_broke, sp_other):
+    """Element i's candidate row of c entries with the other ends of i's springs that
+    broke in this substep (sp_broke) put after them in CSR order, as _row_append would
+    (none twice, none already there, what fits): the new length, not stored in counts."""
+    w = i * stride
+    for q in range(sp_ptr[i], sp_ptr[i + 1]):
+        if sp_broke[sp_code[q] >> 1]:
+            c2 = _row_put(w, c, sp_other[q], stride, nbr_idx)
+            if c2 < 0:
+                break
+            c = c2
+    return c
 
 
 @njit(cache=True)
@@ -1246,6 +1307,16 @@ SPRING_LANES = 4
 # been spared; with a signed index the element pass ran 7 % slower on 1 thread.
 BALANCE_SPRING_BLOCKS = 32     # spring_pass: blocks of SPRING_LANES springs per chunk
 BALANCE_ELEMENTS = 32          # element_pass: elements per chunk
+# fused_pass: elements per chunk (its spring part: the springs whose end a is in the
+# chunk). Larger than element_pass's: with 32 the sweep was slower than the two passes
+# (1M elements, 1 thread, AMD EPYC VM, kernels alone: 1.07), with 128 0.98, 256 0.91-0.92
+# (131k and 1M), 1024 1.01; fewer, longer runs of each part (code, prefetch streams).
+FUSE_ELEMENTS = 256
+# EdemSim gives run_substeps fused_pass's plan from this many elements on. Whole runs of
+# the standing slab, fused / two passes (AMD EPYC VM, 4 rounds alternated): 2048
+# elements 1.02 on 1 thread, 1.15 on 2 (its coarser chunks balance two threads worse);
+# 8192: 1.03 and 0.95; 16k 0.89 (1 thread), 131k 0.76 and 0.82, 1M 0.86 and 0.90.
+FUSE_MIN_ELEMENTS = 16384
 PART_STRIDE = 16               # int64 slots from one share to the next: 128 bytes, so no two shares
                                # touch one 64-byte line whatever the alignment of the array
 
@@ -1292,6 +1363,41 @@ def _claim(ctr, t, nth, nchunks):
             return -1
 
 
+@njit(cache=True, inline="always")
+def _spring_blocks(s_lo, s_hi, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle,
+                   broke, brk, mark):
+    """spring_pass on the springs s_lo <= s < s_hi, SPRING_LANES at a time from s_lo (each
+    spring's row, flag and figures are its own: the grouping does not change them).
+    With mark, brk[a] = brk[b] = 1 for the ends of every spring that breaks (fused_pass).
+    Returns the number that break."""
+    nb = 0
+    for s0 in range(s_lo, s_hi, SPRING_LANES):
+        nv = min(SPRING_LANES, s_hi - s0)
+        any_intact = 0
+        for k in range(nv):
+            broke[s0 + k] = 0
+            any_intact |= intact[s0 + k]
+        if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
+            for k in range(nv):
+                for c in range(8):
+                    sp_row[s0 + k, c] = 0.0
+            continue
+        mask, d2, dot = _spring_rows4(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
+        if mask == 0:
+            continue
+        for k in range(nv):
+            if mask & (1 << k):
+                s = s0 + k
+                broke[s] = 1 if d2[k] > geom[s, 3] else 2
+                nb += 1
+                stretch[s] = np.sqrt(d2[k])
+                angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
+                if mark:
+                    brk[ends[s, 0]] = 1
+                    brk[ends[s, 1]] = 1
+    return nb
+
+
 @njit(cache=True, parallel=True)
 def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, nth):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
@@ -1336,8 +1442,7 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
         raise ValueError("spring_pass: obj needs one entry per element")
     if nth < 1:
         raise ValueError("spring_pass: nth (the number of threads) must be at least 1")
-    nblk = (S + SPRING_LANES - 1) // SPRING_LANES
-    nch = (nblk + BALANCE_SPRING_BLOCKS - 1) // BALANCE_SPRING_BLOCKS
+    nch = (S + BALANCE_SPRING_BLOCKS * SPRING_LANES - 1) // (BALANCE_SPRING_BLOCKS * SPRING_LANES)
     ctr = _shares(nch, nth)
     for t in prange(nth):
         nb_t = 0
@@ -1345,29 +1450,9 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
-            for blk in range(np.uint64(ch * BALANCE_SPRING_BLOCKS),
-                             np.uint64(min(ch * BALANCE_SPRING_BLOCKS + BALANCE_SPRING_BLOCKS, nblk))):
-                s0 = SPRING_LANES * np.int64(blk)
-                nv = min(SPRING_LANES, S - s0)
-                any_intact = 0
-                for k in range(nv):
-                    broke[s0 + k] = 0
-                    any_intact |= intact[s0 + k]
-                if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
-                    for k in range(nv):
-                        for c in range(8):
-                            sp_row[s0 + k, c] = 0.0
-                    continue
-                mask, d2, dot = _spring_rows4(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv)
-                if mask == 0:
-                    continue
-                for k in range(nv):
-                    if mask & (1 << k):
-                        s = s0 + k
-                        broke[s] = 1 if d2[k] > geom[s, 3] else 2
-                        nb_t += 1
-                        stretch[s] = np.sqrt(d2[k])
-                        angle[s] = 2.0 * np.arccos(min(dot[k], 1.0))
+            s_lo = ch * BALANCE_SPRING_BLOCKS * SPRING_LANES
+            nb_t += _spring_blocks(s_lo, min(s_lo + BALANCE_SPRING_BLOCKS * SPRING_LANES, S), pos, vel, quat, omega,
+                                   ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, broke, False)
         ctr[PART_STRIDE * t + 1] = nb_t
     return _share_sum(ctr, nth, 1)
 
@@ -1396,6 +1481,214 @@ def aligned_rows(n_rows, width=8, align=64):
 
 
 # ------------------------------------------------------------------ element forces and integration
+@njit(cache=True, inline="always")
+def _element_chunk(c0, nk, fb, dt, gx, gy, gz, lin_damp, half_skin2, detect, pending, elems, kin, ext_force, mat,
+                   springs, nbr_cnt, nbr_stride, nbr_idx, large, polys, outs, brk):
+    """element_pass on the elements c0 <= i < c0 + nk (see there), with fb (>= nk, 8)
+    float64 scratch. With pending (fused_pass), the pairs of the springs that broke in this
+    substep are not in the candidate rows yet: an element with brk[i] set (cleared here)
+    puts the other end of each of its springs with sp_broke set, in CSR order, past the
+    end of its row (slots counts[i] ... without counting them), as run_substeps's
+    _row_append will after the pass: the same candidates in the same order, so the
+    same sums. A row that would overflow gets what fits; run_substeps then rebuilds and
+    does the pass again. The arrays come in tuples, as _chunk_args makes them (a call with
+    more than 30 arguments is compiled with *args, which numba cannot inline): elems
+    (pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem), kin
+    (kinematic, kin_body, kin_local, kin_next), springs (sp_ptr, sp_code, sp_row,
+    sp_broke, sp_other), large (large_idx, large_kind, large_half), polys (poly_n,
+    poly_d, poly_ptr, poly_verts, poly_mat), outs (pos_o, vel_o, quat_o, omega_o,
+    pos_ref, disp2, w_out, frac). Returns (nf, n_moved) of the chunk."""
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    kinematic, kin_body, kin_local, kin_next = kin
+    sp_ptr, sp_code, sp_row, sp_broke, sp_other = springs
+    large_idx, large_kind, large_half = large
+    poly_n, poly_d, poly_ptr, poly_verts, poly_mat = polys
+    pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac = outs
+    n = pos.shape[0]
+    B = large_idx.shape[0]
+    nf = 0
+    moved = 0
+    for i in range(np.uint64(c0), np.uint64(c0 + nk)):
+        si = np.int64(i)    # i for arithmetic (uint64 with int64 would give float64)
+        kk = si - c0
+        fb[kk, 7] = 0.0
+        disp2[i] = 0.0
+        frac[i] = 0
+        bk = 0
+        if pending:
+            bk = brk[i]
+            brk[i] = 0
+        if not (active[i] and small[i]):
+            if not small[i]:
+                continue  # large bodies: written by large_pass
+            for c in range(3):
+                pos_o[i, c] = pos[i, c]
+                vel_o[i, c] = vel[i, c]
+                omega_o[i, c] = omega[i, c]
+            for c in range(4):
+                quat_o[i, c] = quat[i, c]
+            continue
+        if kinematic[i]:
+            b = kin_body[i]
+            bqx = kin_next[b, 3]
+            bqy = kin_next[b, 4]
+            bqz = kin_next[b, 5]
+            bqw = kin_next[b, 6]
+            rx, ry, rz = _qrot(bqx, bqy, bqz, bqw, kin_local[i, 0], kin_local[i, 1], kin_local[i, 2])
+            bwx = kin_next[b, 10]
+            bwy = kin_next[b, 11]
+            bwz = kin_next[b, 12]
+            ux, uy, uz = _cross(bwx, bwy, bwz, rx, ry, rz)
+            pos_o[i, 0] = kin_next[b, 0] + rx
+            pos_o[i, 1] = kin_next[b, 1] + ry
+            pos_o[i, 2] = kin_next[b, 2] + rz
+            d2 = _disp2(pos_o, pos_ref, i)
+            disp2[i] = d2
+            if not (d2 <= half_skin2):   # also catches NaN
+                moved += 1
+            vel_o[i, 0] = kin_next[b, 7] + ux
+            vel_o[i, 1] = kin_next[b, 8] + uy
+            vel_o[i, 2] = kin_next[b, 9] + uz
+            omega_o[i, 0] = bwx
+            omega_o[i, 1] = bwy
+            omega_o[i, 2] = bwz
+            quat_o[i, 0] = bqx
+            quat_o[i, 1] = bqy
+            quat_o[i, 2] = bqz
+            quat_o[i, 3] = bqw
+            continue
+        oi = obj[i]
+        m = mass[i]
+        ri = radius[i]
+        # 1. external force: gravity and any applied load (N)
+        fx = m * gx + ext_force[i, 0]
+        fy = m * gy + ext_force[i, 1]
+        fz = m * gz + ext_force[i, 2]
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        # 2./4. contacts in the object and with other objects: one grid loop, two sums
+        f1x = 0.0
+        f1y = 0.0
+        f1z = 0.0
+        t1x = 0.0
+        t1y = 0.0
+        t1z = 0.0
+        f2x = 0.0
+        f2y = 0.0
+        f2z = 0.0
+        t2x = 0.0
+        t2y = 0.0
+        t2z = 0.0
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        _prefetch(nbr_idx, min(si + CANDIDATE_PREFETCH_AHEAD, n - 1) * nbr_stride)
+        ncand = nbr_cnt[i]
+        if bk:
+            ncand = _pending_pairs(si, ncand, nbr_stride, nbr_idx, sp_ptr, sp_code, sp_broke, sp_other)
+        for q in range(si * nbr_stride, si * nbr_stride + ncand):
+            j = nbr_idx[q]
+            ddx = pos[j, 0] - xi
+            ddy = pos[j, 1] - yi
+            ddz = pos[j, 2] - zi
+            rs = ri + radius[j]
+            if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
+                continue
+            oj = obj[j]
+            k = _mix(mat[oi, K_CN], mat[oj, K_CN])
+            en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
+            et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
+            r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
+            if not r[0]:
+                continue
+            if oj == oi:
+                f1x += r[1]
+                f1y += r[2]
+                f1z += r[3]
+                t1x += r[4]
+                t1y += r[5]
+                t1z += r[6]
+            else:
+                f2x += r[1]
+                f2y += r[2]
+                f2z += r[3]
+                t2x += r[4]
+                t2y += r[5]
+                t2z += r[6]
+        fx += f1x
+        fy += f1y
+        fz += f1z
+        tx += t1x
+        ty += t1y
+        tz += t1z
+        # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
+        # torque on every spring that is not intact, so no test is needed): the rows of
+        # the element's springs, -F on end b, summed four columns at a time (_gather_rows;
+        # the same sums, bit for bit, as the scalar loop it replaced: element pass, 1
+        # thread, AMD EPYC VM, 2048-element wall 56-58 -> 47 ns/element)
+        fx, fy, fz, w, tx, ty, tz = _gather_rows(sp_row, sp_code, sp_ptr[i], sp_ptr[si + 1],
+                                                 fx, fy, fz, tx, ty, tz)
+        w_out[i] = w
+        if detect and edem[i] and w > 0.0:
+            if (mat[oi, C_B] / (w / m)) ** 2 < ri:
+                frac[i] = 1
+                nf += 1
+        # 4. other objects: elements (summed above), then large bodies
+        fx += f2x
+        fy += f2y
+        fz += f2z
+        tx += t2x
+        ty += t2y
+        tz += t2z
+        for bb in range(B):
+            j = large_idx[bb]
+            if not active[j]:
+                continue
+            bdx = pos[j, 0] - xi
+            bdy = pos[j, 1] - yi
+            bdz = pos[j, 2] - zi
+            brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
+            if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
+                continue
+            r = _contact_large(i, j, bb, oi, obj[j], mat, large_kind, large_half, pos, vel, quat, omega,
+                               radius)
+            if r[0]:
+                fx += r[1]
+                fy += r[2]
+                fz += r[3]
+                tx += r[4]
+                ty += r[5]
+                tz += r[6]
+        # 5. floor and wall polygons (static)
+        fx, fy, fz, tx, ty, tz = _polygons_on_sphere(i, ri, pos, vel, omega, poly_n, poly_d, poly_ptr,
+                                                     poly_verts, poly_mat, fx, fy, fz, tx, ty, tz)
+        fb[kk, 0] = fx
+        fb[kk, 1] = fy
+        fb[kk, 2] = fz
+        fb[kk, 3] = tx
+        fb[kk, 4] = ty
+        fb[kk, 5] = tz
+        fb[kk, 7] = 1.0
+    # integrate: four elements a call, the rest one by one
+    kk = 0
+    while kk + 4 <= nk:
+        slow, mv = _integrate4(dt, lin_damp, half_skin2, fb, kk, c0 + kk, pos, vel, quat, omega, mass,
+                               inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
+        moved += mv
+        if slow != 0:
+            for ll in range(4):
+                if slow & (1 << ll):
+                    e = c0 + kk + ll
+                    _rotate(e, quat, omega_o[e, 0], omega_o[e, 1], omega_o[e, 2], dt, quat_o)
+        kk += 4
+    for k in range(kk, nk):
+        if fb[k, 7] != 0.0:
+            moved += _integrate1(dt, lin_damp, half_skin2, fb, k, c0 + k, pos, vel, quat, omega, mass,
+                                   inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
+    return nf, moved
+
+
 @njit(cache=True, parallel=True)
 def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                  kinematic, kin_body, kin_local, kin_next,
@@ -1440,9 +1733,14 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
     if sp_row.shape[1] != 8:
         raise ValueError("element_pass: sp_row needs 8 columns (spring_pass)")
     n = pos.shape[0]
-    B = large_idx.shape[0]
     if nth < 1:
         raise ValueError("element_pass: nth (the number of threads) must be at least 1")
+    elems = (pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem)
+    kin = (kinematic, kin_body, kin_local, kin_next)
+    large = (large_idx, large_kind, large_half)
+    polys = (poly_n, poly_d, poly_ptr, poly_verts, poly_mat)
+    outs = (pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac)
+    springs = (sp_ptr, sp_code, sp_row, frac, sp_ptr)    # no pending pairs: the last two unused
     nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
     ctr = _shares(nch, nth)
     for t in prange(nth):
@@ -1454,181 +1752,124 @@ def element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, 
             if ch < 0:
                 break
             c0 = ch * BALANCE_ELEMENTS
-            nk = min(BALANCE_ELEMENTS, n - c0)
-            for i in range(np.uint64(c0), np.uint64(c0 + nk)):
-                si = np.int64(i)    # i for arithmetic (uint64 with int64 would give float64)
-                kk = si - c0
-                fb[kk, 7] = 0.0
-                disp2[i] = 0.0
-                frac[i] = 0
-                if not (active[i] and small[i]):
-                    if not small[i]:
-                        continue  # large bodies: written by large_pass
-                    for c in range(3):
-                        pos_o[i, c] = pos[i, c]
-                        vel_o[i, c] = vel[i, c]
-                        omega_o[i, c] = omega[i, c]
-                    for c in range(4):
-                        quat_o[i, c] = quat[i, c]
-                    continue
-                if kinematic[i]:
-                    b = kin_body[i]
-                    bqx = kin_next[b, 3]
-                    bqy = kin_next[b, 4]
-                    bqz = kin_next[b, 5]
-                    bqw = kin_next[b, 6]
-                    rx, ry, rz = _qrot(bqx, bqy, bqz, bqw, kin_local[i, 0], kin_local[i, 1], kin_local[i, 2])
-                    bwx = kin_next[b, 10]
-                    bwy = kin_next[b, 11]
-                    bwz = kin_next[b, 12]
-                    ux, uy, uz = _cross(bwx, bwy, bwz, rx, ry, rz)
-                    pos_o[i, 0] = kin_next[b, 0] + rx
-                    pos_o[i, 1] = kin_next[b, 1] + ry
-                    pos_o[i, 2] = kin_next[b, 2] + rz
-                    d2 = _disp2(pos_o, pos_ref, i)
-                    disp2[i] = d2
-                    if not (d2 <= half_skin2):   # also catches NaN
-                        moved_t += 1
-                    vel_o[i, 0] = kin_next[b, 7] + ux
-                    vel_o[i, 1] = kin_next[b, 8] + uy
-                    vel_o[i, 2] = kin_next[b, 9] + uz
-                    omega_o[i, 0] = bwx
-                    omega_o[i, 1] = bwy
-                    omega_o[i, 2] = bwz
-                    quat_o[i, 0] = bqx
-                    quat_o[i, 1] = bqy
-                    quat_o[i, 2] = bqz
-                    quat_o[i, 3] = bqw
-                    continue
-                oi = obj[i]
-                m = mass[i]
-                ri = radius[i]
-                # 1. external force: gravity and any applied load (N)
-                fx = m * gx + ext_force[i, 0]
-                fy = m * gy + ext_force[i, 1]
-                fz = m * gz + ext_force[i, 2]
-                tx = 0.0
-                ty = 0.0
-                tz = 0.0
-                # 2./4. contacts in the object and with other objects: one grid loop, two sums
-                f1x = 0.0
-                f1y = 0.0
-                f1z = 0.0
-                t1x = 0.0
-                t1y = 0.0
-                t1z = 0.0
-                f2x = 0.0
-                f2y = 0.0
-                f2z = 0.0
-                t2x = 0.0
-                t2y = 0.0
-                t2z = 0.0
-                xi = pos[i, 0]
-                yi = pos[i, 1]
-                zi = pos[i, 2]
-                _prefetch(nbr_idx, min(si + CANDIDATE_PREFETCH_AHEAD, n - 1) * nbr_stride)
-                for q in range(si * nbr_stride, si * nbr_stride + nbr_cnt[i]):
-                    j = nbr_idx[q]
-                    ddx = pos[j, 0] - xi
-                    ddy = pos[j, 1] - yi
-                    ddz = pos[j, 2] - zi
-                    rs = ri + radius[j]
-                    if ddx * ddx + ddy * ddy + ddz * ddz >= rs * rs or not active[j]:
-                        continue
-                    oj = obj[j]
-                    k = _mix(mat[oi, K_CN], mat[oj, K_CN])
-                    en = _mix(mat[oi, ETA_CN], mat[oj, ETA_CN])
-                    et = _mix(mat[oi, ETA_CT], mat[oj, ETA_CT])
-                    r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
-                    if not r[0]:
-                        continue
-                    if oj == oi:
-                        f1x += r[1]
-                        f1y += r[2]
-                        f1z += r[3]
-                        t1x += r[4]
-                        t1y += r[5]
-                        t1z += r[6]
-                    else:
-                        f2x += r[1]
-                        f2y += r[2]
-                        f2z += r[3]
-                        t2x += r[4]
-                        t2y += r[5]
-                        t2z += r[6]
-                fx += f1x
-                fy += f1y
-                fz += f1z
-                tx += t1x
-                ty += t1y
-                tz += t1z
-                # 3. pore springs, in CSR order (spring_pass and run_substeps leave zero force and
-                # torque on every spring that is not intact, so no test is needed): the rows of
-                # the element's springs, -F on end b, summed four columns at a time (_gather_rows;
-                # the same sums, bit for bit, as the scalar loop it replaced: element pass, 1
-                # thread, AMD EPYC VM, 2048-element wall 56-58 -> 47 ns/element)
-                fx, fy, fz, w, tx, ty, tz = _gather_rows(sp_row, sp_code, sp_ptr[i], sp_ptr[si + 1],
-                                                         fx, fy, fz, tx, ty, tz)
-                w_out[i] = w
-                if detect and edem[i] and w > 0.0:
-                    if (mat[oi, C_B] / (w / m)) ** 2 < ri:
-                        frac[i] = 1
-                        nf_t += 1
-                # 4. other objects: elements (summed above), then large bodies
-                fx += f2x
-                fy += f2y
-                fz += f2z
-                tx += t2x
-                ty += t2y
-                tz += t2z
-                for bb in range(B):
-                    j = large_idx[bb]
-                    if not active[j]:
-                        continue
-                    bdx = pos[j, 0] - xi
-                    bdy = pos[j, 1] - yi
-                    bdz = pos[j, 2] - zi
-                    brs = ri + radius[j]        # a box's radius bounds it: nothing touches beyond
-                    if bdx * bdx + bdy * bdy + bdz * bdz >= brs * brs:
-                        continue
-                    r = _contact_large(i, j, bb, oi, obj[j], mat, large_kind, large_half, pos, vel, quat, omega,
-                                       radius)
-                    if r[0]:
-                        fx += r[1]
-                        fy += r[2]
-                        fz += r[3]
-                        tx += r[4]
-                        ty += r[5]
-                        tz += r[6]
-                # 5. floor and wall polygons (static)
-                fx, fy, fz, tx, ty, tz = _polygons_on_sphere(i, ri, pos, vel, omega, poly_n, poly_d, poly_ptr,
-                                                             poly_verts, poly_mat, fx, fy, fz, tx, ty, tz)
-                fb[kk, 0] = fx
-                fb[kk, 1] = fy
-                fb[kk, 2] = fz
-                fb[kk, 3] = tx
-                fb[kk, 4] = ty
-                fb[kk, 5] = tz
-                fb[kk, 7] = 1.0
-            # integrate: four elements a call, the rest one by one
-            kk = 0
-            while kk + 4 <= nk:
-                slow, mv = _integrate4(dt, lin_damp, half_skin2, fb, kk, c0 + kk, pos, vel, quat, omega, mass,
-                                       inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
-                moved_t += mv
-                if slow != 0:
-                    for ll in range(4):
-                        if slow & (1 << ll):
-                            e = c0 + kk + ll
-                            _rotate(e, quat, omega_o[e, 0], omega_o[e, 1], omega_o[e, 2], dt, quat_o)
-                kk += 4
-            for k in range(kk, nk):
-                if fb[k, 7] != 0.0:
-                    moved_t += _integrate1(dt, lin_damp, half_skin2, fb, k, c0 + k, pos, vel, quat, omega, mass,
-                                           inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
+            nf_c, mv_c = _element_chunk(c0, min(BALANCE_ELEMENTS, n - c0), fb, dt, gx, gy, gz, lin_damp, half_skin2,
+                                        detect, False, elems, kin, ext_force, mat, springs, nbr_cnt, nbr_stride,
+                                        nbr_idx, large, polys, outs, frac)
+            nf_t += nf_c
+            moved_t += mv_c
         ctr[PART_STRIDE * t + 1] = nf_t
         ctr[PART_STRIDE * t + 2] = moved_t
     return _share_sum(ctr, nth, 1), _share_sum(ctr, nth, 2)
+
+
+@njit(cache=True)
+def fuse_plan(ends, n, fz_lo, fz_rng):
+    """fused_pass's plan for springs ends (S, 2) int32 over n elements, in chunks of
+    FUSE_ELEMENTS elements (nch = ceil(n / FUSE_ELEMENTS)): fz_lo (nch + 1,) int64,
+    the springs whose end a lies in chunk c are fz_lo[c] <= s < fz_lo[c + 1]; fz_rng
+    (nch, 2) int64, the first and last chunk d whose springs (by end a) have an end in
+    chunk c (c itself included). True when the springs are in order of end a, which the
+    plan needs (EdemSim's are: Delaunay edges, sorted); False otherwise, and then
+    run_substeps is to be given no plan."""
+    nch = (n + FUSE_ELEMENTS - 1) // FUSE_ELEMENTS
+    S = ends.shape[0]
+    if fz_lo.shape[0] != nch + 1 or fz_rng.shape[0] != nch or fz_rng.shape[1] != 2:
+        raise ValueError("fuse_plan: fz_lo needs ceil(n / FUSE_ELEMENTS) + 1 entries and fz_rng one row per chunk")
+    for c in range(nch):
+        fz_rng[c, 0] = c
+        fz_rng[c, 1] = c
+    prev = 0
+    for s in range(S):
+        a = ends[s, 0]
+        b = ends[s, 1]
+        if a < prev or a < 0 or b < 0 or a >= n or b >= n:
+            return False
+        prev = a
+        ca = a // FUSE_ELEMENTS
+        cb = b // FUSE_ELEMENTS
+        fz_rng[cb, 0] = min(fz_rng[cb, 0], ca)
+        fz_rng[cb, 1] = max(fz_rng[cb, 1], ca)
+    s = 0
+    for c in range(nch + 1):
+        while s < S and ends[s, 0] < c * FUSE_ELEMENTS:
+            s += 1
+        fz_lo[c] = s
+    return True
+
+
+@njit(cache=True, parallel=True)
+def fused_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
+               kinematic, kin_body, kin_local, kin_next,
+               ext_force, mat, sp_ptr, sp_code, sp_other, ends, geom, obj_const, intact,
+               sp_row, stretch, angle, broke,
+               nbr_cnt, nbr_stride, nbr_idx,
+               large_idx, large_kind, large_half,
+               poly_n, poly_d, poly_ptr, poly_verts, poly_mat,
+               pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, half_skin2, edem, detect, w_out, frac,
+               fz_lo, fz_rng, fz_state, brk, nth):
+    """spring_pass and element_pass in one sweep over the element chunks, so that each
+    spring row is read back by the element pass while it is still in cache and each
+    element's state is read by both while it is (at 1M elements the two passes each
+    streamed the whole state and the rows through memory).
+    Before the element part of chunk c, the spring part of every chunk d in
+    fz_rng[c] (fuse_plan: the springs with end a in d, d's springs reaching c) has been
+    done, by this thread or another: each spring part is claimed once (fz_state[d]) and
+    published (fz_state[nch + d], release / acquire), a thread needing one claimed by
+    another waits for it. No spring part waits for anything, so the sweep cannot lock
+    up, whatever the number of threads that run it. The springs that break mark their
+    ends in brk (n,) uint8, all 0 on entry and on return; the element part puts their
+    pairs in its candidate rows for the substep (_element_chunk, pending): what
+    run_substeps's _row_append does after the pass, for the substeps to come.
+    fz_state (2 nch,) int64 scratch. Each row, sum and step is the one spring_pass and
+    element_pass compute, in the same order: the results are theirs bit for bit, for any
+    nth. Outputs as theirs; returns (nb, nf, n_moved)."""
+    if sp_row.shape[1] != 8:
+        raise ValueError("fused_pass: sp_row needs 8 columns")
+    n = pos.shape[0]
+    nch = fz_rng.shape[0]
+    if nth < 1:
+        raise ValueError("fused_pass: nth (the number of threads) must be at least 1")
+    if (nch != (n + FUSE_ELEMENTS - 1) // FUSE_ELEMENTS or fz_lo.shape[0] != nch + 1
+            or fz_state.shape[0] != 2 * nch or brk.shape[0] != n or fz_lo[nch] != ends.shape[0]):
+        raise ValueError("fused_pass: fz_lo, fz_rng (fuse_plan), fz_state and brk do not fit the elements and springs")
+    elems = (pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem)
+    kin = (kinematic, kin_body, kin_local, kin_next)
+    large = (large_idx, large_kind, large_half)
+    polys = (poly_n, poly_d, poly_ptr, poly_verts, poly_mat)
+    outs = (pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac)
+    springs = (sp_ptr, sp_code, sp_row, broke, sp_other)
+    for c in range(2 * nch):
+        fz_state[c] = 0
+    ctr = _shares(nch, nth)
+    for t in prange(nth):
+        nb_t = 0
+        nf_t = 0
+        moved_t = 0
+        fb = np.empty((FUSE_ELEMENTS, 8))
+        while True:
+            ch = _claim(ctr, t, nth, nch)
+            if ch < 0:
+                break
+            for d in range(fz_rng[ch, 0], fz_rng[ch, 1] + 1):
+                if _load_acquire(fz_state, nch + d) != 0:
+                    continue
+                if _fetch_add(fz_state, d, 1) == 0:
+                    nb_t += _spring_blocks(fz_lo[d], fz_lo[d + 1], pos, vel, quat, omega, ends, geom, obj, obj_const,
+                                           intact, sp_row, stretch, angle, broke, brk, True)
+                    _store_release(fz_state, nch + d, 1)
+                else:
+                    while _load_acquire(fz_state, nch + d) == 0:
+                        pass
+            c0 = ch * FUSE_ELEMENTS
+            nf_c, mv_c = _element_chunk(c0, min(FUSE_ELEMENTS, n - c0), fb, dt, gx, gy, gz, lin_damp, half_skin2,
+                                        detect, True, elems, kin, ext_force, mat, springs, nbr_cnt, nbr_stride,
+                                        nbr_idx, large, polys, outs, brk)
+            nf_t += nf_c
+            moved_t += mv_c
+        ctr[PART_STRIDE * t + 1] = nb_t
+        ctr[PART_STRIDE * t + 2] = nf_t
+        ctr[PART_STRIDE * t + 4] = moved_t
+    return _share_sum(ctr, nth, 1), _share_sum(ctr, nth, 2), _share_sum(ctr, nth, 4)
 
 
 @njit(cache=True)
@@ -1935,7 +2176,8 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                  pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
                  radius, mass, inertia, obj, active, small, edem, kinematic, kin_body, kin_local, kin_pose,
                  ext_force, mat, pairs, intact, sp_ptr, sp_idx, sp_sign, sp_other,
-                 sp_geom, sp_ends, obj_const, sp_code, sp_row, sp_stretch, sp_angle, sp_broke, w_buf, frac_buf,
+                 sp_geom, sp_ends, obj_const, sp_code, fz_lo, fz_rng, sp_row, sp_stretch, sp_angle, sp_broke, w_buf,
+                 frac_buf,
                  large_idx, large_kind, large_half, large_inertia,
                  poly_n, poly_d, poly_ptr, poly_verts, poly_mat, marks,
                  ev_b_int, ev_b_real, ev_f_int, ev_f_real, verify_lists,
@@ -1949,7 +2191,13 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     spring_constants(pairs, obj, mat, rest, rest_len) and sp_code (2 S,) int32 =
     spring_codes(sp_idx, sp_sign), made by the caller and kept between calls while
     those inputs stay the same: built here in every call they cost ~50 ms and ~225 MB
-    of fresh pages at 1M elements, about one substep.
+    of fresh pages at 1M elements, about one substep. So are fz_lo and fz_rng
+    (fuse_plan of sp_ends), or two empty arrays (shape (0,) and (0, 2)) when fuse_plan
+    says False or to run without fused_pass.
+    A substep runs fused_pass (spring and element pass in one sweep) when the candidate
+    rows need no refresh or rebuild before the element pass, which is most substeps of
+    a settled or slowly moving scene; else spring_pass, the updates, element_pass. The
+    results are the same bit for bit either way.
     Events are appended to growable buffers:
     ev_b_int (K,4) int64: spring, a, b, cause; ev_b_real (K,8): time, mid x y z, stretch,
     rotation, energy, unused; ev_f_int (L,1): element; ev_f_real (L,16): time, W_I,
@@ -1979,7 +2227,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
     nth: the number of threads of the spring and element passes (numba.get_num_threads()).
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
-    nbr_idx, cell_start) with status 0 ok, 1 non-finite state."""
+    n_fused (substeps run by fused_pass), nbr_idx, cell_start) with status 0 ok, 1 non-finite state."""
     n = pos.shape[0]
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
@@ -2034,11 +2282,40 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
     h_local = h_min + 0.5 * skin      # local_refresh widens the range by up to skin/2
     refresh2 = (REFRESH_FRACTION * 0.5 * skin) ** 2
     local_max = n // 8
+    can_fuse = fz_lo.shape[0] > 0
+    nchf = fz_rng.shape[0]
+    if can_fuse and (fz_lo.shape[0] != nchf + 1 or nchf != (n + FUSE_ELEMENTS - 1) // FUSE_ELEMENTS
+                     or fz_lo[nchf] != pairs.shape[0]):
+        raise ValueError("run_substeps: fz_lo and fz_rng are not fuse_plan's for these elements and springs")
+    fz_state = np.zeros(2 * nchf, np.int64)
+    brk = np.zeros(n if can_fuse else 0, np.uint8)
+    n_new = 0
+    n_fused = 0
     for st in range(nsteps):
         t = (step0 + st) * dt
-        # pore springs: stretch, break, force, energy
-        nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
-                         sp_angle, sp_broke, nth)
+        large_ok = True
+        for bb in range(large_idx.shape[0]):
+            j = large_idx[bb]
+            for c in range(3):
+                if not np.isfinite(pos[j, c]):
+                    large_ok = False
+        kinematic_advance(dt, kin_pose, kin_next)
+        fuse = can_fuse and large_ok and not rebuild and n_moved == 0
+        if fuse:
+            n_fused += 1
+            # pore springs and element forces and integration in one sweep, with the
+            # fracture test (eq. 3-4) on the start-of-step energies
+            nb, nf, n_new = fused_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj,
+                                       active, small, kinematic, kin_body, kin_local, kin_next, ext_force, mat,
+                                       sp_ptr, sp_code, sp_other, sp_ends, sp_geom, obj_const, intact,
+                                       sp_row, sp_stretch, sp_angle, sp_broke, counts, nbr_stride, nbr_idx,
+                                       large_idx, large_kind, large_half, poly_n, poly_d, poly_ptr, poly_verts,
+                                       poly_mat, pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, half_skin2, edem,
+                                       True, w_buf, frac_buf, fz_lo, fz_rng, fz_state, brk, nth)
+        else:
+            # pore springs: stretch, break, force, energy
+            nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
+                             sp_angle, sp_broke, nth)
         # springs broken by stretch/rotation: record and apply in one pass. sp_broke is
         # read 8 flags at a time (its length is padded to a multiple of 8 with zeros): a
         # byte-by-byte scan of all springs whenever one broke cost ~15 % of a step.
@@ -2077,13 +2354,10 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         # candidate list over active small elements (grid, 27 cells), rebuilt when needed;
         # use (the listed elements) changes only where an element fractures (below) and
         # n_moved is the element pass's count of the last substep
-        for bb in range(large_idx.shape[0]):
-            j = large_idx[bb]
-            for c in range(3):
-                if not np.isfinite(pos[j, c]):
-                    status = 1
-        if status != 0:
+        if not large_ok:
+            status = 1
             break
+        redo = not fuse      # element pass to do: not fused, or a row overflowed above
         if n_moved > local_max:
             rebuild = True
         if n_moved > 0 and not rebuild:
@@ -2113,18 +2387,21 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                     pos_ref[i, c] = pos[i, c]
             rebuild = False
             n_rebuilds += 1
+            redo = True
         if verify_lists:
             n_missed += verify_candidates(pos, radius, use, sp_ptr, sp_other, sp_idx, intact, counts, nbr_stride,
                                           nbr_idx)
-        kinematic_advance(dt, kin_pose, kin_next)
         # element forces and integration; fracture test (eq. 3-4) on the start-of-step energies
         detect = True
         while True:
-            nf, n_moved = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                              small, kinematic, kin_body, kin_local, kin_next, ext_force, mat, sp_ptr, sp_code, sp_row,
-                              counts, nbr_stride, nbr_idx, large_idx, large_kind, large_half,
-                              poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o, quat_o, omega_o,
-                              pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf, nth)
+            if redo:
+                nf, n_new = element_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj,
+                                         active, small, kinematic, kin_body, kin_local, kin_next, ext_force, mat,
+                                         sp_ptr, sp_code, sp_row, counts, nbr_stride, nbr_idx, large_idx, large_kind,
+                                         large_half, poly_n, poly_d, poly_ptr, poly_verts, poly_mat, pos_o, vel_o,
+                                         quat_o, omega_o, pos_ref, disp2, half_skin2, edem, detect, w_buf, frac_buf,
+                                         nth)
+            redo = True
             if nf == 0:
                 break
             # elements fracture: record them, remove them and their springs, and do the
@@ -2184,6 +2461,7 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
                             ev_b_real[nb_tot, 7] = 0.0
                             nb_tot += 1
             detect = False
+        n_moved = n_new
         large_pass(dt, gx, gy, gz, lin_damp, pos, vel, quat, omega, radius, mass, inertia, obj, active, small,
                    kinematic, mat, lo, h, dims, cell_start, cell_elems, rmax_small + skin,
                    large_idx, large_kind, large_half, large_inertia,
@@ -2206,4 +2484,4 @@ def run_substeps(nsteps, step0, dt, gx, gy, gz, lin_damp, max_cells_factor, h_mi
         for s in range(pairs.shape[0]):
             intact_ref[s] = intact[s]
     return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
-            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed, nbr_idx, cell_start)
+            ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed, n_fused, nbr_idx, cell_start)

@@ -208,6 +208,12 @@ class EdemSim:
         # is in the candidate lists; the misses are counted in candidates_missed
         self.verify_candidate_lists = False
         self.candidates_missed = 0
+        # run the spring and element passes of a substep in one sweep (kernels.fused_pass)
+        # when the candidate rows need no update first: None (default) from
+        # kernels.FUSE_MIN_ELEMENTS elements on, True always, False never. The results are
+        # the same bit for bit; the sweep keeps the spring rows and the state in cache.
+        self.fuse_passes = None
+        self.fused_substeps = 0         # substeps run by fused_pass
         self._dirty = True
         self.dt = dt
         self.substeps_per_frame = 1
@@ -508,8 +514,10 @@ class EdemSim:
         return self._scratch
 
     def _spring_tables(self, sc):
-        """(sp_geom, sp_ends, obj_const, sp_code) for run_substeps: the spring pass's inputs
-        (spring_constants) and the element pass's int32 codes (spring_codes), kept in the
+        """(sp_geom, sp_ends, obj_const, sp_code, fz_lo, fz_rng) for run_substeps: the spring
+        pass's inputs (spring_constants), the element pass's int32 codes (spring_codes) and
+        the plan of fused_pass (fuse_plan; empty when the springs are not in order of end a
+        or fuse_passes is off), kept in the
         scratch and made again only when the arrays they come from were replaced or the
         material table changed (a few ms per 100k springs, and fresh pages, in every call
         otherwise)."""
@@ -524,9 +532,21 @@ class EdemSim:
             K.spring_constants(s.pairs, s.object_id, self._mat, s.rest, s.rest_len, geom, ends, obj_const)
             code = np.empty(s.sp_idx.shape[0], np.int32)
             K.spring_codes(s.sp_idx, s.sp_sign, code)
-            sc.update(sp_geom=geom, sp_ends=ends, obj_const=obj_const, sp_code=code, tables_key=key,
-                      tables_mat=self._mat.copy())
-        return sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"]
+            nch = -(-s.n_elements // K.FUSE_ELEMENTS)
+            fz_lo = np.empty(nch + 1, np.int64)
+            fz_rng = np.empty((nch, 2), np.int64)
+            if not K.fuse_plan(ends, s.n_elements, fz_lo, fz_rng):
+                fz_lo, fz_rng = np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
+            sc.update(sp_geom=geom, sp_ends=ends, obj_const=obj_const, sp_code=code, fz_lo=fz_lo, fz_rng=fz_rng,
+                      tables_key=key, tables_mat=self._mat.copy())
+        if self.fuse_passes not in (None, True, False):
+            raise ValueError(f"fuse_passes must be None (from kernels.FUSE_MIN_ELEMENTS elements), True or False, "
+                             f"got {self.fuse_passes!r}")
+        fuse = self.fuse_passes if self.fuse_passes is not None else s.n_elements >= K.FUSE_MIN_ELEMENTS
+        if not fuse:
+            return (sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"], np.zeros(0, np.int64),
+                    np.zeros((0, 2), np.int64))
+        return sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"], sc["fz_lo"], sc["fz_rng"]
 
     @property
     def external_force(self) -> np.ndarray:
@@ -578,10 +598,11 @@ class EdemSim:
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-         evbi, evbr, evfi, evfr, nreb, nref, nmiss, sc["nbr_idx"], sc["cell_start"]) = out
+         evbi, evbr, evfi, evfr, nreb, nref, nmiss, nfused, sc["nbr_idx"], sc["cell_start"]) = out
         self.list_rebuilds += nreb
         self.list_refreshes += nref
         self.candidates_missed += nmiss
+        self.fused_substeps += nfused
         self.substeps += done
         self.springs_broken += nb
         self.elements_fractured += nf
@@ -771,7 +792,7 @@ class EdemSim:
         """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
         s = self.state
         sc = self._ensure_scratch()
-        geom, ends, obj_const, _code = self._spring_tables(sc)
+        geom, ends, obj_const = self._spring_tables(sc)[:3]
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
                       sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"], numba.get_num_threads())
         energy = sc["sp_row"][:, 3]
