@@ -732,6 +732,13 @@ def test_invalid_inputs_raise_clear_errors(block):
         sim.set_kinematic_pose(7, [0, 0, 0], [0, 0, 0, 1])
     with pytest.raises(ValueError, match="convex"):
         sim.add_polygon([[0, 0, 0], [1, 0, 0], [0.2, 0.2, 0], [0, 1, 0]])
+    shape, pr = block
+    sim.add_edem_object("block", shape, pr, _mat())
+    sim.fuse_passes = "yes"
+    pos = sim.state.pos.copy()
+    with pytest.raises(ValueError, match="fuse_passes"):
+        sim.advance_frame()
+    assert sim.substeps == 0 and np.array_equal(sim.state.pos, pos)
 
 
 def _run_block(block, threads):

@@ -1326,7 +1326,7 @@ def _shares(nchunks, nth):
     """Scheduler state for nth threads over nchunks chunks, PART_STRIDE slots per share p:
     slot PART_STRIDE p holds the next chunk of share p, which owns chunks
     [p nchunks / nth, (p + 1) nchunks / nth); slot PART_STRIDE p + 3 the share thread p
-    takes from now; slots + 1 and + 2 are free for the thread's counts."""
+    takes from now; slots + 1, + 2 and + 4 are free for the thread's counts."""
     ctr = np.zeros(PART_STRIDE * nth, np.int64)
     for p in range(nth):
         ctr[PART_STRIDE * p] = p * nchunks // nth
