@@ -8,7 +8,11 @@
   <maintainer email="dev@destruction-sim.invalid">destruction_sim developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- every ROS package the code imports (test/test_package_layout.py checks it) -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -19,6 +23,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
+  <!-- llvmlite comes with numba; without a rosdep key (pip: requirements.txt): mcap, moderngl,
+       manifold3d; imageio-ffmpeg is optional (ffmpeg from PATH otherwise) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -29,3 +29,23 @@ edem_node:
       center: [0.0, -0.4, 0.5]     # m
       velocity: [0.0, 20.0, 0.0]   # m/s
       material: steel              # density 7850 kg/m^3 -> 111 kg
+
+# The other nodes, for a graph started by hand (ros2 run destruction_sim NODE --ros-args
+# --params-file this file): they run on the simulation clock edem_node publishes on /clock,
+# and the recorder acks frames, so it joins the offline lockstep and records every frame.
+debris_node:
+  ros__parameters:
+    use_sim_time: true
+dust_node:
+  ros__parameters:
+    use_sim_time: true
+render_node:
+  ros__parameters:
+    use_sim_time: true
+viz_node:
+  ros__parameters:
+    use_sim_time: true
+bag_recorder:
+  ros__parameters:
+    use_sim_time: true
+    ack: true

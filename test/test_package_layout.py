@@ -66,3 +66,67 @@ def test_setup_is_idempotent_and_quick_when_nothing_changed():
     assert "colcon build" not in res.stdout and "installing" not in res.stdout, res.stdout
     after = stamp.stat().st_mtime_ns, sorted(p.name for p in (INSTALL / "destruction_sim" / "lib" / "destruction_sim").iterdir())
     assert before == after
+
+
+# import name -> rosdep key, for the Python libraries that have one
+ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
+               "numba": "python3-numba", "zstandard": "python3-zstandard", "lz4": "python3-lz4"}
+# imports with no exec_depend of their own: numba's llvmlite; imageio_ffmpeg is optional
+WITHOUT_KEY = {"llvmlite", "imageio_ffmpeg"}
+
+
+def _top_level_imports(root: Path) -> set[str]:
+    import ast
+    mods = set()
+    for f in root.rglob("*.py"):
+        for n in ast.walk(ast.parse(f.read_text())):
+            if isinstance(n, ast.Import):
+                mods |= {a.name.split(".")[0] for a in n.names}
+            elif isinstance(n, ast.ImportFrom) and n.level == 0 and n.module:
+                mods.add(n.module.split(".")[0])
+    return mods
+
+
+def _pip_names() -> set[str]:
+    names = set()
+    for line in (ROOT / "constraints.txt").read_text().splitlines():
+        if "==" in line and not line.startswith("#"):
+            names.add(line.split("==")[0].strip().lower().replace("-", "_"))
+    return names
+
+
+def test_exec_depends_cover_every_import():
+    """rosdep installs what package.xml declares: every ROS package the code imports is an
+    exec_depend (and every ROS exec_depend is imported); every other library has its rosdep
+    key, or is a pip requirement pinned in constraints.txt."""
+    import sys
+    from ament_index_python.packages import get_packages_with_prefixes
+    from catkin_pkg.package import parse_package
+    declared = {d.name for d in parse_package(str(ROOT / "package.xml")).exec_depends}
+    ros = set(get_packages_with_prefixes())
+    imports = _top_level_imports(ROOT / "destruction_sim") - {"destruction_sim"}
+    ros_imports = {m for m in imports if m in ros}
+    assert {"rclpy", "destruction_sim_msgs", "tf2_msgs"} <= ros_imports   # the scan sees them
+    assert ros_imports - declared == set(), "imported ROS packages missing from package.xml"
+    assert {d for d in declared if d in ros} - ros_imports == set(), "exec_depends nothing imports"
+    pip = _pip_names()
+    for m in sorted(imports - ros_imports - set(sys.stdlib_module_names) - WITHOUT_KEY):
+        if m in ROSDEP_KEYS:
+            assert ROSDEP_KEYS[m] in declared, f"{m}: exec_depend {ROSDEP_KEYS[m]} missing"
+        else:
+            assert m.lower() in pip, f"{m}: neither a rosdep key in package.xml nor pinned in constraints.txt"
+
+
+def test_every_package_file_is_declared():
+    """A plain (not --symlink-install) colcon build installs only what setup.py declares: every
+    shader and every config file (meshes included) must be matched by it."""
+    import fnmatch
+    text = (ROOT / "setup.py").read_text()
+    assert 'package_data={PACKAGE: ["render/shaders/*"]}' in text
+    shaders = [p for p in (ROOT / "destruction_sim" / "render" / "shaders").iterdir() if p.is_file()]
+    assert len(shaders) >= 11 and all(fnmatch.fnmatch(f"render/shaders/{p.name}", "render/shaders/*") for p in shaders)
+    for p in (ROOT / "config").rglob("*"):
+        if p.is_file():
+            rel = p.relative_to(ROOT).as_posix()
+            assert fnmatch.fnmatch(rel, "config/*.yaml") or fnmatch.fnmatch(rel, "config/meshes/*"), \
+                f"{rel} is not installed by setup.py's data_files"

@@ -9,9 +9,13 @@ results become messages (``conversions``). Publishes (see ``qos.TOPICS``): /cloc
 
 Modes
 -----
-``offline``: lockstep. Frame k goes out only when every node in ``consumers`` has acked
+``offline``: lockstep. Frame k goes out only when every consumer has acked
 k - ``lockstep_window`` (``FrameAck`` on /pipeline/ack), and frame 0 only when every
-consumer said READY; nothing is dropped however slow a consumer is. After the last frame
+consumer said READY; nothing is dropped however slow a consumer is. The consumers are
+``consumers`` or, when that is empty, every node that says READY (open join: frame 0 waits
+``join_wait_s`` for ack publishers to appear in discovery, then for each one's READY; a
+node that says READY later joins from the next frame). The log names the consumers
+waited for and each one that joined. After the last frame
 the node waits for the final acks, writes ``report_file`` and exits 0.
 ``realtime``: frames are paced to the wall clock (frame k at t0 + k / frame_rate); a
 consumer that falls behind drops state frames (best effort), never events.
@@ -42,13 +46,17 @@ from destruction_sim_msgs.msg import (ElementFractures, ElementGeometry, Element
 from destruction_sim_msgs.srv import SpawnImpactor
 
 from . import conversions as cv
-from .common import Lockstep, ParameterError, declare, overrides, run_node, write_report
+from .lifecycle import run_node, write_report
+from .lockstep import Lockstep
+from .params import ParameterError, declare, overrides
+from .repeated_impact import PARAMS as REPEATED_IMPACT_PARAMS
+from .repeated_impact import RepeatedImpact
 from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 
-NODE_PARAMS = ("scene", "mode", "frames", "consumers", "lockstep_window", "startup_timeout_s",
+NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
-               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin", "use_sim_time",
-               "impact_period_s", "impact_origin", "impact_velocity", "impact_radius", "impact_spread")
+               "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin",
+               "use_sim_time") + REPEATED_IMPACT_PARAMS
 
 
 SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
@@ -68,46 +76,38 @@ class EdemNode(Node):
         self.mode = declare(self, "mode", "offline", "offline (lockstep, nothing lost) or realtime (paced)",
                             choices=MODES)
         self.frames = declare(self, "frames", 0, "frames to simulate (1/frame_rate s each); 0 = until stopped",
-                              0, 10_000_000)
+                              0, 10_000_000, unit="frames")
         self.consumers = [c for c in declare(self, "consumers", [""], "nodes whose acks gate the next frame "
-                                             "(offline mode), fully qualified names") if c]
-        self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer (at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)",
-                              1, MAX_LOCKSTEP_WINDOW)
+                                             "(offline mode), fully qualified names; empty: every node that "
+                                             "says READY joins (see join_wait_s)") if c]
+        self.join_wait = declare(self, "join_wait_s", 2.0, "offline mode without consumers: frame 0 waits at "
+                                 "least this long for nodes with an ack publisher to show up in discovery, "
+                                 "then for each one's READY; a node that says READY later joins then",
+                                 0.0, 3600.0, unit="s")
+        self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer "
+                              "(at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)",
+                              1, MAX_LOCKSTEP_WINDOW, unit="frames")
         self.startup_timeout = declare(self, "startup_timeout_s", 60.0,
-                                       "how long to wait for consumers to say READY", 0.1, 3600.0)
+                                       "how long to wait for consumers to say READY", 0.1, 3600.0, unit="s")
         self.ack_timeout = declare(self, "ack_timeout_s", 120.0,
-                                   "how long to wait for a consumer's ack before giving up", 0.1, 3600.0)
-        self.report_file = declare(self, "report_file", "", "write a JSON report here at exit (empty: none)")
+                                   "how long to wait for a consumer's ack before giving up", 0.1, 3600.0, unit="s")
+        self.report_file = declare(self, "report_file", "", "write a JSON report here at exit (empty: none)",
+                                   unit="path")
         self.progress = declare(self, "progress", False, "print one PROGRESS JSON line per frame on stdout")
         self.impactor_name = declare(self, "impactor", "", "object driven by /edem/impactor_pose "
                                      "(empty: the first kinematic object, spawned on the first pose if none)")
         self.impactor_radius = declare(self, "impactor_radius", 0.05,
-                                       "m, radius of the kinematic ball spawned by the first pose", 1e-4, 10.0)
-        self.impactor_mass = declare(self, "impactor_mass", 5.0, "kg, its mass", 1e-6, 1e6)
+                                       "radius of the kinematic ball spawned by the first pose", 1e-4, 10.0, unit="m")
+        self.impactor_mass = declare(self, "impactor_mass", 5.0, "its mass", 1e-6, 1e6, unit="kg")
         self.spawn_rate = declare(self, "spawn_rate_limit_hz", 5.0,
-                                  "spawn requests accepted per second at most", 0.01, 1000.0)
+                                  "spawn requests accepted per second at most", 0.01, 1000.0, unit="Hz")
         self.max_speed = declare(self, "max_impactor_speed", 500.0,
-                                 "m/s, fastest impactor a request may ask for", 0.0, 1e5)
-        self.max_spin = declare(self, "max_impactor_spin", 100.0, "rad/s, fastest rotation taken from "
-                                "successive impactor poses (clamped above)", 0.0, 1e5)
-        self.impact_period = declare(self, "impact_period_s", 0.0, "s of simulated time between repeated "
-                                     "impacts (0 = none): a steel ball is (re)launched from impact_origin with "
-                                     "impact_velocity every period (soak runs)", 0.0, 1e6)
-        self.impact_origin = declare(self, "impact_origin", [0.0, -0.4, 0.2], "m, where the repeated-impact ball "
-                                     "starts")
-        self.impact_velocity = declare(self, "impact_velocity", [0.0, 15.0, 0.0], "m/s, its velocity at launch")
-        self.impact_radius = declare(self, "impact_radius", 0.05, "m, its radius", 1e-3, 10.0)
-        self.impact_spread = declare(self, "impact_spread", 0.0, "m: launch n is offset in x and z by up to "
-                                     "this much (a low-discrepancy sequence), so the impacts cover the target",
-                                     0.0, 1e3)
-        for nm, v in (("impact_origin", self.impact_origin), ("impact_velocity", self.impact_velocity)):
-            if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
-                raise ParameterError(f"{nm}: expected 3 finite numbers, got {list(v)}")
-        self._impact_oid = None
-        self._next_impact = 0.0
-        self.impacts = 0
+                                 "fastest impactor a request may ask for", 0.0, 1e5, unit="m/s")
+        self.max_spin = declare(self, "max_impactor_spin", 100.0, "fastest rotation taken from "
+                                "successive impactor poses (clamped above)", 0.0, 1e5, unit="rad/s")
+        self.repeated = RepeatedImpact(self)
         scene_ref = declare(self, "scene", "", "built-in scene name or params file; empty: this node's "
-                            "own scene parameters")
+                            "own scene parameters", unit="name or path")
 
         from destruction_sim.core import scene as scene_mod
         flat = overrides(self, exclude=NODE_PARAMS)
@@ -152,7 +152,9 @@ class EdemNode(Node):
                                                               reliability=ReliabilityPolicy.RELIABLE))
         self.sub_pose = self.create_subscription(PoseStamped, "/edem/impactor_pose", self._on_pose,
                                                  qos_for("input"))
-        self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"))
+        self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"),
+                                 open_join=True, join_wait_s=self.join_wait)
+        self._told_waiting = 0.0
         self._spawn_times: list[float] = []
         self._pose_target = None
         self._last_pose = None
@@ -301,9 +303,15 @@ class EdemNode(Node):
             if now - self.t_start > self.startup_timeout:
                 raise RuntimeError(f"consumers not ready after {self.startup_timeout} s: "
                                    f"{', '.join(self.lockstep.missing())}")
+            if now - self._told_waiting > 5.0 and self.lockstep.missing():
+                self._told_waiting = now
+                self.get_logger().info(f"offline lockstep: waiting for READY from {', '.join(self.lockstep.missing())}")
             return 0.05
         if self.t_ready is None:
             self.t_ready = now
+            if self.mode == "offline":
+                got = ", ".join(self.lockstep.consumers) or "none (nothing said READY: running free)"
+                self.get_logger().info(f"offline lockstep: frame 0 goes out; consumers {got}")
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
         if self.lockstep.rejoin_pending is not None:
@@ -315,8 +323,11 @@ class EdemNode(Node):
             self.lockstep.rejoin_pending = None
             self._publish_broken_springs()
             r = self.lockstep.rejoins[-1]
-            self.get_logger().warning(f"{r['node']} rejoined after frame {r['resumed_after']} "
-                                      f"(it had acked {r['last_acked']}: {r['frames_missed']} frames missed)")
+            if r.get("late_join"):
+                self.get_logger().info(f"{r['node']} joined the lockstep after frame {r['resumed_after']}")
+            else:
+                self.get_logger().warning(f"{r['node']} rejoined after frame {r['resumed_after']} "
+                                          f"(it had acked {r['last_acked']}: {r['frames_missed']} frames missed)")
             self._last_progress_t = now
         last = self.frames if self.frames > 0 else None
         if last is not None and self.frame > last:
@@ -343,9 +354,7 @@ class EdemNode(Node):
             ev = None
         else:
             self._apply_pose()
-            if self.impact_period > 0 and self.sim.sim_time >= self._next_impact - 1e-12:
-                self._launch_impact()
-                self._next_impact += self.impact_period
+            self.repeated.step(self.sim, self._publish_geometry)
             ev = self.sim.advance_frame()
         stamp = stamp_of(self.sim.sim_time)
         nb = nf = 0
@@ -368,24 +377,6 @@ class EdemNode(Node):
         self.frame_walls.append(round(self._last_progress_t - self.t_wall0, 6))
         if self.progress:
             print("PROGRESS " + json.dumps(self._status()), flush=True)
-
-    def _launch_impact(self) -> None:
-        """Repeated impacts: the first launch spawns the ball (and re-sends the geometry);
-        later ones put the same ball back at the origin with the launch velocity, so a soak
-        run does not grow the scene."""
-        k, sp = self.impacts, self.impact_spread
-        # golden-ratio sequences: launch points spread evenly over [-sp, sp]^2, deterministic
-        dx, dz = sp * (2.0 * ((k * 0.6180339887) % 1.0) - 1.0), sp * (2.0 * ((k * 0.7548776662) % 1.0) - 1.0)
-        o = (float(self.impact_origin[0]) + dx, float(self.impact_origin[1]), float(self.impact_origin[2]) + dz)
-        v = tuple(float(x) for x in self.impact_velocity)
-        if self._impact_oid is None:
-            self._impact_oid = self.sim.spawn_rigid_sphere(o, self.impact_radius, velocity=v, name="repeated_impact")
-            self._publish_geometry()
-        else:
-            i = self.sim.objects[self._impact_oid].first
-            st = self.sim.state
-            st.pos[i], st.vel[i], st.omega[i] = o, v, 0.0
-        self.impacts += 1
 
     def _publish_broken_springs(self) -> None:
         """Latched: every spring broken up to the last published frame, one SpringBreaks
@@ -411,7 +402,7 @@ class EdemNode(Node):
 
     def _finish(self, now: float) -> float:
         last = self.frame - 1
-        if self.lockstep.enabled and min(self.lockstep.acked.values()) < last:
+        if self.lockstep.enabled and self.lockstep.acked and min(self.lockstep.acked.values()) < last:
             if now - self._last_progress_t > self.ack_timeout:
                 name, k = self.lockstep.slowest()
                 raise RuntimeError(f"final ack missing from {name} (acked {k} of {last})")
@@ -429,7 +420,7 @@ class EdemNode(Node):
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
                 "rejected": dict(self.rejected), "mode": self.mode,
-                "rejoins": list(self.lockstep.rejoins), "impacts": self.impacts}
+                "rejoins": list(self.lockstep.rejoins), "impacts": self.repeated.launches}
 
     def close(self) -> None:
         write_report(self.report_file, self.report())

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from destruction_sim.nodes import common
+from destruction_sim.nodes import lockstep
 
 
 class _Log:
@@ -63,7 +63,7 @@ def _ack(kind, node, frame=0, report=""):
 @pytest.fixture
 def clock(monkeypatch):
     c = FakeClock()
-    monkeypatch.setattr(common.time, "monotonic", c)
+    monkeypatch.setattr(lockstep.time, "monotonic", c)
     return c
 
 
@@ -92,14 +92,14 @@ def _rejoin(ls, clock):
 
 
 def test_report_round_trip():
-    assert common.parse_match_report("matched w:/a=2,r:/b=1") == {("w", "/a"): 2, ("r", "/b"): 1}
-    assert common.parse_match_report("") is None and common.parse_match_report("matched ") == {}
+    assert lockstep.parse_match_report("matched w:/a=2,r:/b=1") == {("w", "/a"): 2, ("r", "/b"): 1}
+    assert lockstep.parse_match_report("") is None and lockstep.parse_match_report("matched ") == {}
 
 
 def test_rejoin_waits_for_the_newcomers_matches_then_the_margin(clock):
     from destruction_sim_msgs.msg import FrameAck
     node, pub = _graph()
-    ls = common.Lockstep(node, ["/debris_node", "/dust_node"], 2)
+    ls = lockstep.Lockstep(node, ["/debris_node", "/dust_node"], 2)
     _rejoin(ls, clock)
     # its writer matched 2 of the 3 readers of /debris/states: held
     assert ls.rejoin_pending is not None
@@ -107,7 +107,7 @@ def test_rejoin_waits_for_the_newcomers_matches_then_the_margin(clock):
     clock.t += 1.0
     ls._on_ack(_ack(FrameAck.KIND_READY, "/debris_node", report="matched r:/edem/element_states=1,w:/debris/states=3"))
     assert not ls.rejoin_settled()             # matched now; the margin follows
-    clock.t += common.REJOIN_MARGIN_S + 0.01
+    clock.t += lockstep.REJOIN_MARGIN_S + 0.01
     assert ls.rejoin_settled()
     assert ls.rejoin_pending is not None       # settled, until the producer has handled it
     ls.rejoin_pending = None
@@ -118,7 +118,7 @@ def test_rejoin_waits_for_the_newcomers_matches_then_the_margin(clock):
 def test_our_own_publisher_must_match_the_newcomers_reader(clock):
     node, pub = _graph()
     pub.count = 2
-    ls = common.Lockstep(node, ["/debris_node", "/dust_node"], 2)
+    ls = lockstep.Lockstep(node, ["/debris_node", "/dust_node"], 2)
     _rejoin(ls, clock)
     node.subs_info["/debris/states"] = node.subs_info["/debris/states"][:2]
     assert ls.unmatched("/debris_node") == ["/edem/element_states: our publisher matched 2 of 3 subscriptions"]
@@ -126,9 +126,9 @@ def test_our_own_publisher_must_match_the_newcomers_reader(clock):
 
 def test_rejoin_goes_on_after_the_limit_with_a_warning(clock):
     node, _ = _graph()
-    ls = common.Lockstep(node, ["/debris_node", "/dust_node"], 2)
+    ls = lockstep.Lockstep(node, ["/debris_node", "/dust_node"], 2)
     _rejoin(ls, clock)
-    clock.t += common.REJOIN_MATCH_LIMIT_S + 0.1
+    clock.t += lockstep.REJOIN_MATCH_LIMIT_S + 0.1
     assert ls.rejoin_settled()
     assert "matched 2 of 3" in ls.rejoins[-1]["unmatched"][0]
     assert any(k == "warn" and "had not matched" in s for k, s in node.log.lines)
@@ -137,17 +137,17 @@ def test_rejoin_goes_on_after_the_limit_with_a_warning(clock):
 def test_a_consumer_stalled_after_a_rejoin_is_skipped_and_counted(clock):
     from destruction_sim_msgs.msg import FrameAck
     node, _ = _graph()
-    ls = common.Lockstep(node, ["/debris_node", "/dust_node"], 2)
+    ls = lockstep.Lockstep(node, ["/debris_node", "/dust_node"], 2)
     _rejoin(ls, clock)
     ls._on_ack(_ack(FrameAck.KIND_READY, "/debris_node", report="matched r:/edem/element_states=1,w:/debris/states=3"))
     assert not ls.rejoin_settled()
-    clock.t += common.REJOIN_MARGIN_S + 0.1
+    clock.t += lockstep.REJOIN_MARGIN_S + 0.1
     assert ls.rejoin_settled()
     # frames 7, 8 go out (window 2); the newcomer acks them, dust never does (its input was lost)
     ls.published = 8
     ls._on_ack(_ack(FrameAck.KIND_FRAME, "/debris_node", 8))
     assert not ls.may_publish(9)
-    clock.t += common.REJOIN_STALL_S - 1
+    clock.t += lockstep.REJOIN_STALL_S - 1
     assert not ls.may_publish(9)
     clock.t += 2
     assert ls.may_publish(9)
