@@ -13,8 +13,8 @@ Modes
 k - ``lockstep_window`` (``FrameAck`` on /pipeline/ack), and frame 0 only when every
 consumer said READY; nothing is dropped however slow a consumer is. The consumers are
 ``consumers`` or, when that is empty, every node that says READY (open join: frame 0 waits
-``join_wait_s`` for ack publishers to appear in discovery, then for each one's READY; a
-node that says READY later joins from the next frame). The log names the consumers
+until every node with an ack publisher said READY and none appeared for ``join_wait_s``;
+a node that says READY later joins from the next frame). The log names the consumers
 waited for and each one that joined. After the last frame
 the node waits for the final acks, writes ``report_file`` and exits 0.
 ``realtime``: frames are paced to the wall clock (frame k at t0 + k / frame_rate); a
@@ -80,9 +80,9 @@ class EdemNode(Node):
         self.consumers = [c for c in declare(self, "consumers", [""], "nodes whose acks gate the next frame "
                                              "(offline mode), fully qualified names; empty: every node that "
                                              "says READY joins (see join_wait_s)") if c]
-        self.join_wait = declare(self, "join_wait_s", 2.0, "offline mode without consumers: frame 0 waits at "
-                                 "least this long for nodes with an ack publisher to show up in discovery, "
-                                 "then for each one's READY; a node that says READY later joins then",
+        self.join_wait = declare(self, "join_wait_s", 2.0, "offline mode without consumers: frame 0 waits "
+                                 "until every node with an ack publisher (discovery) said READY and no new "
+                                 "one appeared for this long; a node that says READY later joins then",
                                  0.0, 3600.0, unit="s")
         self.window = declare(self, "lockstep_window", 2, "frames the sim may run ahead of the slowest consumer "
                               "(at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)",

@@ -138,8 +138,9 @@ class Lockstep:
     ``consumers`` are fully qualified node names (``/debris_node``). ``enabled=False``
     (realtime mode), or an empty list without ``open_join``, disables waiting. With
     ``open_join`` and no names, every node that says READY becomes a consumer: frame 0
-    waits at least ``join_wait_s`` (discovery) and then until every node that has a
-    publisher on the ack topic said READY; a READY from a new node after frame 0 is a late
+    goes out once every node that has a publisher on the ack topic said READY and that set
+    has not changed for ``join_wait_s`` (a node that announces itself only once it saw the
+    producer's topics, like the recorder, is still in time); a READY from a new node after frame 0 is a late
     join, handled like a rejoin (below) with ``late_join`` in its entry. ``all_ready()`` is true once every
     consumer has said READY (or acked a frame): only then does frame 0 go out, so a
     volatile topic loses nothing to a consumer that was still starting.
@@ -190,7 +191,8 @@ class Lockstep:
         self.window = int(window)
         self.open_join = bool(open_join and enabled and not self.consumers)
         self.join_wait_s = float(join_wait_s)
-        self._t_created = time.monotonic()
+        self._seen: set[str] = set()            # open join: consumers known so far (discovery, READY)
+        self._t_changed = time.monotonic()      # when that set last changed
         self.enabled = enabled and (bool(self.consumers) or self.open_join)
         self.ready: set[str] = set()
         self.acked = {c: -1 for c in self.consumers}
@@ -340,12 +342,17 @@ class Lockstep:
 
     # ------------------------------------------------------------------ frames
     def all_ready(self) -> bool:
-        """Frame 0 may go out: every consumer said READY; with open join also at least
-        ``join_wait_s`` after start, and every node with an ack publisher said READY."""
+        """Frame 0 may go out: every consumer said READY; with open join, every node with an
+        ack publisher said READY and no new one appeared for ``join_wait_s``."""
         if not self.enabled:
             return True
-        if self.open_join and time.monotonic() - self._t_created < self.join_wait_s:
-            return False
+        if self.open_join:
+            seen = set(self.discovered()) | set(self.consumers)
+            now = time.monotonic()
+            if seen != self._seen:
+                self._seen, self._t_changed = seen, now
+            if now - self._t_changed < self.join_wait_s:
+                return False
         return not self.missing()
 
     def missing(self) -> list[str]:
