@@ -1,7 +1,7 @@
 """A ROS user's day as README's "Using it from a full ROS 2 Jazzy install" tells it.
 
 * ``test_nodes_started_by_hand``: every node executable of this checkout's install started
-  by hand, without dsim, each with the installed ``wall_ball.yaml`` and nothing of the
+  by hand, without dsim, each with the installed ``wall_ball.yaml`` (its wall made 256 elements by ``-p``, for time) and nothing of the
   graph's wiring (no ``consumers``, no ``use_sim_time`` on the command line): the
   consumers join the offline lockstep by their READY, render_node draws every frame, the
   recorder's bag holds every frame, viz_node publishes, bag_player replays the bag.
@@ -42,7 +42,7 @@ def graph_script(lib: Path, params: Path, out: Path, prologue: str = "") -> str:
         node("dust_node", f'-p report_file:="{O}/dust.json"', "dust"), "U=$!",
         node("render_node", f'-p width:=320 -p height:=180 -p report_file:="{O}/render.json"', "render"), "N=$!",
         node("viz_node", f'-p report_file:="{O}/viz.json"', "viz"), "V=$!",
-        f'"{L}/edem_node" --ros-args --params-file "{P}" -p frames:={FRAMES} -p report_file:="{O}/edem.json" '
+        f'"{L}/edem_node" --ros-args --params-file "{P}" -p frames:={FRAMES} -p wall.elements:=256 -p report_file:="{O}/edem.json" '
         f'> "{O}/edem.log" 2>&1; echo "EDEM_RC=$?"',
         "sleep 1",
         "for p in $V $N $U $D; do kill -INT $p; done; for p in $V $N $U $D; do wait $p; echo \"RC $p=$?\"; done",
