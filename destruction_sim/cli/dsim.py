@@ -89,7 +89,10 @@ def cmd_play(args) -> int:
     # a fresh log folder per replay (a shared one collected the logs of earlier replays)
     launcher = Launcher(Path(args.log_dir or tempfile.mkdtemp(prefix="dsim-play-")), quiet=True)
     ros_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"rate:={args.rate}",
-                "-p", f"loop:={str(args.loop).lower()}", "-p", f"start_offset:={args.start_offset}"]
+                "-p", f"loop:={str(args.loop).lower()}", "-p", f"start_offset:={args.start_offset}",
+                "-p", f"delay_s:={float(args.delay)}", "-p", f"wait_for_matched:={str(args.wait_for_match).lower()}",
+                "-p", f"match_timeout_s:={float(args.match_timeout)}",
+                "-p", f"ack_timeout_s:={float(args.wait_for_all_acked)}"]
     if args.topics:
         ros_args += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
     if args.remap:
@@ -372,7 +375,8 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scene through the node graph and record it")
     r.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="built-in scene name or params YAML file")
     r.add_argument("--out", help="output directory (default runs/<scene>-<time>)")
-    r.add_argument("--mode", choices=("offline", "realtime"), default="offline")
+    r.add_argument("--mode", choices=("offline", "realtime"), default="offline",
+                   help="offline: lockstep, nothing lost (default); realtime: paced to the wall clock")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--frames", type=int, help="frames to simulate (1/frame_rate s each)")
     g.add_argument("--duration", type=float, help="simulated seconds")
@@ -393,19 +397,35 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--extra-consumer", dest="extra_consumers", action="append", default=[],
                    help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)
-    p = sub.add_parser("play", help="replay a bag into the graph")
-    p.add_argument("bag")
-    p.add_argument("--rate", type=float, default=1.0)
-    p.add_argument("--loop", action="store_true")
-    p.add_argument("--start-offset", type=float, default=0.0)
-    p.add_argument("--topics", nargs="*")
-    p.add_argument("--remap", nargs="*", help="FROM:=TO topic remaps")
+    p = sub.add_parser("play", help="replay a bag into the graph (recorded timing and QoS)",
+                       description="Replay a bag into the graph with its recorded timing and QoS; latched "
+                                   "topics are re-latched and /clock is published from the bag's times. "
+                                   "Before the first message the player waits until each topic has "
+                                   "matched every subscription discovery shows (held for 0.5 s; at most "
+                                   "--match-timeout), so subscribers already running lose nothing.")
+    p.add_argument("bag", help="bag directory (metadata.yaml + .mcap) or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    p.add_argument("--loop", action="store_true", help="start again after the last message")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the bag (latched messages before it are still sent)")
+    p.add_argument("--topics", nargs="*", metavar="TOPIC", help="play only these topics (default: all)")
+    p.add_argument("--remap", nargs="*", metavar="FROM:=TO", help="topic renames")
     p.add_argument("--lockstep", nargs="*", metavar="NODE",
                    help="offline replay: wait for these nodes' frame acks (nothing dropped however slow)")
-    p.add_argument("--log-dir")
+    p.add_argument("--delay", type=float, default=0.0, metavar="S",
+                   help="wait S seconds before playing (as ros2 bag play --delay)")
+    p.add_argument("--no-wait-for-match", dest="wait_for_match", action="store_false",
+                   help="do not wait for the subscriptions discovery shows to match before the first "
+                        "message (a subscriber already running may then lose the start of the bag)")
+    p.add_argument("--match-timeout", type=float, default=10.0, metavar="S",
+                   help="longest wait for that matching, then play anyway with a warning (default 10)")
+    p.add_argument("--wait-for-all-acked", type=float, default=5.0, metavar="S",
+                   help="at the end, wait up to S seconds for reliable subscribers to acknowledge every "
+                        "message (as ros2 bag play --wait-for-all-acked, which takes ms; default 5)")
+    p.add_argument("--log-dir", help="folder for the player's log (default: a fresh temporary one)")
     p.set_defaults(func=cmd_play)
     i = sub.add_parser("info", help="topics, types, counts and duration of a bag")
-    i.add_argument("bag")
+    i.add_argument("bag", help="bag directory or .mcap file")
     i.set_defaults(func=cmd_info)
     rr = sub.add_parser("render", help="re-render a recorded run offline from the bag alone (render.mp4, "
                                        "contact_sheet.png)")

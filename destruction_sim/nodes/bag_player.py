@@ -23,8 +23,14 @@ Contract
   RIHS01 hash differs from the installed type's, is reported by name and skipped while
   the rest plays; truncated or damaged files play up to what is readable, and each problem
   the reader finds is reported (BagError text: file, offset, topic).
+* Before the first message (``wait_for_matched``, on by default) the player waits until
+  each played topic's publisher has matched every QoS-compatible subscription that
+  discovery shows on it and that view has held for ``match_settle_s`` (0.5 s), at most
+  ``match_timeout_s`` (10 s; then it plays anyway and names what had not matched): a
+  subscriber that was running before the player started receives the bag from its first
+  message. ``delay_s`` waits before that (rosbag2's ``--delay``).
 * At the end the player waits up to ``ack_timeout_s`` for reliable subscribers to
-  acknowledge, prints a JSON line ``{"published": {topic: n}, "skipped": {...},
+  acknowledge (rosbag2's ``--wait-for-all-acked``), prints a JSON line ``{"published": {topic: n}, "skipped": {...},
   "problems": [...]}``, and exits (``exit_at_end``) or keeps serving latched data until
   SIGINT/SIGTERM. :func:`main` returns 0, or 2 for a bad parameter or an unreadable bag:
   one from which not a single message can be read and the reader says why (empty file,
@@ -64,6 +70,7 @@ CLOCK_TOPIC = "/clock"
 LOCKSTEP_SUBSCRIBER_WAIT_S = 10.0   # s, lockstep replay: longest wait for the consumers' subscriptions to match
 FRAME_LOOKAHEAD = 8                 # frames read ahead to put a lockstep replay in frame order (>= state depth)
 LOCKSTEP_MATCH_MARGIN_S = 0.5       # s, then this long for the far side of each match (as edem_node at start)
+MATCH_SETTLE_S = 0.5                # s the matched view must hold before the first message (wait_for_matched)
 
 
 def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
@@ -81,6 +88,17 @@ def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
     return q
 
 
+def _qos_compatible(offered: QoSProfile, requested) -> bool:
+    """Can a publisher with ``offered`` match a subscription with ``requested`` (reliability
+    and durability, the two our topics differ in)?"""
+    if requested.reliability == ReliabilityPolicy.RELIABLE and offered.reliability == ReliabilityPolicy.BEST_EFFORT:
+        return False
+    if (requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            and offered.durability == DurabilityPolicy.VOLATILE):
+        return False
+    return True
+
+
 class _Stop(Exception):
     pass
 
@@ -91,41 +109,52 @@ class BagPlayer(Node):
     def __init__(self, stop_flag=None, **kwargs):
         super().__init__("bag_player", **kwargs)
         self._stop_flag = stop_flag or (lambda: False)
-        self.bag = declare(self, "bag", "", "bag directory (or .mcap file) to play")
-        self.rate = declare(self, "rate", 1.0, "playback speed factor", lo=0.001, hi=1000.0)
+        self.bag = declare(self, "bag", "", "bag directory (or .mcap file) to play", unit="path")
+        self.rate = declare(self, "rate", 1.0, "playback speed factor", lo=0.001, hi=1000.0, unit="x")
         self.loop = declare(self, "loop", False, "start again after the last message")
         self.start_offset = declare(self, "start_offset", 0.0, "seconds of bag time to skip "
-                                    "at the start", lo=0.0, hi=1e9)
+                                    "at the start", lo=0.0, hi=1e9, unit="s")
         self.topic_filter = _strings(self, "topics", [], "topics to play; empty = all")
         remaps = _strings(self, "remaps", [], "topic renames, each 'from:=to'")
         self.publish_clock = declare(self, "publish_clock", True, "publish /clock from the "
                                      "bag's times when the bag has no /clock")
         self.clock_hz = declare(self, "clock_hz", 100.0, "/clock rate while waiting",
-                                lo=1.0, hi=10000.0)
+                                lo=1.0, hi=10000.0, unit="Hz")
         self.qos_depth = declare(self, "qos_depth", 1000, "publisher history depth",
-                                 lo=1, hi=1_000_000)
-        self.delay_s = declare(self, "delay_s", 0.0, "wait before playing", lo=0.0, hi=3600.0)
+                                 lo=1, hi=1_000_000, unit="messages")
+        self.delay_s = declare(self, "delay_s", 0.0, "wait before playing (rosbag2's --delay)",
+                               lo=0.0, hi=3600.0, unit="s")
         self.wait_subs_s = declare(self, "wait_for_subscribers_s", 0.0, "before playing, wait "
                                    "up to this long for a subscriber on every topic",
-                                   lo=0.0, hi=3600.0)
+                                   lo=0.0, hi=3600.0, unit="s")
+        self.wait_matched = declare(self, "wait_for_matched", True, "before the first message, wait "
+                                    "until each played topic's publisher matched every (QoS-compatible) "
+                                    "subscription discovery shows on it, the view unchanged for "
+                                    "match_settle_s, so subscribers already running lose nothing")
+        self.match_settle_s = declare(self, "match_settle_s", MATCH_SETTLE_S, "how long discovery's view "
+                                      "must stay matched and unchanged before the first message",
+                                      lo=0.0, hi=60.0, unit="s")
+        self.match_timeout_s = declare(self, "match_timeout_s", 10.0, "longest wait for the matching; "
+                                       "then play anyway, with a warning naming what had not matched",
+                                       lo=0.0, hi=3600.0, unit="s")
         self.exit_at_end = declare(self, "exit_at_end", True, "exit after the last message "
                                    "(false: keep serving latched data until stopped)")
         self.check_type_hash = declare(self, "check_type_hash", True, "skip a topic whose "
                                        "recorded RIHS01 type hash differs from the installed type")
         self.ack_timeout_s = declare(self, "ack_timeout_s", 5.0, "at the end, wait this long "
-                                     "for reliable subscribers to acknowledge", lo=0.0, hi=600.0)
+                                     "for reliable subscribers to acknowledge (rosbag2's --wait-for-all-acked)", lo=0.0, hi=600.0, unit="s")
         self.lockstep_consumers = _strings(self, "lockstep_consumers", [], "offline replay: hold each "
                                            "message of frame_topic until these nodes acked frame - window "
                                            "on /pipeline/ack (empty: play on the recorded timing only)")
         self.lockstep_window = declare(self, "lockstep_window", 2, "frames the replay may run ahead of "
-                                       "the slowest consumer (at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)", lo=1, hi=MAX_LOCKSTEP_WINDOW)
+                                       "the slowest consumer (at most qos.MAX_LOCKSTEP_WINDOW: state topics keep 8 frames)", lo=1, hi=MAX_LOCKSTEP_WINDOW, unit="frames")
         self.frame_topic = declare(self, "frame_topic", "/edem/element_states",
                                    "topic whose messages are frames (field 'frame') for the lockstep")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 120.0, "give up waiting for an ack "
-                                          "after this long", lo=0.1, hi=3600.0)
+                                          "after this long", lo=0.1, hi=3600.0, unit="s")
         self.timing_file = declare(self, "timing_file", "", "write 'topic,log_time_ns,wall_ns' "
                                    "(monotonic, just before publishing) per message to this CSV "
-                                   "file; empty = off")
+                                   "file; empty = off", unit="path")
         if not self.bag:
             raise ParameterError("parameter 'bag' is required (the bag directory to play)")
         self.lockstep = None
@@ -278,6 +307,49 @@ class BagPlayer(Node):
         if missing:
             self.get_logger().warning(f"no subscriber yet on {missing}; playing anyway")
 
+    def _matching_view(self) -> dict[str, tuple[int, int]]:
+        """{played topic: (subscriptions discovery shows there that our publisher can match,
+        subscriptions it matched)}."""
+        me = self.get_fully_qualified_name()
+        pubs = dict(self.pubs)
+        if self.clock_pub is not None:
+            pubs[CLOCK_TOPIC] = self.clock_pub
+        view = {}
+        for name, pub in pubs.items():
+            seen = 0
+            for i in self.get_subscriptions_info_by_topic(pub.topic_name):
+                if f"{i.node_namespace.rstrip('/')}/{i.node_name}" != me and _qos_compatible(pub.qos_profile, i.qos_profile):
+                    seen += 1
+            view[name] = (seen, pub.get_subscription_count())
+        return view
+
+    def _wait_for_matched(self) -> None:
+        """Before the first message: every played topic matched every subscription discovery
+        shows for it, and that view unchanged for ``match_settle_s`` (a subscriber seen late
+        restarts the settling); at most ``match_timeout_s``."""
+        t0 = time.monotonic()
+        last, since = None, t0
+        while True:
+            if self._stop_flag():
+                raise _Stop
+            view = self._matching_view()
+            now = time.monotonic()
+            if view != last:
+                last, since = view, now
+            unmatched = {t: v for t, v in view.items() if v[1] < v[0]}
+            if not unmatched and now - since >= self.match_settle_s:
+                n = sum(v[0] for v in view.values())
+                self.get_logger().info(f"{n} subscription(s) matched on {sum(1 for v in view.values() if v[0])} "
+                                       f"topic(s) after {now - t0:.2f} s; playing")
+                return
+            if now - t0 > self.match_timeout_s:
+                self.get_logger().warning(
+                    "not every subscription matched after "
+                    f"{self.match_timeout_s:.1f} s ({', '.join(f'{t}: {m} of {s}' for t, (s, m) in sorted(unmatched.items()))}); "
+                    "playing anyway")
+                return
+            time.sleep(0.02)
+
     def _wait_for_consumers(self) -> None:
         """Lockstep replay: nothing goes out before every consumer said READY and our
         publishers matched subscriptions (frame 0's other topics come before its frame
@@ -328,6 +400,8 @@ class BagPlayer(Node):
                 self._wait_for_consumers()
             elif self.wait_subs_s:
                 self._wait_for_subscribers()
+            if self.wait_matched and self.pubs:
+                self._wait_for_matched()
             if self.pubs:
                 self._passes()
             self._finish()

@@ -542,3 +542,50 @@ def test_player_refuses_an_unwritable_timing_file(tmp_path):
     err = (tmp_path / "play.err").read_text()
     assert "timing_file" in err and "no_such_dir/timing.csv" in err, err
     assert "Traceback" not in err
+
+
+EVENT_SUB = textwrap.dedent("""
+    import json, sys, time, rclpy
+    from rclpy.qos import QoSProfile, HistoryPolicy, ReliabilityPolicy
+    from destruction_sim_msgs.msg import ElementFractures, SpringBreaks, DustSources, ElementStates
+    rclpy.init()
+    n = rclpy.create_node("early_subscriber")
+    want = json.loads(sys.argv[1])
+    types = {"/edem/element_fractures": ElementFractures, "/edem/spring_breaks": SpringBreaks,
+             "/dust/sources": DustSources, "/edem/element_states": ElementStates}
+    got = {t: [] for t in want}
+    qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+    for t in want:
+        n.create_subscription(types[t], t, lambda m, t=t: got[t].append([int(m.frame), int(m.count)]), qos)
+    open(sys.argv[2], "w").close()                 # subscribed: the player may start
+    deadline = time.time() + float(sys.argv[3])
+    while time.time() < deadline and any(len(got[t]) < k for t, k in want.items()):
+        rclpy.spin_once(n, timeout_sec=0.05)
+    print(json.dumps(got), flush=True)
+""")
+
+
+def test_play_loses_nothing_for_a_subscriber_already_running(tmp_path):
+    """A subscriber started before `dsim play` gets every event message of the bag (the
+    fractures are in its first 33 ms) and every frame: the player waits for the matching."""
+    from rclpy.serialization import deserialize_message
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.nodes.bag_recorder import import_type
+    bag = ROOT / "bags" / "samples" / "wall_ball_3frames"
+    topics = ["/edem/element_fractures", "/edem/spring_breaks", "/dust/sources", "/edem/element_states"]
+    r = BagReader(bag)
+    types = {t.name: t.type for t in r.info().topics}
+    expect = {t: [] for t in topics}
+    for m in r.messages(topics=topics):
+        msg = deserialize_message(m.data, import_type(types[m.topic]))
+        expect[m.topic].append([int(msg.frame), int(msg.count)])
+    assert len(expect["/edem/element_fractures"]) >= 2 and len(expect["/edem/element_states"]) == 4
+    (tmp_path / "sub.py").write_text(EVENT_SUB)
+    want = json.dumps({t: len(v) for t, v in expect.items()})
+    script = (f"$PY sub.py '{want}' ready 60 > got.json & S=$!; "
+              "for i in $(seq 600); do [ -f ready ] && break; sleep 0.1; done; "
+              f"$PY -m destruction_sim.cli.dsim play {bag} --log-dir play > play.txt 2>&1; wait $S")
+    run_netns(script, domain=112, cwd=tmp_path, timeout=120)
+    got = _json_lines(tmp_path / "got.json")[-1]
+    assert got == expect, (got, (tmp_path / "play.txt").read_text()[-2000:])
+    assert "matched" in (tmp_path / "play" / "logs" / "bag_player.log").read_text()

@@ -56,3 +56,29 @@ def test_warm_runs_to_the_first_fracture_and_says_when_there_is_none(capsys):
     assert "no element of fragile_wall_ball fractured in 1 frames" in capsys.readouterr().err
     assert dsim.main(["warm", "--scene", "wal_ball"]) == 2
     assert "unknown scene 'wal_ball'" in capsys.readouterr().err
+
+
+def _options(ap):
+    import argparse
+    for a in ap._actions:                          # argparse keeps no public list
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sp in a.choices.items():
+                for sub_name, act in _options(sp):
+                    yield f"{name} {sub_name}", act
+        elif not isinstance(a, argparse._HelpAction):
+            yield (a.option_strings or [a.dest])[0], a
+
+
+def test_every_option_has_a_help_text():
+    import argparse
+    missing = [name for name, a in _options(dsim.parser())
+               if a.help is None or (a.help != argparse.SUPPRESS and not a.help.strip())]
+    assert missing == []
+
+
+def test_play_options_reach_the_player():
+    """dsim play's options become the bag_player parameters of the same meaning."""
+    args = dsim.parser().parse_args(["play", "b", "--delay", "1.5", "--no-wait-for-match",
+                                     "--match-timeout", "3", "--wait-for-all-acked", "7"])
+    assert (args.delay, args.wait_for_match, args.match_timeout, args.wait_for_all_acked) == (1.5, False, 3.0, 7.0)
+    assert dsim.parser().parse_args(["play", "b"]).wait_for_match is True
