@@ -401,8 +401,9 @@ def parser() -> argparse.ArgumentParser:
                        description="Replay a bag into the graph with its recorded timing and QoS; latched "
                                    "topics are re-latched and /clock is published from the bag's times. "
                                    "Before the first message the player waits until each topic has "
-                                   "matched every subscription discovery shows (held for 0.5 s; at most "
-                                   "--match-timeout), so subscribers already running lose nothing.")
+                                   "matched every subscription discovery shows (held for 0.5 s, and at "
+                                   "least 3 s after it joined the graph; at most --match-timeout), so "
+                                   "subscribers already running lose nothing.")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap) or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     p.add_argument("--loop", action="store_true", help="start again after the last message")

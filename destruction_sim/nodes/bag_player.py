@@ -25,7 +25,9 @@ Contract
   the reader finds is reported (BagError text: file, offset, topic).
 * Before the first message (``wait_for_matched``, on by default) the player waits until
   each played topic's publisher has matched every QoS-compatible subscription that
-  discovery shows on it and that view has held for ``match_settle_s`` (0.5 s), at most
+  discovery shows on it and that view has held for ``match_settle_s`` (0.5 s), and at
+  least ``discovery_wait_s`` (3 s) have passed since the player joined the graph (an
+  existing participant shows up in discovery only when it next announces itself), at most
   ``match_timeout_s`` (10 s; then it plays anyway and names what had not matched): a
   subscriber that was running before the player started receives the bag from its first
   message. ``delay_s`` waits before that (rosbag2's ``--delay``).
@@ -71,6 +73,7 @@ LOCKSTEP_SUBSCRIBER_WAIT_S = 10.0   # s, lockstep replay: longest wait for the c
 FRAME_LOOKAHEAD = 8                 # frames read ahead to put a lockstep replay in frame order (>= state depth)
 LOCKSTEP_MATCH_MARGIN_S = 0.5       # s, then this long for the far side of each match (as edem_node at start)
 MATCH_SETTLE_S = 0.5                # s the matched view must hold before the first message (wait_for_matched)
+DISCOVERY_WAIT_S = 3.0              # s after joining the graph before the first message (wait_for_matched)
 
 
 def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
@@ -108,6 +111,7 @@ class BagPlayer(Node):
 
     def __init__(self, stop_flag=None, **kwargs):
         super().__init__("bag_player", **kwargs)
+        self._t_joined = time.monotonic()          # discovery runs from here
         self._stop_flag = stop_flag or (lambda: False)
         self.bag = declare(self, "bag", "", "bag directory (or .mcap file) to play", unit="path")
         self.rate = declare(self, "rate", 1.0, "playback speed factor", lo=0.001, hi=1000.0, unit="x")
@@ -134,6 +138,11 @@ class BagPlayer(Node):
         self.match_settle_s = declare(self, "match_settle_s", MATCH_SETTLE_S, "how long discovery's view "
                                       "must stay matched and unchanged before the first message",
                                       lo=0.0, hi=60.0, unit="s")
+        self.discovery_wait_s = declare(self, "discovery_wait_s", DISCOVERY_WAIT_S, "with wait_for_matched: "
+                                        "play no message before this long after the player joined the "
+                                        "graph (discovery shows an existing participant only once it "
+                                        "announces itself again: 2.3 s here for a C program on rcl)",
+                                        lo=0.0, hi=60.0, unit="s")
         self.match_timeout_s = declare(self, "match_timeout_s", 10.0, "longest wait for the matching; "
                                        "then play anyway, with a warning naming what had not matched",
                                        lo=0.0, hi=3600.0, unit="s")
@@ -337,7 +346,7 @@ class BagPlayer(Node):
             if view != last:
                 last, since = view, now
             unmatched = {t: v for t, v in view.items() if v[1] < v[0]}
-            if not unmatched and now - since >= self.match_settle_s:
+            if not unmatched and now - since >= self.match_settle_s and now - self._t_joined >= self.discovery_wait_s:
                 n = sum(v[0] for v in view.values())
                 self.get_logger().info(f"{n} subscription(s) matched on {sum(1 for v in view.values() if v[0])} "
                                        f"topic(s) after {now - t0:.2f} s; playing")

@@ -121,7 +121,7 @@ def test_readme_workspace_plain_build(ros_domain, tmp_path):
     assert "--symlink-install" not in line
     build = (f'set -e; cd "{ws}"; . src/destruction_sim/tools/ros_underlay.sh {" ".join(underlay)}; '
              f'nice -n 10 {line} --event-handlers console_direct- > build.log 2>&1; '
-             'colcon list --names-only; date +%s')
+             'ls install; date +%s')
     res = subprocess.run(["bash", "-c", f"date +%s; {build}"], capture_output=True, text=True, timeout=900)
     log = (ws / "build.log").read_text()[-4000:] if (ws / "build.log").exists() else ""
     assert res.returncode == 0, res.stdout + res.stderr + log
