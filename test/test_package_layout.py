@@ -130,3 +130,19 @@ def test_every_package_file_is_declared():
             rel = p.relative_to(ROOT).as_posix()
             assert fnmatch.fnmatch(rel, "config/*.yaml") or fnmatch.fnmatch(rel, "config/meshes/*"), \
                 f"{rel} is not installed by setup.py's data_files"
+
+
+def test_readme_lists_every_node_parameter():
+    """README's parameter tables are tools/param_table.py's output from the nodes' own
+    declarations (run it and paste its block after adding or changing a parameter)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("param_table", ROOT / "tools" / "param_table.py")
+    pt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pt)
+    block = pt.readme_block((ROOT / "README.md").read_text())
+    assert block is not None, "README.md has no generated parameter block"
+    assert block == pt.table(), "README's parameter tables differ from the nodes: run python tools/param_table.py"
+    for node in pt.NODES:
+        assert f"`{node}`" in block
+    edem = dict((r[0], r) for r in pt.declarations("edem_node") + pt.declarations("repeated_impact"))
+    assert edem["join_wait_s"][2] == "s" and edem["impact_radius"][3] == "0.001 .. 10.0"
