@@ -16,10 +16,10 @@ from .lockstep import (ACK_TOPIC, DELIVERY_WAIT_S, REJOIN_MARGIN_S, REJOIN_MATCH
                        REJOIN_STALL_S, FrameAcker, FrameGate, Lockstep, match_report,
                        parse_match_report, steady_clock)
 from .params import (ParameterError, check_unknown_parameters, declare, declare_threads,
-                     descriptors, overrides, use_threads)
+                     overrides, use_threads)
 
 __all__ = ["ParameterError", "declare", "declare_threads", "use_threads", "overrides",
-           "check_unknown_parameters", "descriptors", "FrameAcker", "Lockstep", "FrameGate",
+           "check_unknown_parameters", "FrameAcker", "Lockstep", "FrameGate",
            "match_report", "parse_match_report", "steady_clock", "ACK_TOPIC", "DELIVERY_WAIT_S",
            "REJOIN_MARGIN_S", "REJOIN_MATCH_LIMIT_S", "REJOIN_STALL_S", "run_node",
            "teardown_watchdog", "write_report", "stamp_seconds", "pin_discovery_to_loopback",

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 __all__ = ["ParameterError", "declare", "declare_threads", "use_threads", "overrides",
-           "check_unknown_parameters", "descriptors"]
+           "check_unknown_parameters"]
 
 
 class ParameterError(ValueError):
@@ -124,7 +124,3 @@ def check_unknown_parameters(node: Node) -> None:
     raise ParameterError(f"{node.get_name()}: unknown parameter{'s' if len(bad) > 1 else ''} {', '.join(hints)}; "
                          f"its parameters: {', '.join(n for n in names if n != 'use_sim_time')}")
 
-
-def descriptors(node: Node) -> dict[str, ParameterDescriptor]:
-    """Every parameter ``node`` declared (rclpy's own ``use_sim_time`` included) -> descriptor."""
-    return {n: node.describe_parameters([n])[0] for n in sorted(node._parameters)}  # noqa: SLF001

@@ -14,7 +14,6 @@ workspace would be) once per module. Then:
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
