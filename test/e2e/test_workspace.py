@@ -36,7 +36,7 @@ def graph_script(lib: Path, params: Path, out: Path, prologue: str = "") -> str:
     L, P, O = str(lib), str(params), str(out)
     node = lambda exe, extra, log: f'"{L}/{exe}" --ros-args --params-file "{P}" {extra} > "{O}/{log}.log" 2>&1 &'  # noqa: E731
     return "\n".join([
-        "set -u", prologue,
+        prologue, "set -u",           # after the prologue: colcon's setup.bash reads unset variables
         node("bag_recorder", f'-p output:="{O}/bag" -p stats_file:="{O}/recorder.json"', "recorder"), "R=$!",
         node("debris_node", f'-p report_file:="{O}/debris.json"', "debris"), "D=$!",
         node("dust_node", f'-p report_file:="{O}/dust.json"', "dust"), "U=$!",
