@@ -240,6 +240,8 @@ class Lockstep:
         consumer; later it is handled like a rejoin (counted as caught up, the next frame
         held until its endpoints matched; a ``rejoins`` entry with ``late_join``)."""
         self.consumers.append(name)
+        self._seen.add(name)
+        self._t_changed = time.monotonic()      # a join restarts the quiet window
         self.acked[name] = -1
         self._acked_since_ready[name] = False
         if self.published < 0:
