@@ -27,7 +27,7 @@ ACK_WINDOW = 7   # messages in flight at most (< the QoS depth 8)
 def peer(role: str, n: int, count: int) -> None:
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     from destruction_sim_msgs.msg import ElementStates
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=8, reliability=ReliabilityPolicy.RELIABLE)
     rclpy.init()

@@ -17,18 +17,22 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from destruction_sim.core import scene
+from destruction_sim.core.debris.sim import DebrisSim
+from destruction_sim.core.dust.grid import Grid
+from destruction_sim.core.dust.sim import DustSim
+from destruction_sim.core.geometry import scene_geometry
+from destruction_sim.core.threads import auto_threads
+from destruction_sim.messages.msg_frames import RENDER_DEFAULTS
+from destruction_sim.render.camera import Camera
+from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer
+
 __all__ = ["InProcess"]
 
 
 class InProcess:
     def __init__(self, cfg, width: int = 0, height: int = 0, dust_resolution: int = 64,
                  debris_substeps: int = 4, threads: int = 0):
-        from destruction_sim.core import scene
-        from destruction_sim.core.threads import auto_threads
-        from destruction_sim.core.debris.sim import DebrisSim
-        from destruction_sim.core.dust.grid import Grid
-        from destruction_sim.core.dust.sim import DustSim
-        from destruction_sim.core.geometry import scene_geometry
         self.sim = sim = scene.build(cfg)
         self.geometry = scene_geometry(sim)
         r = sim.element_radius
@@ -41,9 +45,7 @@ class InProcess:
         self.threads = auto_threads(threads)   # debris and dust kernels (EDEM: cfg.threads)
         self.renderer = None
         if width and height:
-            from destruction_sim.render.camera import Camera
-            from destruction_sim.render.msg_frames import RENDER_DEFAULTS as D
-            from destruction_sim.render.renderer import Renderer
+            D = RENDER_DEFAULTS
             cam = Camera.frame_bounds(self.lo, self.hi, width / height, D["camera_azimuth_deg"],
                                       D["camera_elevation_deg"], D["fov_y_deg"])
             self.renderer = Renderer(width, height, cam)
@@ -66,7 +68,6 @@ class InProcess:
         return ev
 
     def render(self) -> np.ndarray:
-        from destruction_sim.render.renderer import DebrisFrame, DustFrame
         if self.renderer is None:
             raise RuntimeError("InProcess was built without a renderer (width, height = 0)")
         sim, s = self.sim, self.debris.state

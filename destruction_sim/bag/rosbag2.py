@@ -37,6 +37,7 @@ which only reads attributes).
 """
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import json
 import os
@@ -377,7 +378,6 @@ def definition_from_class(cls: Any) -> str:
 
 
 def _load_class(type_name: str):
-    import importlib
     pkg, ns, typ = split_type_name(type_name)
     return getattr(importlib.import_module(f"{pkg}.{ns}"), typ)
 

@@ -49,11 +49,13 @@ from __future__ import annotations
 
 import argparse
 import copy
+import ctypes
 import gc
 import importlib.util
 import json
 import math
 import os
+import pickle
 import platform
 import shutil
 import statistics
@@ -64,6 +66,7 @@ import time
 import traceback
 from pathlib import Path
 
+import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,7 +112,6 @@ def _reset_peak_rss():
     2048-element objects' allocations without any growth (0 B/element reported)."""
     gc.collect()
     try:
-        import ctypes
         ctypes.CDLL(None).malloc_trim(0)
     except (OSError, AttributeError):    # not glibc: growth may then be under-counted
         pass
@@ -124,8 +126,6 @@ def _peak_rss():
 
 # ----------------------------------------------------------------------------- machine
 def machine_info():
-    import numba
-
     cpu = platform.processor() or "?"
     try:
         for ln in Path("/proc/cpuinfo").read_text().splitlines():
@@ -147,7 +147,7 @@ def machine_info():
 # ----------------------------------------------------------------------------- the cores in one process
 def wall_ball_config(elements=N_PAPER):
     """wall_ball's SceneConfig with ``elements`` in the wall, same wall size and packing density."""
-    from destruction_sim.core import scene
+    from destruction_sim.core import scene  # deferred: the kernels load in seconds; dsim imports this module for its options
 
     cfg = scene.load_scene_file(WALL_BALL)
     wall = next(o for o in cfg.objects if o.name == "wall")
@@ -165,10 +165,10 @@ class Pipeline:
     the element count, screen and dust grid as parameters)."""
 
     def __init__(self, sim, width=640, height=360, dust_n=64, render=True, debris=True, dust=True):
-        from destruction_sim.core.debris.sim import DebrisSim
-        from destruction_sim.core.dust.grid import Grid
-        from destruction_sim.core.dust.sim import DustSim
-        from destruction_sim.core.geometry import scene_geometry
+        from destruction_sim.core.debris.sim import DebrisSim  # deferred: the kernels load in seconds; dsim imports this module for its options
+        from destruction_sim.core.dust.grid import Grid  # deferred: the kernels load in seconds; dsim imports this module for its options
+        from destruction_sim.core.dust.sim import DustSim  # deferred: the kernels load in seconds; dsim imports this module for its options
+        from destruction_sim.core.geometry import scene_geometry  # deferred: the kernels load in seconds; dsim imports this module for its options
 
         self.sim = sim
         r = sim.element_radius
@@ -181,8 +181,8 @@ class Pipeline:
         self.rend = None
         self.gl = None
         if render:
-            from destruction_sim.render.camera import Camera
-            from destruction_sim.render.renderer import Renderer
+            from destruction_sim.render.camera import Camera  # deferred: the kernels load in seconds; dsim imports this module for its options
+            from destruction_sim.render.renderer import Renderer  # deferred: the kernels load in seconds; dsim imports this module for its options
             self.rend = Renderer(width, height, Camera.frame_bounds(lo, hi, width / height, -60.0, 20.0))
             self.rend.set_geometry(self.geom, sim.springs, radii=r)
             self.gl = self.rend.gl_renderer
@@ -212,7 +212,7 @@ class Pipeline:
         t3 = time.perf_counter()
         t["dust"] = t3 - t2
         if self.rend is not None:
-            from destruction_sim.render.renderer import DebrisFrame, DustFrame
+            from destruction_sim.render.renderer import DebrisFrame, DustFrame  # deferred: the kernels load in seconds; dsim imports this module for its options
             s = self.debris.state if self.debris is not None else None
             self.rend.render(sim.positions, sim.orientations, active=sim.active,
                              debris=DebrisFrame(s.positions, s.orientations, s.sizes, s.source_elements)
@@ -249,7 +249,7 @@ class _Scenes:
         self._built = {}
 
     def get(self, n):
-        from destruction_sim.core import scene
+        from destruction_sim.core import scene  # deferred: the kernels load in seconds; dsim imports this module for its options
         if n not in self._built:
             t = time.perf_counter()
             sim = scene.build(wall_ball_config(n))
@@ -258,8 +258,8 @@ class _Scenes:
 
     def wall_packing(self, n=N_PAPER):
         """(Box, PackResult) of the wall: bench_edem.slab(2048) is this very box, radius and seed."""
-        from destruction_sim.core.packing import PackResult
-        from destruction_sim.core.scene import make_shape
+        from destruction_sim.core.packing import PackResult  # deferred: the kernels load in seconds; dsim imports this module for its options
+        from destruction_sim.core.scene import make_shape  # deferred: the kernels load in seconds; dsim imports this module for its options
 
         self.get(n)
         sim = self._built[n][0]
@@ -431,10 +431,6 @@ def bench_yade(quick):
 # ----------------------------------------------------------------------------- scaling
 def _scaling_worker(kind, n, quick, base_file):
     """One size in a fresh process (so that its peak RSS is its own): prints one JSON line."""
-    import pickle
-
-    import numba
-
     be = _load_bench("bench_edem")
     bdd = _load_bench("bench_debris_dust")
     repeats = 2 if quick else 3
@@ -480,8 +476,6 @@ def _worker_call(kind, n, quick, base_file):
 def bench_scaling(quick, tmp):
     """EDEM and debris per size in a fresh process each (peak RSS growth from the point just
     before the size's objects are made: VmHWM reset through /proc/self/clear_refs); dust here."""
-    import pickle
-
     bdd = _load_bench("bench_debris_dust")
     sizes = [2048, 16384] if quick else [2048, 16384, 131072, 1048576]
     base_file = os.path.join(tmp, "slab2048.pkl")

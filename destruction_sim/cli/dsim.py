@@ -26,46 +26,34 @@ import tempfile
 import time
 from pathlib import Path
 
-from .launcher import Launcher, describe_exit
+from destruction_sim.bag.reader import BagError, BagReader
+from destruction_sim.core import scene_files
+from destruction_sim.core.params import ConfigError
+
+from . import bench as bench_mod
+from . import warm as warm_mod
+from .errors import CliError
+from .launcher import Launcher, RemoteNamespace, describe_exit
+from .render_bag import cmd_render
+
+__all__ = ["CliError", "main", "parser", "resolve_scene"]
 
 DEFAULT_SCENE = "wall_ball"
 GRAPH_NODES = ("edem_node", "debris_node", "dust_node", "render_node", "bag_recorder")
 FRAME_RATE_DEFAULT = 60.0
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
 # ----------------------------------------------------------------------------- scenes
-def config_dirs() -> list[Path]:
-    dirs = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory("destruction_sim")) / "config")
-    except Exception:  # noqa: BLE001
-        pass
-    dirs.append(Path(__file__).resolve().parents[2] / "config")
-    return [d for d in dirs if d.is_dir()]
-
-
 def resolve_scene(scene: str) -> Path:
-    p = Path(scene)
-    if p.suffix in (".yaml", ".yml") or "/" in scene:
-        if not p.is_file():
-            raise CliError(f"scene file {scene} does not exist")
-        return p.resolve()
-    for d in config_dirs():
-        f = d / f"{scene}.yaml"
-        if f.is_file():
-            return f.resolve()
-    known = sorted({f.stem for d in config_dirs() for f in d.glob("*.yaml")})
-    raise CliError(f"unknown scene '{scene}' (built-in scenes: {', '.join(known) or 'none'}; "
-                   "or give a path to a params YAML file)")
+    """A built-in scene's name or a params YAML path -> its file (CliError if there is none)."""
+    try:
+        return Path(scene_files.resolve_scene(scene))
+    except ConfigError as e:
+        raise CliError(str(e)) from None
 
 
 def cmd_scenes(args) -> int:
-    from destruction_sim.core import scene as scene_mod
+    from destruction_sim.core import scene as scene_mod  # deferred: loads the numba kernels (seconds)
     scenes = scene_mod.list_scenes()
     items = scenes.items() if isinstance(scenes, dict) else scenes
     for name, desc in items:
@@ -75,11 +63,9 @@ def cmd_scenes(args) -> int:
 
 # ----------------------------------------------------------------------------- info / play
 def cmd_info(args) -> int:
-    from destruction_sim.bag.reader import BagReader
-    from destruction_sim.bag import reader as reader_mod
     try:
         info = BagReader(args.bag).info()
-    except reader_mod.BagError as e:
+    except BagError as e:
         raise CliError(str(e)) from None
     print(info.format() if hasattr(info, "format") else info)
     return 0
@@ -126,15 +112,15 @@ def check_out_dir(out: Path) -> None:
 
 def recorded_topics(nodes: list[str]) -> list[str]:
     """Every table topic published by one of ``nodes`` (acks are control traffic: not recorded)."""
-    from destruction_sim.nodes.qos import TOPICS
+    from destruction_sim.nodes.qos import TOPICS  # deferred: rclpy takes ~1 s to import
     return [t for t, spec in TOPICS.items() if spec.publisher in nodes]
 
 
 def cmd_run(args) -> int:
     scene_file = resolve_scene(args.scene)
     # Validate the scene before starting any process: a typo is reported here, in one line.
-    from destruction_sim.core import scene as scene_mod
-    from destruction_sim.nodes.edem_node import NODE_PARAMS
+    from destruction_sim.core import scene as scene_mod  # deferred: loads the numba kernels (seconds)
+    from destruction_sim.nodes.edem_node import NODE_PARAMS  # deferred: rclpy and the message types (~1 s)
     try:
         cfg = scene_mod.load_scene_file(scene_file, ignore=NODE_PARAMS)
     except (ValueError, KeyError, OSError) as e:
@@ -158,7 +144,6 @@ def cmd_run(args) -> int:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
         print("dsim: multi-host mode: discovery opened to the subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET); "
               f"{', '.join(args.multi_host)} run in their own network namespace", flush=True)
-        from .launcher import RemoteNamespace
         try:
             remote = RemoteNamespace.create(str(os.getpid()))
         except RuntimeError as e:
@@ -416,16 +401,13 @@ def parser() -> argparse.ArgumentParser:
     rr.add_argument("--png-every", type=int, default=0, metavar="N", help="also write every N-th frame as PNG")
     rr.add_argument("--compare", action="store_true",
                     help="check each image against the bag's /render/image (exit 1 if any differs)")
-    from .render_bag import cmd_render
     rr.set_defaults(func=cmd_render)
     s = sub.add_parser("scenes", help="the built-in scenes and what they show")
     s.set_defaults(func=cmd_scenes)
     w = sub.add_parser("warm", help="compile the numba kernels into their on-disk cache (setup.sh runs it)")
-    from . import warm as warm_mod
     warm_mod.add_arguments(w)
     w.set_defaults(func=warm_mod.run)
     b = sub.add_parser("bench", help="benchmarks: the paper's Table 1, Yade, scaling, the graph (bench.json, bench.md)")
-    from . import bench as bench_mod
     bench_mod.add_arguments(b)
     b.set_defaults(func=bench_mod.run)
     return ap

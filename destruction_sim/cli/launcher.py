@@ -26,13 +26,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ament_index_python.packages import get_package_prefix
+
 __all__ = ["Launcher", "NodeProcess", "executable_path", "describe_exit"]
 
 
 def executable_path(name: str) -> list[str]:
     """Command that starts console script ``name`` of destruction_sim, as ros2 run would."""
     try:
-        from ament_index_python.packages import get_package_prefix
         exe = Path(get_package_prefix("destruction_sim")) / "lib" / "destruction_sim" / name
         if exe.is_file() and os.access(exe, os.X_OK):
             return [str(exe)]

@@ -6,7 +6,7 @@ Contract
 states, spring breaks, broken-springs snapshots, debris states and dust grids of the bag,
 assembles frame k exactly as render_node does (springs broken in frames <= k, the debris
 and dust of frame k; a frame whose parts are missing is skipped) and draws it through
-``render.msg_frames.Drawer``, the node's own code path. The render settings come from the
+``messages.msg_frames.Drawer``, the node's own code path. The render settings come from the
 scene the recorder stored in the bag (MCAP metadata ``destruction_sim``, written by
 ``dsim run``) or from ``scene_yaml``; their render_node section, as the live node read it.
 Writes ``render.mp4``, ``contact_sheet.png`` and, with ``png_every``, ``frames/NNNNNN.png``.
@@ -21,6 +21,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
+from mcap.reader import make_reader
+
+from destruction_sim.bag.reader import BagReader
+from destruction_sim.messages import conversions as cv
+from destruction_sim.render.video import VideoWriter, contact_sheet, key_frame_indices, write_png
+
+from .errors import CliError
 
 __all__ = ["render_bag", "scene_from_bag"]
 
@@ -30,8 +38,7 @@ TOPICS = ("/edem/element_geometry", "/edem/element_states", "/edem/spring_breaks
 
 def scene_from_bag(bag: Path) -> str | None:
     """The scene YAML text ``dsim run`` stored in the bag, or None."""
-    from mcap.reader import make_reader
-    from destruction_sim.nodes.bag_recorder import SCENE_METADATA
+    from destruction_sim.nodes.bag_recorder import SCENE_METADATA  # deferred: rclpy (~1 s to import)
     for f in sorted(Path(bag).glob("*.mcap")) if Path(bag).is_dir() else [Path(bag)]:
         try:
             with open(f, "rb") as fh:
@@ -44,7 +51,6 @@ def scene_from_bag(bag: Path) -> str | None:
 
 
 def _render_params(scene_yaml: str) -> dict:
-    import yaml
     doc = yaml.safe_load(scene_yaml) or {}
     sec = doc.get("render_node", doc.get("/render_node", {})) or {}
     return dict(sec.get("ros__parameters", {}) or {})
@@ -56,13 +62,13 @@ def _stamp_ns(header) -> int:
 
 def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, compare: bool = False,
                video_fps: float = 30.0, progress=print) -> dict:
+    # deferred: rclpy and the message types take ~1 s to import; other dsim commands start without them
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
-    from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
-    from destruction_sim.bag.reader import BagReader
-    from destruction_sim.nodes import conversions as cv
-    from destruction_sim.render.msg_frames import Drawer, settings
-    from destruction_sim.render.video import VideoWriter, contact_sheet, key_frame_indices, write_png
+    from sensor_msgs.msg import Image  # deferred: as above
+    from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry,  # deferred: as above
+                                          ElementStates, SpringBreaks)
+    # deferred: the renderer and the dust kernels (numba) load in seconds
+    from destruction_sim.messages.msg_frames import Drawer, settings
 
     bag, out = Path(bag), Path(out_dir)
     text = scene_yaml if scene_yaml is not None else scene_from_bag(bag)
@@ -173,7 +179,6 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
 
 
 def cmd_render(args) -> int:
-    from .dsim import CliError
     scene = None
     if args.scene:
         try:

@@ -30,6 +30,10 @@ import sys
 import time
 from pathlib import Path
 
+from mcap.reader import make_reader
+
+from destruction_sim.bag.reader import BagReader
+
 ROOT = Path(__file__).resolve().parents[2]
 EVENT_TOPICS = ("/edem/spring_breaks", "/edem/element_fractures", "/dust/sources")
 # The recorder's MCAP writer keeps one chunk index per written chunk until the bag is closed
@@ -46,10 +50,10 @@ def _median(xs):
 
 
 def analyze(out: Path) -> dict:
+    # deferred: rclpy and the message types take ~1 s to import; check() and the CLI start without them
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
-    from destruction_sim_msgs.msg import ElementStates
-    from destruction_sim.bag.reader import BagReader
+    from sensor_msgs.msg import Image  # deferred: as above
+    from destruction_sim_msgs.msg import ElementStates  # deferred: as above
     out = Path(out)
     s = json.loads((out / "summary.json").read_text())
     rss = {}
@@ -77,7 +81,6 @@ def analyze(out: Path) -> dict:
     lat = sorted((k, (images[k] - states[k]) / 1e6) for k in images if k in states)
     chunks = 0
     try:
-        from mcap.reader import make_reader
         for f in sorted((out / "bag").glob("*.mcap")):
             with open(f, "rb") as fh:
                 summ = make_reader(fh).get_summary()

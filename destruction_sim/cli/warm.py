@@ -20,14 +20,17 @@ import argparse
 import sys
 import time
 
+from destruction_sim.core.params import ConfigError
+
 DEFAULT_SCENE = "fragile_wall_ball"
 
 
 def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int = 16, out=None) -> int:
     """Run ``scene`` in-process until its first fracture has been passed on to debris and
     dust. Returns the number of frames run; raises RuntimeError when none fractured."""
+    # deferred: the numba kernels load in seconds; dsim's other commands start without them
     from destruction_sim.core import scene as scene_mod
-    from destruction_sim.pipeline import InProcess
+    from destruction_sim.pipeline import InProcess  # deferred: as above
 
     out = sys.stdout if out is None else out    # (at call time: sys.stdout may have been replaced)
     t0 = time.perf_counter()
@@ -58,7 +61,6 @@ def add_arguments(parser):
 
 def run(args) -> int:
     """``dsim warm``: 0, or 2 with the reason on stderr (no fracture, unknown scene)."""
-    from destruction_sim.core.params import ConfigError
     try:
         warm(args.scene, args.max_frames)
     except (RuntimeError, ConfigError) as e:

@@ -54,7 +54,7 @@ import numpy as np
 def _spatial():
     """scipy.spatial, imported on first use: a node that finds the cells in the scene cache
     never pays its import (~0.5-1 s here)."""
-    import scipy.spatial
+    import scipy.spatial  # deferred: ~0.6 s to import, not needed when the cells come from the cache
 
     return scipy.spatial
 
@@ -257,7 +257,7 @@ def _interior_point(A, b, guess):
     """A point strictly inside {x : A x + b <= 0} (Chebyshev centre by linprog)."""
     if np.all(A @ guess + b < 0):
         return guess
-    from scipy.optimize import linprog
+    from scipy.optimize import linprog  # deferred: ~0.8 s to import, only for a cell with no obvious interior
     norm = np.linalg.norm(A, axis=1)
     res = linprog(np.array([0, 0, 0, -1.0]), A_ub=np.hstack([A, norm[:, None]]), b_ub=-b,
                   bounds=[(None, None)] * 3 + [(0, None)])
@@ -357,7 +357,7 @@ def _surface_groups(v, t, tol):
 
 def _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol):
     """Intersect a convex cell with the surface solid; returns (vertices, faces) like _convex_cell."""
-    import manifold3d as m3
+    import manifold3d as m3  # deferred: native library, only for non-convex surfaces
 
     # Triangulate the convex cell by its convex hull (always a closed, consistently
     # oriented mesh, even where tiny faces were dropped or near-coincident vertices
@@ -465,7 +465,7 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
             pn, pd = _surface_planes(sv, st, tol)
         surf_manifold = surf_normals = None
     else:
-        import manifold3d as m3
+        import manifold3d as m3  # deferred: native library, only for non-convex surfaces
 
         pad = 0.01 * diag
         pn = np.vstack([np.eye(3), -np.eye(3)])

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import cache
 from . import cells as cells_mod
 from . import shapes as shapes_mod
 
@@ -42,7 +43,6 @@ def object_geometry(sim, object_id: int) -> cells_mod.CellGeometry:
         global_ids = np.nonzero(inside)[0]
         local = pairs[inside] - sl.start
         planes = shape.planes() if getattr(shape, "is_convex", False) and hasattr(shape, "planes") else None
-        from . import cache
         conv = getattr(shape, "is_convex", None)
         ck = cache.key(centres, np.asarray(v, float), np.asarray(t), local, conv,
                        planes, cache.source_hash(cells_mod))
@@ -66,7 +66,6 @@ def object_geometry(sim, object_id: int) -> cells_mod.CellGeometry:
         v, t = shape.triangle_mesh(resolution=SPHERE_RESOLUTION)
     except TypeError:
         v, t = shape.triangle_mesh()
-    from . import cache
     ck = cache.key(centres, np.asarray(v, float), np.asarray(t), "rigid", cache.source_hash(cells_mod))
     g = cache.get_or_compute("cells", ck, lambda: cells_mod.compute_cells(centres, v, t, springs=None, convex=True))
     g.stats["spring_count"] = 0

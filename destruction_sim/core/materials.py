@@ -42,6 +42,8 @@ k_p = 3.5e5 N/m, which the stability check of ``edem.sim`` allows up to dt ~5.7e
 
 from __future__ import annotations
 
+import difflib
+
 BOND_SI_FACTOR = 39.7  # J kg^-1 m^0.5 per (kWh / short ton): W [J/kg] = 39.7 W_i / sqrt(R [m])
 
 _BASE_K = 3.5e5  # N/m, concrete pore spring (see module docstring)
@@ -82,8 +84,6 @@ def material_names() -> list[str]:
 def preset(name: str) -> dict:
     """A copy of the preset's values; unknown names raise KeyError naming the closest."""
     if name not in PRESETS:
-        import difflib
-
         close = difflib.get_close_matches(name, PRESETS, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise KeyError(f"unknown material {name!r}{hint} (known: {', '.join(material_names())})")

@@ -94,7 +94,7 @@ def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):
     if len(pos) < 5:
         e = np.array([(i, j) for i in range(len(pos)) for j in range(i + 1, len(pos))], np.int64)
     else:
-        from scipy.spatial import Delaunay  # here: a cached scene never needs scipy
+        from scipy.spatial import Delaunay  # deferred: ~0.6 s to import; a cached scene never needs scipy
 
         tri = Delaunay(pos, qhull_options="QJ Qbb Qc")
         s = tri.simplices
@@ -165,7 +165,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
     # statistics
     lo, h, dims, cs, ce, _ = _grid_arrays(pos, radius)
     K.relax_displacements(pos, rad, lo, h, dims, cs, ce, disp, mo, relax)
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # deferred: ~0.6 s to import; a cached scene never needs scipy
 
     pairs = cKDTree(pos).query_pairs(2.0 * radius, output_type="ndarray")
     ov = 2.0 * radius - np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)

@@ -17,9 +17,8 @@ from . import cache, packing
 from .edem import kernels as K
 from .edem.sim import EdemSim
 from .params import ConfigError, SceneConfig, make_material, parse_scene_dict, unflatten
+from .scene_files import config_dirs, resolve_scene, scene_path  # noqa: F401  (part of this module's API)
 from .shapes import Box, Cylinder, Sphere, TriangleMesh
-
-CONFIG_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "config"))
 
 
 def load_scene_file(path, node_name: str = "edem_node", ignore=()) -> SceneConfig:
@@ -50,34 +49,22 @@ def scene_from_params(flat: dict, name: str = "", base_dir: str = ".") -> SceneC
 
 
 def list_scenes(config_dir: str | None = None) -> dict:
-    """{scene name: one-line description} of the YAML scenes in ``config/``."""
-    d = config_dir or CONFIG_DIR
+    """{scene name: one-line description} of the built-in YAML scenes (``config_dirs``; the
+    first folder that has a name wins)."""
     out = {}
-    if not os.path.isdir(d):
-        return out
-    for fn in sorted(os.listdir(d)):
-        if not fn.endswith((".yaml", ".yml")):
+    for d in ([config_dir] if config_dir else config_dirs()):
+        if not os.path.isdir(d):
             continue
-        try:
-            cfg = load_scene_file(os.path.join(d, fn))
-        except (ConfigError, OSError):
-            continue
-        out[cfg.name] = cfg.description.strip().splitlines()[0] if cfg.description.strip() else ""
+        for fn in sorted(os.listdir(d)):
+            if not fn.endswith((".yaml", ".yml")):
+                continue
+            try:
+                cfg = load_scene_file(os.path.join(d, fn))
+            except (ConfigError, OSError):
+                continue
+            if cfg.name not in out:
+                out[cfg.name] = cfg.description.strip().splitlines()[0] if cfg.description.strip() else ""
     return out
-
-
-def scene_path(name: str, config_dir: str | None = None) -> str:
-    """Path of a built-in scene by name."""
-    d = config_dir or CONFIG_DIR
-    p = os.path.join(d, name + ".yaml")
-    if not os.path.isfile(p):
-        import difflib
-
-        names = list(list_scenes(d))
-        close = difflib.get_close_matches(name, names, n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise ConfigError("scene", f"unknown scene {name!r}{hint} (built-in: {', '.join(names)})")
-    return p
 
 
 def make_shape(o, base_dir: str = "."):

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import os
 
+import numba
+
 AUTO_MIN_CORES = 4   # cores at least for auto to use every numba thread
 
 
 def auto_threads(requested: int = 0) -> int:
-    import numba
-
     n = int(requested)
     if n < 0:
         raise ValueError(f"threads must be >= 0 (0 = auto), got {requested!r}")

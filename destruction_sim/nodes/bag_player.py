@@ -37,6 +37,7 @@ Contract
 """
 from __future__ import annotations
 
+import heapq
 import json
 import os
 import signal
@@ -50,7 +51,9 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
 
 from destruction_sim.bag.reader import BagReader
 from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
@@ -207,7 +210,6 @@ class BagPlayer(Node):
         self.clock_pub = None
         self._clock_floor = 0
         if self.publish_clock and not self.has_clock:
-            from rosgraph_msgs.msg import Clock
             self._Clock = Clock
             self.clock_pub = self.create_publisher(
                 Clock, self.remap.get(CLOCK_TOPIC, CLOCK_TOPIC),
@@ -378,7 +380,6 @@ class BagPlayer(Node):
 
     def _frame_of(self, topic: str, data: bytes):
         """The ``frame`` field of a message (None for types without one)."""
-        from rclpy.serialization import deserialize_message
         types = self.__dict__.setdefault("_types_by_topic", {})   # topic -> class with a frame, or None
         cls = types.get(topic, False)
         if cls is False:
@@ -405,7 +406,6 @@ class BagPlayer(Node):
         debris: a deadlock. A look-ahead of FRAME_LOOKAHEAD frames reorders by (frame, file
         order); messages without a frame go out with the newest frame seen before them.
         Yields (message, its frame or None), so the frame is read once."""
-        import heapq
         heap, seq, newest = [], 0, -1
         for m in msgs:
             f = self._frame_of(m.topic, m.data)

@@ -39,10 +39,12 @@ from datetime import datetime
 from pathlib import Path
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from destruction_sim.bag import rosbag2 as r2
@@ -76,7 +78,6 @@ def request_qos(offers: list, depth: int) -> QoSProfile:
 
 def _strings(node: Node, name: str, default: list[str], description: str) -> list[str]:
     """Declare a string-array parameter (an empty default would be typed as bytes)."""
-    from rcl_interfaces.msg import ParameterDescriptor
     p = node.declare_parameter(name, Parameter.Type.STRING_ARRAY,
                                ParameterDescriptor(description=description))
     v = p.value
@@ -261,7 +262,6 @@ class BagRecorder(Node):
         return on_message
 
     def _ack(self, data: bytes, cls) -> None:
-        from rclpy.serialization import deserialize_message
         try:
             msg = deserialize_message(data, cls)
             frame = int(msg.frame)

@@ -25,7 +25,9 @@ from rclpy.node import Node
 from destruction_sim_msgs.msg import (DebrisStates, DustSources, ElementFractures,
                                       ElementGeometry, ElementStates)
 
-from . import conversions as cv
+from destruction_sim.core.debris.sim import DebrisParams, DebrisSim, DustSources as DS
+from destruction_sim.messages import conversions as cv
+
 from .common import (FrameAcker, FrameGate, declare, declare_threads, run_node, stamp_seconds, use_threads,
                      write_report)
 from .qos import MODES, qos_for
@@ -36,7 +38,6 @@ FRACTURES = "/edem/element_fractures"
 class DebrisNode(Node):
     def __init__(self):
         super().__init__("debris_node")
-        from destruction_sim.core.debris.sim import DebrisParams, DebrisSim
         d = DebrisParams()
         mode = declare(self, "mode", "offline", "offline (acks each frame) or realtime", choices=MODES)
         p = DebrisParams(
@@ -138,7 +139,6 @@ class DebrisNode(Node):
 
 
 def _concat(a, b):
-    from destruction_sim.core.debris.sim import DustSources as DS
     return DS(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in
                 ("source_elements", "positions", "velocities", "masses", "fractions")))
 

@@ -18,7 +18,10 @@ from rclpy.node import Node
 
 from destruction_sim_msgs.msg import DebrisStates, DustGrid, DustSources, ElementGeometry
 
-from . import conversions as cv
+from destruction_sim.core.dust.grid import Grid
+from destruction_sim.core.dust.sim import DustParams, DustSim
+from destruction_sim.messages import conversions as cv
+
 from .common import (FrameAcker, FrameGate, declare, declare_threads, run_node, stamp_seconds, use_threads,
                      write_report)
 from .qos import MODES, qos_for
@@ -29,7 +32,6 @@ SOURCES = "/dust/sources"
 class DustNode(Node):
     def __init__(self):
         super().__init__("dust_node")
-        from destruction_sim.core.dust.sim import DustParams
         d = DustParams()
         mode = declare(self, "mode", "offline", "offline (acks each frame) or realtime", choices=MODES)
         self.resolution = declare(self, "resolution", 64, "cells along each axis of the cubic grid", 4, 512)
@@ -87,8 +89,6 @@ class DustNode(Node):
             self._make_sim(lo, hi, margin=0.0)
 
     def _make_sim(self, lo, hi, margin):
-        from destruction_sim.core.dust.grid import Grid
-        from destruction_sim.core.dust.sim import DustSim
         grid = Grid.fit_to_scene(lo, hi, resolution=self.resolution, margin=margin, floor_z=self.floor_height)
         self.sim = DustSim(grid, self.params)
         self.get_logger().info(f"dust grid {grid.dims} cells of {grid.cell_size:.4f} m from {grid.origin.tolist()}")

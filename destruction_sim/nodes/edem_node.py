@@ -41,7 +41,7 @@ from destruction_sim_msgs.msg import (ElementFractures, ElementGeometry, Element
                                       SpringBreaks)
 from destruction_sim_msgs.srv import SpawnImpactor
 
-from . import conversions as cv
+from destruction_sim.messages import conversions as cv
 from .common import Lockstep, ParameterError, declare, overrides, run_node, write_report
 from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 
@@ -579,10 +579,11 @@ def _unit_quat(q) -> tuple:
 
 
 def _resolve_scene(ref: str) -> Path:
-    from destruction_sim.cli.dsim import CliError, resolve_scene
+    from destruction_sim.core.scene_files import resolve_scene
+    from destruction_sim.core.params import ConfigError
     try:
-        return resolve_scene(ref)
-    except CliError as e:
+        return Path(resolve_scene(ref))
+    except ConfigError as e:
         raise ParameterError(f"parameter 'scene': {e}") from None
 
 

@@ -21,10 +21,12 @@ from sensor_msgs.msg import Image
 from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry, ElementStates,
                                       SpringBreaks)
 
-from . import conversions as cv
+from destruction_sim.messages import conversions as cv
+from destruction_sim.messages.msg_frames import RENDER_DEFAULTS, Drawer
+from destruction_sim.render.video import VideoWriter, contact_sheet, key_frame_indices, write_png
+
 from .common import FrameAcker, FrameGate, declare, run_node, write_report
 from .qos import MODES, qos_for
-from destruction_sim.render.msg_frames import RENDER_DEFAULTS, Drawer
 
 BREAKS = "/edem/spring_breaks"
 
@@ -158,7 +160,6 @@ class RenderNode(Node):
                 self.counts["/render/image"] += 1
             if self.video:
                 if self.writer is None:
-                    from destruction_sim.render.video import VideoWriter
                     self.writer = VideoWriter(self.video, fps=self.video_fps)
                 self.writer.write(img)
             if self.sheet:
@@ -179,7 +180,6 @@ class RenderNode(Node):
         if self.writer is not None:
             self.writer.close()
         if self.sheet and self.keep:
-            from destruction_sim.render.video import contact_sheet, key_frame_indices, write_png
             idx = key_frame_indices(len(self.keep), 8)
             write_png(self.sheet, contact_sheet([self.keep[i] for i in idx], columns=4))
         write_report(self.report_file, self.report())

@@ -26,18 +26,24 @@ render_node draws for frame k.
 """
 from __future__ import annotations
 
+import resource
 import sys
 import time
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
 
-from . import conversions as cv
+from destruction_sim.core.dust.sim import decode
+from destruction_sim.messages import conversions as cv
+from destruction_sim.render.markers import MeshState, debris_cloud, dust_cloud, element_markers_cdr
+from destruction_sim.render.renderer import RenderParams
+
 from .common import declare, run_node, steady_clock, write_report
 from .qos import qos_for
 
@@ -65,7 +71,6 @@ class VizNode(Node):
         self.reliable_inputs = declare(self, "reliable_inputs", True, "state inputs reliable keep_last(1) "
                                        "(false: best effort keep_last(1); large grids then arrive rarely)")
         self.report_file = declare(self, "report_file", "", "JSON report written at exit")
-        from destruction_sim.render.renderer import RenderParams
         rp = RenderParams()
         self.mesh_color = tuple(rp.mesh_color) + (1.0,)
         self.debris_color = tuple(rp.debris_color)
@@ -97,7 +102,6 @@ class VizNode(Node):
         self.pub_dust = self.create_publisher(PointCloud2, DUST, qos_for("view"))
         drop_old = qos_for("state", "realtime")              # best effort keep_last(1)
         if self.reliable_inputs:
-            from rclpy.qos import ReliabilityPolicy
             drop_old.reliability = ReliabilityPolicy.RELIABLE
         self.create_subscription(ElementGeometry, "/edem/element_geometry", self._on_geometry, qos_for("latched"))
         self.create_subscription(SpringBreaks, "/edem/spring_breaks", self._on_breaks, qos_for("event"))
@@ -111,7 +115,6 @@ class VizNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_geometry(self, msg: ElementGeometry) -> None:
-        from destruction_sim.render.markers import MeshState
         g, springs, radii, _masses, _oids = cv.geometry_from_msg(msg)
         old = self.intact
         self.mesh = MeshState(g, springs)
@@ -193,7 +196,6 @@ class VizNode(Node):
         if not self._breaks_in(k, int(msg.spring_breaks_in_frame)):
             self.waited_for_breaks += 1       # its breaks are still in flight: next tick
             return
-        from destruction_sim.render.markers import element_markers_cdr
         t0 = time.perf_counter()
         n = cv.check_count(msg, {"positions": 3, "orientations": 4, "active": 1})
         if n != self.mesh.n_elements:
@@ -221,7 +223,6 @@ class VizNode(Node):
         msg = self.latest[DEBRIS_IN]
         if msg is None or int(msg.frame) <= self.shown[DEBRIS_IN]:
             return
-        from destruction_sim.render.markers import debris_cloud
         t0 = time.perf_counter()
         n = cv.check_count(msg, {"positions": 3, "sizes": 1})
         out = debris_cloud(cv.get(msg, "positions", (n, 3)), cv.get(msg, "sizes"), stamp=msg.header.stamp,
@@ -236,8 +237,6 @@ class VizNode(Node):
         msg = self.latest[DUST_IN]
         if msg is None or int(msg.frame) <= self.shown[DUST_IN]:
             return
-        from destruction_sim.core.dust.sim import decode
-        from destruction_sim.render.markers import dust_cloud
         t0 = time.perf_counter()
         dims = tuple(int(x) for x in msg.dims)
         dens = decode(int(msg.encoding), float(msg.scale), cv.get(msg, "data"), dims)
@@ -262,7 +261,6 @@ class VizNode(Node):
         # a received frame that never became a /viz message (the elements' "unchanged" frames
         # are shown: their mesh is the latched one)
         dropped = {t: self.missed[t] + self.superseded[t] for t in self.received}
-        import resource
         ru = resource.getrusage(resource.RUSAGE_SELF)
         return {"published": dict(self.counts), "received": dict(self.received),
                 "cpu_s": round(ru.ru_utime + ru.ru_stime, 3), "wall_s": round(time.monotonic() - self._t0, 3),

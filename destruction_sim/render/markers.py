@@ -92,7 +92,7 @@ class MeshState:
 
 
 def _header(stamp=None, frame_id=FRAME_ID):
-    from std_msgs.msg import Header
+    from std_msgs.msg import Header  # deferred: render/ never needs ROS; only these builders make messages
     h = Header()
     h.frame_id = frame_id
     if stamp is not None:
@@ -101,7 +101,7 @@ def _header(stamp=None, frame_id=FRAME_ID):
 
 
 def _points(xyz):
-    from geometry_msgs.msg import Point
+    from geometry_msgs.msg import Point  # deferred: render/ never needs ROS; only these builders make messages
     return [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in xyz]
 
 
@@ -119,8 +119,8 @@ def element_markers(mesh: MeshState, positions, orientations, intact=None, activ
                     color=(0.72, 0.66, 0.58, 1.0), ns="elements", max_triangles: int = 20000,
                     frame_id: str = FRAME_ID, cull: bool = False):
     """MarkerArray: a DELETEALL marker, then TRIANGLE_LIST markers ids 0.. of <= max_triangles."""
-    from visualization_msgs.msg import Marker, MarkerArray
-    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray  # deferred: render/ never needs ROS; only these builders make messages
+    from std_msgs.msg import ColorRGBA  # deferred: as above
 
     corners = _kept_triangles(mesh, positions, orientations, intact, active, cull)
     out = MarkerArray()
@@ -225,7 +225,7 @@ def element_markers_cdr(mesh: MeshState, positions, orientations, intact=None, a
 
 
 def _cloud(fields, data: np.ndarray, stamp=None, frame_id: str = FRAME_ID):
-    from sensor_msgs.msg import PointCloud2, PointField
+    from sensor_msgs.msg import PointCloud2, PointField  # deferred: render/ never needs ROS; only these builders make messages
     msg = PointCloud2()
     msg.header = _header(stamp, frame_id)
     msg.height = 1

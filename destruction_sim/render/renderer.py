@@ -280,7 +280,7 @@ class Renderer:
 
     def __init__(self, width: int, height: int, camera: Optional[Camera] = None,
                  params: Optional[RenderParams] = None, ctx=None):
-        import moderngl
+        import moderngl  # deferred: GL only here; markers and viz_node use the mesh code without it
 
         self.width, self.height = int(width), int(height)
         self.camera = camera
@@ -452,9 +452,10 @@ class Renderer:
     def canonical_relative(g, ve, rel, owners):
         """Copies of one geometric vertex (same sharing set, within the cells' tolerance) take
         their per-element offsets from the copy with the smallest index."""
+        # deferred: scipy.sparse and scipy.spatial take ~1 s to import; only set_geometry needs them
         from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-        from scipy.spatial import cKDTree
+        from scipy.sparse.csgraph import connected_components  # deferred: as above
+        from scipy.spatial import cKDTree  # deferred: as above
 
         wv = g.world_vertices()
         nv = len(wv)

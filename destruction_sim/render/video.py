@@ -145,7 +145,7 @@ def find_ffmpeg(explicit: Optional[str] = None) -> str:
     if exe:
         return exe
     try:
-        import imageio_ffmpeg  # optional
+        import imageio_ffmpeg  # deferred: optional wheel, only where no ffmpeg is installed
         return imageio_ffmpeg.get_ffmpeg_exe()
     except Exception as e:  # noqa: BLE001
         raise FileNotFoundError("no ffmpeg: install Debian ffmpeg or the imageio-ffmpeg wheel") from e

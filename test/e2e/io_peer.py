@@ -18,7 +18,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from destruction_sim.nodes import conversions as cv
+from destruction_sim.messages import conversions as cv
 from destruction_sim_msgs.msg import ElementStates
 from destruction_sim_msgs.srv import SpawnImpactor
 

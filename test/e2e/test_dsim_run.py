@@ -157,7 +157,7 @@ def test_replayed_fractures_give_the_same_debris_and_dust(run_dir, tmp_path):
     from rclpy.serialization import deserialize_message
     from destruction_sim.bag.reader import BagReader
     from destruction_sim.core.debris.sim import DebrisSim
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     from destruction_sim_msgs.msg import ElementFractures, ElementGeometry
     out, _ = run_dir
     live = summary(out)

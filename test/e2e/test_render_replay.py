@@ -6,7 +6,7 @@ inputs only (not the recorded images) into a fresh render_node with the scene's
 parameters (the player waits for its READY and its subscriptions before the first
 message, then holds each frame for its ack); a recorder takes the images it publishes.
 Every live frame must come back, byte for byte (same messages, same drawing code:
-render/msg_frames.Drawer, same llvmpipe).
+messages/msg_frames.Drawer, same llvmpipe).
 """
 import json
 import os

@@ -62,13 +62,13 @@ def live(tmp_path_factory):
 
 
 def _geometry(msgs):
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     g, springs, *_ = cv.geometry_from_msg(msgs["/edem/element_geometry"][0])
     return g, springs
 
 
 def _intact_at(msgs, n_springs, frame):
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     intact = np.ones(n_springs, bool)
     for b in msgs["/edem/spring_breaks"]:
         if b.frame <= frame:
@@ -107,7 +107,7 @@ def test_the_run_records_what_viz_node_published_and_the_lockstep_ignores_it(liv
 
 
 def test_element_markers_are_the_eq8_mesh_of_their_frame(live):
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     from destruction_sim.render.markers import MeshState
     _, _, msgs = live
     g, springs = _geometry(msgs)
@@ -132,7 +132,7 @@ def test_element_markers_are_the_eq8_mesh_of_their_frame(live):
 
 def test_debris_cloud_has_one_point_per_debris(live):
     from sensor_msgs.msg import PointField
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     from destruction_sim.render.markers import read_cloud
     _, _, msgs = live
     debris = {stamp_ns(m): m for m in msgs["/debris/states"]}
@@ -154,7 +154,7 @@ def test_debris_cloud_has_one_point_per_debris(live):
 def test_dust_cloud_is_the_cells_above_the_threshold(live):
     from sensor_msgs.msg import PointField
     from destruction_sim.core.dust.sim import decode
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     from destruction_sim.render.markers import read_cloud
     _, _, msgs = live
     grids = {stamp_ns(m): m for m in msgs["/dust/grid"]}
@@ -180,7 +180,7 @@ def test_a_replayed_bag_gives_viz_messages_of_every_cell_face(live, tmp_path):
     """From a bag: the inputs played (at 1/4 speed) into a fresh viz_node (culling off, 20 Hz) give markers
     whose triangle count is that of the faces of the active elements, from the geometry."""
     from conftest import next_domain_id
-    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.messages import conversions as cv
     out, _, msgs = live
     rec = tmp_path / "viz_bag"
     topics = "[" + ",".join(f"'{t}'" for t in INPUTS) + "]"

@@ -7,7 +7,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial import Delaunay
 
 from destruction_sim.core.cells import compute_cells
-from destruction_sim.nodes import conversions as cv
+from destruction_sim.messages import conversions as cv
 from destruction_sim.nodes.edem_node import element_geometry_msg, validate_spawn
 from destruction_sim.nodes.qos import markdown_table
 from destruction_sim_msgs.msg import ElementGeometry

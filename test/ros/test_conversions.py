@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from destruction_sim.nodes import conversions as cv
+from destruction_sim.messages import conversions as cv
 from destruction_sim_msgs.msg import DustGrid, ElementStates
 
 

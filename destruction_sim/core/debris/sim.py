@@ -38,6 +38,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from .. import laws
+from ..validate import array
 from . import kernels
 from .state import DebrisState
 
@@ -132,7 +133,6 @@ class DebrisSim:
         orientations (K,4) quaternions x y z w (default identity);
         density (K,) or scalar kg/m^3 (drag of a piece; default params.density).
         """
-        from destruction_sim.core.validate import array
         p = self.params
         el = array("fracture elements", np.asarray(elements).reshape(-1), (-1,), lo=0, dtype=np.int64)
         k = len(el)

@@ -89,11 +89,13 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
 """
 from __future__ import annotations
 
+import time as _t
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
 
+from ..validate import array
 from . import kernels as K
 from .grid import Grid
 
@@ -293,7 +295,6 @@ class DustSim:
         """Inject dust: masses (K,) kg at positions (K,3) m with velocities (K,3) m/s.
 
         Points outside the grid go to the nearest cell (clamped)."""
-        from destruction_sim.core.validate import array
         m = array("dust source masses", np.asarray(masses, dtype=float).reshape(-1), (-1,), lo=0.0)
         k = len(m)
         pos = array("dust source positions", positions, (k, 3)) if k else np.zeros((0, 3))
@@ -381,8 +382,6 @@ class DustSim:
         return phi
 
     def step(self, dt: float):
-        import time as _t
-
         p = self.params
         g = self.grid
         h = g.cell_size

@@ -13,7 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from destruction_sim.nodes import conversions as cv
+from destruction_sim.core.dust.sim import decode
+from destruction_sim.render.camera import Camera
+from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer
+
+from . import conversions as cv
 
 __all__ = ["RENDER_DEFAULTS", "settings", "Drawer"]
 
@@ -59,8 +63,6 @@ class Drawer:
 
     def set_geometry(self, msg) -> None:
         """(Re)load the cell meshes; springs appended by a spawn keep the old ones' state."""
-        from destruction_sim.render.camera import Camera
-        from destruction_sim.render.renderer import Renderer
         g, springs, radii, _masses, _oids = cv.geometry_from_msg(msg)
         st = self.st
         w, h = int(st["width"]), int(st["height"])
@@ -103,7 +105,6 @@ class Drawer:
         return self.intact
 
     def draw(self, states, intact, debris_msg=None, dust_msg=None) -> np.ndarray:
-        from destruction_sim.render.renderer import DebrisFrame, DustFrame
         n = cv.check_count(states, {"positions": 3, "orientations": 4, "active": 1})
         debris = dust = None
         if debris_msg is not None and debris_msg.count:
@@ -112,7 +113,6 @@ class Drawer:
                                  cv.get(d, "sizes"), cv.get(d, "source_elements"))
         if dust_msg is not None:
             g = dust_msg
-            from destruction_sim.core.dust.sim import decode
             dims = tuple(int(x) for x in g.dims)
             dens = decode(int(g.encoding), float(g.scale), cv.get(g, "data"), dims)
             detail = None

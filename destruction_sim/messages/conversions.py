@@ -27,6 +27,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from destruction_sim.core.cells import CellGeometry
+
 __all__ = ["ConversionError", "put", "get", "field_typecode", "check_count"]
 
 
@@ -128,7 +130,6 @@ def check_count(msg: Any, layout: dict[str, int], count_field: str = "count") ->
 def geometry_from_msg(msg):
     """``ElementGeometry`` message -> ``core.cells.CellGeometry`` (float64 copies) plus
     ``(spring_elements (S,2) int64, radii (N,), masses (N,), object_ids (N,))``."""
-    from destruction_sim.core.cells import CellGeometry
     n = int(msg.element_count)
     check = {"object_ids": 1, "radii": 1, "masses": 1, "initial_positions": 3, "cell_volumes": 1}
     check_count(msg, check, "element_count")
