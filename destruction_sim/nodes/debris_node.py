@@ -1,6 +1,7 @@
 """debris_node: fine debris and dust sources from element fractures (Sect. 3.2, 3.3).
 
-Thin: messages -> ``core.debris.DebrisSim`` -> messages.
+Thin: messages -> ``core.coupling.couple_fractures`` (the coupling ``pipeline.InProcess`` runs
+too) and ``core.debris.DebrisSim`` -> messages.
 
 Subscribes /edem/element_geometry (latched: cell face normals, masses, radii),
 /edem/element_fractures (events) and /edem/element_states (the frame marker: it says
@@ -15,7 +16,6 @@ debris spawned before the restart is gone (counted as the gap in the report).
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -25,6 +25,7 @@ from rclpy.node import Node
 from destruction_sim_msgs.msg import (DebrisStates, DustSources, ElementFractures,
                                       ElementGeometry, ElementStates)
 
+from destruction_sim.core.coupling import Fractures, couple_fractures, element_densities
 from destruction_sim.core.debris.sim import DebrisParams, DebrisSim, DustSources as DS
 from destruction_sim.messages import conversions as cv
 
@@ -80,8 +81,7 @@ class DebrisNode(Node):
 
     def _on_geometry(self, msg: ElementGeometry) -> None:
         self.geometry, _springs, radii, masses, _oids = cv.geometry_from_msg(msg)
-        vol = 4.0 / 3.0 * math.pi * np.maximum(radii, 1e-12) ** 3
-        self.density = masses / vol
+        self.density = element_densities(masses, radii)
         self.get_logger().info(f"geometry: {msg.element_count} elements")
         waiting, self._waiting = self._waiting, []
         for m in waiting:
@@ -106,10 +106,7 @@ class DebrisNode(Node):
                 continue
             self.received["fractures"] += 1
             self.received["fracture_records"] += n
-            src = self.sim.spawn_from_fractures(
-                el, cv.get(fm, "positions", (-1, 3)), cv.get(fm, "velocities", (-1, 3)), cv.get(fm, "masses"),
-                cv.get(fm, "r_max"), cv.get(fm, "r_dust"), cv.get(fm, "gs_modulus"), cells=self.geometry,
-                orientations=cv.get(fm, "orientations", (-1, 4)), density=self.density[el])
+            src = couple_fractures(self.sim, fractures_from_msg(fm), self.geometry, self.density)
             dust = src if dust is None else _concat(dust, src)
         if self.last_stamp is not None and t > self.last_stamp:
             dt = (t - self.last_stamp) / self.substeps
@@ -136,6 +133,13 @@ class DebrisNode(Node):
 
     def close(self) -> None:
         write_report(self.report_file, self.report())
+
+
+def fractures_from_msg(fm: ElementFractures) -> Fractures:
+    """An ElementFractures message as the coupling's batch (views of the message's buffers)."""
+    return Fractures(np.array(cv.get(fm, "elements"), dtype=np.int64), cv.get(fm, "positions", (-1, 3)),
+                     cv.get(fm, "velocities", (-1, 3)), cv.get(fm, "masses"), cv.get(fm, "r_max"),
+                     cv.get(fm, "r_dust"), cv.get(fm, "gs_modulus"), cv.get(fm, "orientations", (-1, 4)))
 
 
 def _concat(a, b):
