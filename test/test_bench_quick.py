@@ -1,4 +1,4 @@
-"""`dsim bench --quick` (destruction_sim/cli/bench.py) produces every key of bench.json with
+"""`dsim bench --quick` (destruction_sim/bench/suite.py) produces every key of bench.json with
 sane values: positive and finite; no section errored. No timing thresholds: the figures of a
 shared test machine mean nothing; this checks the harness. Runs in a private network
 namespace because the graph and start-up sections start nodes."""

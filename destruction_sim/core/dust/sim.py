@@ -32,7 +32,7 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   (``kernels.DENSITY_FLOOR``) are set to 0 and counted in ``mass_flushed``: the
   upwind tails of a front otherwise decay into float32 subnormals, which made
   the substeps 3x slower.  Cost grows with the Courant
-  number (substeps in bench/bench_debris_dust.py: 1 at 32^3, 3 at 64^3, 8 at 128^3).
+  number (substeps in bench.bench_debris_dust: 1 at 32^3, 3 at 64^3, 8 at 128^3).
   'semi_lagrangian' advects the density like the detail fields (trilinear, or
   MacCormack).  That is not conservative: trilinear interpolation error
   ~ h^2 f(1-f) q''/8 does not integrate to zero when the fractional offset f
@@ -57,7 +57,7 @@ Choices where the paper is open (it only cites [14] and adds animated noise [21]
   forward float32, inverse float64), else pocketfft.  All solve the
   projection to float32 rounding, no iteration count to tune.  Residual =
   max|div| * dt after the projection (dimensionless, the fraction of a cell
-  volume created per step), at 64^3 in bench/bench_debris_dust.py (200 jets,
+  volume created per step), at 64^3 in bench.bench_debris_dust (200 jets,
   median of 30 steps): 3.2e-7 default (max|div| h / max|u| 1.4e-7), 7.7e-7
   fft3, 8.1e-7 tridiagonal with pocketfft x/y; random velocity fields at
   24^3: max|div| after / before 2.4e-7..4.4e-7.  ``max_divergence`` (1/s) and

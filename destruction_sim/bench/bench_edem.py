@@ -1,8 +1,8 @@
 """EDEM benchmark: element-substeps per second and memory per element.
 
-    .venv/bin/python bench/bench_edem.py                 # 128 .. 2048, 16k, 128k, 1M
-    .venv/bin/python bench/bench_edem.py --max-n 200000  # skip 1M
-    .venv/bin/python bench/bench_edem.py --yade          # also the Yade comparison (needs `yade`)
+    .venv/bin/python -m destruction_sim.bench.bench_edem                 # 128 .. 2048, 16k, 128k, 1M
+    .venv/bin/python -m destruction_sim.bench.bench_edem --max-n 200000  # skip 1M
+    .venv/bin/python -m destruction_sim.bench.bench_edem --yade          # also the Yade comparison (needs `yade`)
 
 Sizes 128..2048: a concrete slab of N elements (r = 0.017 m, the paper's wall proportions,
 packed by packing.fill) standing on the floor under gravity. 16k / 128k / 1M: copies of
@@ -15,7 +15,7 @@ arrays (EdemSim.memory_bytes). Threads: numba's default (all cores) and 1.
 
 --yade: the 2048-element wall_ball scene (wall + rigid ball at 20 m/s, impact included)
 for the same number of substeps, same dt and the same sphere positions, in our code and
-in Yade (bench/yade_wall.py, Yade's bonded-sphere law) on this machine.
+in Yade (yade_wall.py here, Yade's bonded-sphere law) on this machine.
 """
 
 from __future__ import annotations
@@ -27,16 +27,13 @@ import sys
 import tempfile
 import time
 
+import numba
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-import numba  # noqa: E402
-
-from destruction_sim.core import packing, params, scene  # noqa: E402
-from destruction_sim.core.edem.sim import EdemSim  # noqa: E402
-from destruction_sim.core.packing import PackResult  # noqa: E402
-from destruction_sim.core.shapes import Box  # noqa: E402
+from destruction_sim.core import packing, params, scene
+from destruction_sim.core.edem.sim import EdemSim
+from destruction_sim.core.packing import PackResult
+from destruction_sim.core.shapes import Box
 
 R = 0.017
 DT = 1.0 / 30000.0

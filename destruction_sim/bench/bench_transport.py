@@ -1,7 +1,7 @@
 """Transport rate of ElementStates between two processes (DDS on this machine).
 
     . tools/env.sh
-    unshare -n -- bash -c 'ip link set lo up && python bench/bench_transport.py'
+    unshare -n -- bash -c 'ip link set lo up && python -m destruction_sim.bench.bench_transport'
 
 For each element count (2048, 100 000) and each Fast DDS builtin transport setting
 (DEFAULT: shared memory 512 KiB segment + UDP; LARGE_DATA: shared memory + TCP for
@@ -19,16 +19,21 @@ import sys
 import time
 
 import numpy as np
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+
+from destruction_sim_msgs.msg import ElementStates
+
+from destruction_sim.messages import conversions as cv
 
 
+PEER = [sys.executable, "-m", "destruction_sim.bench.bench_transport", "--peer"]   # a child process per side
 ACK_WINDOW = 7   # messages in flight at most (< the QoS depth 8)
 
 
 def peer(role: str, n: int, count: int) -> None:
-    import rclpy
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from destruction_sim.messages import conversions as cv
-    from destruction_sim_msgs.msg import ElementStates
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=8, reliability=ReliabilityPolicy.RELIABLE)
     rclpy.init()
     node = rclpy.create_node(f"bench_{role}")
@@ -45,7 +50,6 @@ def peer(role: str, n: int, count: int) -> None:
         while pub.get_subscription_count() == 0:
             rclpy.spin_once(node, timeout_sec=0.05)
         time.sleep(0.5)
-        from rclpy.duration import Duration
         for k in range(count + 20):
             msg.frame = k
             pub.publish(msg)
@@ -57,7 +61,6 @@ def peer(role: str, n: int, count: int) -> None:
                 pub.wait_for_all_acked(Duration(seconds=30))
         time.sleep(2.0)
     else:
-        from rclpy.serialization import serialize_message
         got = []
         size = {}
 
@@ -84,9 +87,9 @@ def run_case(n: int, count: int, transport: str, domain: int) -> dict:
         env["FASTDDS_BUILTIN_TRANSPORTS"] = transport
     else:
         env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
-    sub = subprocess.Popen([sys.executable, __file__, "--peer", "sub", str(n), str(count)], env=env,
+    sub = subprocess.Popen(PEER + ["sub", str(n), str(count)], env=env,
                            stdout=subprocess.PIPE, text=True)
-    pub = subprocess.Popen([sys.executable, __file__, "--peer", "pub", str(n), str(count)], env=env)
+    pub = subprocess.Popen(PEER + ["pub", str(n), str(count)], env=env)
     out, _ = sub.communicate(timeout=300)
     pub.wait(timeout=60)
     r = json.loads(out.strip().splitlines()[-1])

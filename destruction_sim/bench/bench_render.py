@@ -1,7 +1,7 @@
 """Frame-time benchmark of the renderer (the paper's Table 1a resolutions) on whatever GL the
 EGL context gives (Mesa llvmpipe on the CPU here).
 
-Usage: python bench/bench_render.py [--frames N] [--sizes 320x180,640x360,...] [--debris D]
+Usage: python -m destruction_sim.bench.bench_render [--frames N] [--sizes 320x180,640x360,...] [--debris D]
                                     [--dust N] [--no-detail] [--json out.json]
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
@@ -23,11 +23,9 @@ import numpy as np
 from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from destruction_sim.core.cells import compute_cells  # noqa: E402
-from destruction_sim.render.camera import Camera  # noqa: E402
-from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer, RenderParams  # noqa: E402
+from destruction_sim.core.cells import compute_cells
+from destruction_sim.render.camera import Camera
+from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer, RenderParams
 
 PASSES = ("upload", "meshes", "debris", "dust_light", "dust", "readback")
 

@@ -1,7 +1,7 @@
 """The node graph against the same cores in one process, on wall_ball (offline).
 
     . tools/env.sh
-    unshare -n -- bash -c 'ip link set lo up && python bench/bench_graph.py --frames 30'
+    unshare -n -- bash -c 'ip link set lo up && python -m destruction_sim.bench.bench_graph --frames 30'
 
 In-process: EdemSim.advance_frame -> DebrisSim spawn + step -> DustSim sources + step ->
 Renderer.render, one frame after the other (what the nodes do, without messages).
@@ -22,13 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from destruction_sim.core import scene
+from destruction_sim.pipeline import InProcess
+
+from .suite import dsim_command
 
 
 def in_process(frames: int, width: int, height: int, render: bool) -> dict:
-    from destruction_sim.core import scene
-    from destruction_sim.pipeline import InProcess
-    p = InProcess(scene.load_scene_file(ROOT / "config" / "wall_ball.yaml"), *((width, height) if render else (0, 0)))
+    p = InProcess(scene.load_scene_file(scene.scene_path("wall_ball")), *((width, height) if render else (0, 0)))
     times = []
     for k in range(frames + 1):
         t0 = time.perf_counter()
@@ -43,8 +44,7 @@ def in_process(frames: int, width: int, height: int, render: bool) -> dict:
 
 def graph(frames: int, render: bool) -> dict:
     out = Path(tempfile.mkdtemp(prefix="bench_graph_")) / "run"
-    exe = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "dsim"
-    cmd = [str(exe), "run", "wall_ball", "--frames", str(frames), "--out", str(out)]
+    cmd = dsim_command() + ["run", "wall_ball", "--frames", str(frames), "--out", str(out)]
     if not render:
         cmd.append("--no-render")
     subprocess.run(cmd, check=True, capture_output=True, text=True, env=dict(os.environ, ROS_DOMAIN_ID="97"))

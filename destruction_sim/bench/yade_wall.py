@@ -1,6 +1,7 @@
-"""Yade reference for the wall_ball scene (run by bench/bench_edem.py and dsim bench, or by hand):
+"""Yade reference for the wall_ball scene (run by bench_edem and dsim bench, or by hand; a
+script for Yade's interpreter, never imported by destruction_sim):
 
-    yade -n -j 2 -x bench/yade_wall.py POSITIONS.txt [STEPS] [DT] [noball] [pairs=PAIRS.txt]
+    yade -n -j 2 -x yade_wall.py POSITIONS.txt [STEPS] [DT] [noball] [pairs=PAIRS.txt]
 
 POSITIONS.txt: one "x y z r" line per element (written from our own packing of the
 2048-element wall, so both codes simulate the same spheres). PAIRS.txt: one "a b" line per

@@ -1,7 +1,7 @@
 """Step-time benchmark of the dust grid (32^3, 64^3, 128^3) and debris (1e4, 1e6 particles),
 plus the one-off Voronoi cell computation for the paper's 2048-element wall.
 
-Usage: python bench/bench_debris_dust.py [--steps N] [--repeats R] [--threads 1,2]
+Usage: python -m destruction_sim.bench.bench_debris_dust [--steps N] [--repeats R] [--threads 1,2]
        [--dust-only] [--json out.json]
 Dust: median step time of N steps after a 3-step warm-up (numba compile excluded), the
 median over R repeats (each a fresh sim), with the projection residual (max |div| * dt after
@@ -19,12 +19,14 @@ import os
 import sys
 import time
 
+import numba
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from destruction_sim.core.debris import DebrisParams, DebrisSim  # noqa: E402
-from destruction_sim.core.dust import DustParams, DustSim, Grid  # noqa: E402
+from destruction_sim.core.cells import compute_cells
+from destruction_sim.core.debris import DebrisParams, DebrisSim
+from destruction_sim.core.dust import DustParams, DustSim, Grid
+from destruction_sim.core.dust import kernels as K
+from destruction_sim.core.dust import sim as S
 
 DT = 1 / 60          # s, step
 N_SOURCES = 200      # dust sources injected once, 1e-4 kg each, velocities N(0, 3 m/s)
@@ -79,8 +81,6 @@ def bench_dust_repeated(n, steps, detail, repeats, **kw):
 def kernel_profile(n, steps, detail=True, **kw):
     """Per-kernel time of one step (ms, median over the steps): every kernels.* call and the
     pocketfft transforms wrapped with a timer (a separate run: the wrappers cost ~us each)."""
-    from destruction_sim.core.dust import kernels as K
-    from destruction_sim.core.dust import sim as S
 
     acc = {}
     saved = {}
@@ -143,7 +143,6 @@ def bench_debris(n, steps):
 
 
 def bench_cells(n=2048):
-    from destruction_sim.core.cells import compute_cells
 
     lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 0.08])
     v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
@@ -167,7 +166,6 @@ def main():
     ap.add_argument("--dust-only", action="store_true")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    import numba
 
     threads = [int(x) for x in args.threads.split(",") if x] or [numba.get_num_threads()]
     out = {"cpu_count": os.cpu_count(), "dust": [], "debris": [], "profiles": []}
