@@ -27,10 +27,10 @@ k_p = 3.5e5 N/m, which the stability check of ``edem.sim`` allows up to dt ~5.7e
   unstable long before the spring did (measured), and impacts must still propagate.
 - density: handbook values (concrete 2400, brick 1900, granite 2700, glass 2500, steel
   7850 kg/m^3).
-- work_index (Bond, kWh per short ton): granite 14.4 (Bond's tables, via NOTES.md);
-  concrete 12.0 and brick 11.0 (NOTES: "roughly 10-15, no firm source": we take the
+- work_index (Bond, kWh per short ton): granite 14.4 (Bond's tables, via docs/paper_notes.md);
+  concrete 12.0 and brick 11.0 (the notes: "roughly 10-15, no firm source": we take the
   middle, brick a little softer); glass 12.3 (Bond's tables list glass ~12.3; quoted in
-  comminution handbooks). C_B = 39.7 W_i J kg^-1 m^0.5 (NOTES.md), times c_b_scale.
+  comminution handbooks). C_B = 39.7 W_i J kg^-1 m^0.5 (docs/paper_notes.md), times c_b_scale.
   With physical C_B an element of r = 0.017 m shatters only above ~4 kJ/kg, which the
   softened springs (break energy ~0.1 J per spring) never store: scenes that want
   element fracture scale C_B down and say so in their description.
@@ -57,11 +57,11 @@ PRESETS: dict[str, dict] = {
     "concrete": dict(
         density=2400.0, k_cn=_k(30), eta_cn=15.0, eta_ct=5.0, k_p=_k(30), eta_p=15.0,
         break_strain=0.03, break_angle=0.25, work_index=12.0, c_b_scale=1.0, gs_modulus=0.7, r_dust=1.0e-6,
-        source="E 30 GPa, density 2400; W_i 12 (NOTES: 10-15); see materials.py docstring"),
+        source="E 30 GPa, density 2400; W_i 12 (paper notes: 10-15); see materials.py docstring"),
     "brick": dict(
         density=1900.0, k_cn=_k(15), eta_cn=12.0, eta_ct=4.0, k_p=_k(15), eta_p=12.0,
         break_strain=0.025, break_angle=0.22, work_index=11.0, c_b_scale=1.0, gs_modulus=0.7, r_dust=1.0e-6,
-        source="E 15 GPa, density 1900; W_i 11 (NOTES: 10-15); see materials.py docstring"),
+        source="E 15 GPa, density 1900; W_i 11 (paper notes: 10-15); see materials.py docstring"),
     "granite": dict(
         density=2700.0, k_cn=_k(50), eta_cn=18.0, eta_ct=6.0, k_p=_k(50), eta_p=18.0,
         break_strain=0.035, break_angle=0.3, work_index=14.4, c_b_scale=1.0, gs_modulus=0.7, r_dust=1.0e-6,

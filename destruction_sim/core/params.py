@@ -115,7 +115,7 @@ class MaterialParams:
 
     @property
     def bond_c_b(self) -> float:
-        """C_B of eq. (4) in J kg^-1 m^0.5, for W_I per unit mass (NOTES.md)."""
+        """C_B of eq. (4) in J kg^-1 m^0.5, for W_I per unit mass (docs/paper_notes.md)."""
         if self.c_b is not None:
             return float(self.c_b)
         return _materials.BOND_SI_FACTOR * self.work_index * self.c_b_scale

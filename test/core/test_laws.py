@@ -33,7 +33,7 @@ def test_bond_constant_conversion_matches_engineering_units():
         w_kwh = laws.bond_work_kwh_per_short_ton(w_i, p80_m * 1e6)
         w_si = w_kwh * 3.6e6 / 907.18474
         assert c_b / np.sqrt(p80_m) == pytest.approx(w_si, rel=1e-12)
-    # NOTES.md: an element of r = 0.017 m of granite shatters only above ~4.4 kJ/kg
+    # docs/paper_notes.md: an element of r = 0.017 m of granite shatters only above ~4.4 kJ/kg
     assert laws.bond_energy_for_size(0.017, c_b) == pytest.approx(4383.0, rel=1e-3)
     assert laws.bond_r_max(laws.bond_energy_for_size(0.017, c_b), c_b) == pytest.approx(0.017)
 
