@@ -8,6 +8,10 @@
   no DDS packet can reach any other address. (``./dsim test`` also runs the whole suite
   inside one such namespace.)
 * Scene cache: ``DSIM_CACHE_DIR`` is a fresh directory per session (unless set).
+* Hypothesis: the ``ci`` profile by default, derandomized and without the example database,
+  so a commit passes or fails the same way on every run and every machine;
+  ``--hypothesis-profile=explore`` runs many random examples (failures are kept in
+  .hypothesis/ and replayed next time), ``--hypothesis-seed=N`` one reproducible random run.
 """
 from __future__ import annotations
 
@@ -15,13 +19,20 @@ import itertools
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from harness import netns_cmd, run_in_netns  # noqa: F401  (re-exported for tests)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, max_examples=1000)
+settings.load_profile("ci")     # pytest's --hypothesis-profile loads another one after this
+
 _domain_ids = itertools.count(1 + (os.getpid() % 40))
 
 
@@ -37,7 +48,6 @@ def pytest_sessionstart(session):  # noqa: D103
     # the scene cache (core/cache.py) of this session only: nothing from a user's
     # ~/.cache leaks in, and the session's own runs share it (nodes inherit the variable)
     if "DSIM_CACHE_DIR" not in os.environ:
-        import tempfile
         os.environ["DSIM_CACHE_DIR"] = tempfile.mkdtemp(prefix="dsim-test-cache-")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

@@ -16,6 +16,19 @@ name and each has its own namespace. ``parse_scene_dict`` takes the nested dict 
 ``unflatten`` turns the flat dotted keys a ROS node receives into it. Errors are
 ``ConfigError`` (a ValueError) whose message starts with the dotted key; a misspelt key is
 reported with the closest valid name.
+
+Bounds: besides finite, a magnitude beyond what any scene of this simulator can mean is
+refused, naming the key (the limits are far outside the useful range; they keep a typo such
+as 1e38 from overflowing the state):
+
+    positions (center, polygon vertices, floor height), m     |x| <= MAX_COORD = 1e4
+    velocities, m/s                                            |v| <= MAX_SPEED = 1e3 per axis
+    angular velocities, rad/s                                  |w| <= MAX_ANGULAR_SPEED = 1e4
+    sizes, radii, heights, element radius, floor half size, m  MIN_LENGTH = 1e-6 .. MAX_LENGTH = 1e4
+    masses, kg                                                 MIN_MASS = 1e-9 .. MAX_MASS = 1e9
+    gravity, m/s^2                                             |g| <= MAX_GRAVITY = 1e3 per axis
+    elements per object                                        2 .. MAX_ELEMENTS = 1e7
+    material density, kg/m^3                                   0 < density <= MAX_DENSITY = 1e5
 """
 
 from __future__ import annotations
@@ -27,6 +40,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from . import materials as _materials
+
+MAX_COORD = 1.0e4          # m, |coordinate| of a position
+MAX_SPEED = 1.0e3          # m/s, |velocity component|
+MAX_ANGULAR_SPEED = 1.0e4  # rad/s, |angular velocity component|
+MIN_LENGTH, MAX_LENGTH = 1.0e-6, 1.0e4   # m, sizes, radii, heights
+MIN_MASS, MAX_MASS = 1.0e-9, 1.0e9       # kg
+MAX_GRAVITY = 1.0e3        # m/s^2, |component|
+MAX_ELEMENTS = 10_000_000  # EDEM elements of one object
+MAX_DENSITY = 1.0e5        # kg/m^3 (osmium: 2.3e4)
+_LENGTH = dict(lo=MIN_LENGTH, hi=MAX_LENGTH)
 
 
 class ConfigError(ValueError):
@@ -66,10 +89,13 @@ def _num(v, key, *, positive=False, nonneg=False, integer=False, lo=None, hi=Non
     return v
 
 
-def _vec(v, key, n=3, positive=False):
+def _vec(v, key, n=3, positive=False, bound=None, **limits):
+    """``n`` numbers; ``bound``: each within [-bound, bound]; ``limits``: _num's lo / hi."""
     if not isinstance(v, (list, tuple)) or len(v) != n:
         raise ConfigError(key, f"expected a list of {n} numbers, got {v!r}")
-    return tuple(_num(x, f"{key}[{i}]", positive=positive) for i, x in enumerate(v))
+    if bound is not None:
+        limits = dict(lo=-bound, hi=bound)
+    return tuple(_num(x, f"{key}[{i}]", positive=positive, **limits) for i, x in enumerate(v))
 
 
 def _choice(v, key, choices):
@@ -122,7 +148,7 @@ class MaterialParams:
 
 
 _MAT_CHECK = {
-    "density": dict(positive=True), "k_cn": dict(nonneg=True), "eta_cn": dict(nonneg=True),
+    "density": dict(positive=True, hi=MAX_DENSITY), "k_cn": dict(nonneg=True), "eta_cn": dict(nonneg=True),
     "eta_ct": dict(nonneg=True), "k_p": dict(nonneg=True), "eta_p": dict(nonneg=True),
     "break_strain": dict(positive=True), "break_angle": dict(positive=True), "work_index": dict(positive=True),
     "c_b_scale": dict(positive=True), "c_b": dict(positive=True), "gs_modulus": dict(positive=True, hi=1.0),
@@ -232,15 +258,16 @@ class SceneConfig:
 
 _SCENE_SCALARS = {
     "description": ("str", {}), "dt": ("num", dict(positive=True)), "frame_rate": ("num", dict(positive=True)),
-    "duration": ("num", dict(positive=True)), "gravity": ("vec", {}), "linear_damping": ("num", dict(nonneg=True)),
+    "duration": ("num", dict(positive=True)), "gravity": ("vec", dict(bound=MAX_GRAVITY)),
+    "linear_damping": ("num", dict(nonneg=True)),
     "seed": ("num", dict(integer=True, nonneg=True)), "dt_policy": ("choice", ("refuse", "substep")),
     "stability_safety": ("num", dict(positive=True, hi=1.0)), "threads": ("num", dict(integer=True, nonneg=True)),
 }
 _PACK = {"max_iterations": dict(integer=True, positive=True), "still_displacement": dict(positive=True),
          "still_overlap": dict(positive=True), "max_spring_length": dict(positive=True),
          "segment_samples": dict(integer=True, nonneg=True)}
-_FLOOR = {"enabled": None, "height": dict(), "half_size": dict(positive=True), "k_n": dict(nonneg=True),
-          "eta_n": dict(nonneg=True), "eta_t": dict(nonneg=True)}
+_FLOOR = {"enabled": None, "height": dict(lo=-MAX_COORD, hi=MAX_COORD), "half_size": dict(positive=True, **_LENGTH),
+          "k_n": dict(nonneg=True), "eta_n": dict(nonneg=True), "eta_t": dict(nonneg=True)}
 _OBJ_KEYS = {f.name for f in dataclasses.fields(ObjectParams)} - {"name"}
 
 
@@ -254,19 +281,19 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
     o = ObjectParams(name=name)
     o.shape = _choice(d.get("shape", "box"), key + "shape", ("box", "sphere", "cylinder", "mesh"))
     o.kind = _choice(d.get("kind", "edem"), key + "kind", ("edem", "rigid"))
-    o.center = _vec(d.get("center", (0.0, 0.0, 0.0)), key + "center")
+    o.center = _vec(d.get("center", (0.0, 0.0, 0.0)), key + "center", bound=MAX_COORD)
     if o.shape == "box":
         if "size" not in d:
             raise ConfigError(key + "size", "box needs 'size' [x, y, z] in m")
-        o.size = _vec(d["size"], key + "size", positive=True)
+        o.size = _vec(d["size"], key + "size", positive=True, **_LENGTH)
     if o.shape in ("sphere", "cylinder"):
         if "radius" not in d:
             raise ConfigError(key + "radius", f"{o.shape} needs 'radius' in m")
-        o.radius = _num(d["radius"], key + "radius", positive=True)
+        o.radius = _num(d["radius"], key + "radius", positive=True, **_LENGTH)
     if o.shape == "cylinder":
         if "height" not in d:
             raise ConfigError(key + "height", "cylinder needs 'height' in m")
-        o.height = _num(d["height"], key + "height", positive=True)
+        o.height = _num(d["height"], key + "height", positive=True, **_LENGTH)
     if o.shape == "mesh":
         if "mesh_file" not in d:
             raise ConfigError(key + "mesh_file", "mesh needs 'mesh_file' (OBJ or STL)")
@@ -285,8 +312,8 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
         for k in ("elements", "element_radius"):
             if k not in d:
                 raise ConfigError(key + k, "an edem object needs 'elements' and 'element_radius'")
-        o.elements = _num(d["elements"], key + "elements", integer=True, lo=2)
-        o.element_radius = _num(d["element_radius"], key + "element_radius", positive=True)
+        o.elements = _num(d["elements"], key + "elements", integer=True, lo=2, hi=MAX_ELEMENTS)
+        o.element_radius = _num(d["element_radius"], key + "element_radius", positive=True, **_LENGTH)
         for k in ("mass", "angular_velocity", "orientation"):
             if k in d:
                 raise ConfigError(key + k, "only for kind: rigid")
@@ -296,15 +323,16 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
             if k in d:
                 raise ConfigError(key + k, "only for kind: edem")
         if "mass" in d:
-            o.mass = _num(d["mass"], key + "mass", positive=True)
+            o.mass = _num(d["mass"], key + "mass", positive=True, lo=MIN_MASS, hi=MAX_MASS)
         o.kinematic = _bool(d.get("kinematic", False), key + "kinematic")
-        o.angular_velocity = _vec(d.get("angular_velocity", (0.0, 0.0, 0.0)), key + "angular_velocity")
+        o.angular_velocity = _vec(d.get("angular_velocity", (0.0, 0.0, 0.0)), key + "angular_velocity",
+                                  bound=MAX_ANGULAR_SPEED)
         q = _vec(d.get("orientation", (0.0, 0.0, 0.0, 1.0)), key + "orientation", n=4)
         nq = math.sqrt(sum(x * x for x in q))
         if nq < 1e-9:
             raise ConfigError(key + "orientation", "quaternion must be non-zero")
         o.orientation = tuple(x / nq for x in q)
-    o.velocity = _vec(d.get("velocity", (0.0, 0.0, 0.0)), key + "velocity")
+    o.velocity = _vec(d.get("velocity", (0.0, 0.0, 0.0)), key + "velocity", bound=MAX_SPEED)
     if "seed" in d:
         o.seed = _num(d["seed"], key + "seed", integer=True, nonneg=True)
     return o
@@ -340,7 +368,7 @@ def parse_scene_dict(params: dict, name: str = "", base_dir: str = ".") -> Scene
         if kind == "num":
             v = _num(v, k, **opt)
         elif kind == "vec":
-            v = _vec(v, k)
+            v = _vec(v, k, **opt)
         elif kind == "str":
             v = _str(v, k)
         elif kind == "choice":
@@ -371,7 +399,8 @@ def parse_scene_dict(params: dict, name: str = "", base_dir: str = ".") -> Scene
         vs = d["vertices"]
         if not isinstance(vs, (list, tuple)) or len(vs) < 9 or len(vs) % 3:
             raise ConfigError(pn + ".vertices", "need at least 3 vertices as a flat list of 3k numbers")
-        pg = PolygonParams(pn, tuple(_num(x, f"{pn}.vertices[{i}]") for i, x in enumerate(vs)))
+        pg = PolygonParams(pn, tuple(_num(x, f"{pn}.vertices[{i}]", lo=-MAX_COORD, hi=MAX_COORD)
+                                     for i, x in enumerate(vs)))
         for k in pkeys[1:]:
             if k in d:
                 setattr(pg, k, _num(d[k], f"{pn}.{k}", nonneg=True))
