@@ -45,7 +45,7 @@ from destruction_sim_msgs.msg import (ElementFractures, ElementGeometry, Element
                                       SpringBreaks)
 from destruction_sim_msgs.srv import SpawnImpactor
 
-from . import conversions as cv
+from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
 from .lockstep import Lockstep
 from .params import ParameterError, declare, overrides
@@ -570,10 +570,11 @@ def _unit_quat(q) -> tuple:
 
 
 def _resolve_scene(ref: str) -> Path:
-    from destruction_sim.cli.dsim import CliError, resolve_scene
+    from destruction_sim.core.scene_files import resolve_scene
+    from destruction_sim.core.params import ConfigError
     try:
-        return resolve_scene(ref)
-    except CliError as e:
+        return Path(resolve_scene(ref))
+    except ConfigError as e:
         raise ParameterError(f"parameter 'scene': {e}") from None
 
 
