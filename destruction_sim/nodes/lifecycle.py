@@ -13,16 +13,19 @@ Contract
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .params import ParameterError, check_unknown_parameters
 
@@ -47,7 +50,6 @@ def teardown_watchdog(rc: int, limit_s: float = TEARDOWN_LIMIT_S) -> None:
     videos are written. Fast DDS 2.14 can spin forever at 100 % CPU in delete_participant
     (DomainParticipant::set_listener waits for an in-flight listener callback; seen here:
     a bag_player spun for 52 minutes after its test had gone; eProsima/Fast-DDS#6513)."""
-    import threading
 
     def fire():
         time.sleep(limit_s)
@@ -63,7 +65,6 @@ def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], boo
     """Shared ``main()``: init, build the node, spin until SIGINT/SIGTERM (or run
     ``spin(node, should_stop)``), then ``node.close()`` and a clean shutdown."""
     pin_discovery_to_loopback()
-    from rclpy.signals import SignalHandlerOptions
     # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down under the spin
     # loop, and close() (reports, video, bag) needs a live context.
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -82,7 +83,6 @@ def run_node(factory: Callable[[], Node], spin: Callable[[Node, Callable[[], boo
         if spin is not None:
             spin(node, should_stop)
         else:
-            from rclpy.executors import SingleThreadedExecutor
             ex = SingleThreadedExecutor(context=node.context)
             ex.add_node(node)
             while not should_stop() and rclpy.ok(context=node.context):
@@ -119,7 +119,6 @@ def write_report(path: str, report: dict) -> None:
     """Write a node's JSON report (``report_file`` parameter) atomically."""
     if not path:
         return
-    import json
     p = os.fspath(path)
     tmp = p + ".tmp"
     with open(tmp, "w") as f:

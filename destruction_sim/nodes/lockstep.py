@@ -18,12 +18,13 @@ from __future__ import annotations
 import time
 from typing import Callable, Iterable
 
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 
 from destruction_sim_msgs.msg import FrameAck
 
-from .qos import qos_for
+from .qos import TOPICS, qos_for
 
 __all__ = ["ACK_TOPIC", "FrameAcker", "Lockstep", "FrameGate", "match_report", "parse_match_report",
            "steady_clock", "DELIVERY_WAIT_S", "REJOIN_MARGIN_S", "REJOIN_MATCH_LIMIT_S", "REJOIN_STALL_S"]
@@ -90,7 +91,6 @@ MATCH_REPORT_PREFIX = "matched "
 
 
 def _graph_topics() -> set[str]:
-    from .qos import TOPICS
     return {t for t in TOPICS if t != ACK_TOPIC}
 
 
@@ -460,5 +460,4 @@ def steady_clock():
     /clock only starts once every consumer is READY: housekeeping timers (READY hellos,
     discovery, flushing) must run on steady time or the graph never starts.
     """
-    from rclpy.clock import Clock, ClockType
     return Clock(clock_type=ClockType.STEADY_TIME)

@@ -17,11 +17,16 @@ Contract
 """
 from __future__ import annotations
 
+import difflib
 from typing import Any, Iterable
+
+import numba
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from destruction_sim.core.threads import auto_threads
 
 __all__ = ["ParameterError", "declare", "declare_threads", "use_threads", "overrides",
            "check_unknown_parameters"]
@@ -63,7 +68,6 @@ def declare_threads(node: Node) -> int:
     use (``core.threads.auto_threads``: 0 = auto, 1 on machines with fewer than 4 cores).
     Call ``use_threads`` with it in the thread that runs the kernels (numba's setting is
     per thread)."""
-    from destruction_sim.core.threads import auto_threads
 
     return auto_threads(declare(node, "threads", 0, "numba threads for this node's kernels (0 = auto: "
                                 "all cores on >= 4 cores, 1 on fewer)", 0, 4096))
@@ -71,7 +75,6 @@ def declare_threads(node: Node) -> int:
 
 def use_threads(n: int) -> None:
     """numba.set_num_threads(n) for the calling thread (cheap; call before the kernels)."""
-    import numba
 
     numba.set_num_threads(n)
 
@@ -115,7 +118,6 @@ def check_unknown_parameters(node: Node) -> None:
     bad = sorted(n for n in given if not node.has_parameter(n) and not n.startswith("qos_overrides."))
     if not bad:
         return
-    import difflib
     names = sorted(node._parameters)  # declared names (rclpy keeps them here)
     hints = []
     for n in bad:
