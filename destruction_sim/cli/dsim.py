@@ -1,7 +1,7 @@
 """dsim: run scenes through the node graph, replay and inspect bags.
 
     dsim run [SCENE|FILE.yaml] [--out DIR] [--mode offline|realtime] [--frames N | --duration S]
-             [--no-render] [--viz] [--domain-id D]
+             [--no-render] [--viz] [--domain-id D] [--slow-motion FACTOR]
     dsim play BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--remap FROM:=TO ...]
     dsim info BAG
     dsim render BAG [--out DIR] [--scene FILE.yaml] [--png-every N] [--compare]
@@ -124,10 +124,18 @@ def check_out_dir(out: Path) -> None:
         raise CliError(f"{out / 'bag'} already exists: choose another --out (nothing is overwritten)")
 
 
-def recorded_topics(nodes: list[str]) -> list[str]:
-    """Every table topic published by one of ``nodes`` (acks are control traffic: not recorded)."""
+def recorded_topics(nodes: list[str], raw_images: bool = False) -> list[str]:
+    """Every table topic published by one of ``nodes`` (acks are control traffic: not recorded;
+    the raw /render/image only when render_node publishes it: ``publish_raw``)."""
     from destruction_sim.nodes.qos import TOPICS
-    return [t for t, spec in TOPICS.items() if spec.publisher in nodes]
+    return [t for t, spec in TOPICS.items() if spec.publisher in nodes and (raw_images or t != "/render/image")]
+
+
+def scene_render_settings(scene_file: Path) -> dict:
+    """render_node's settings as the scene file sets them (defaults for the rest)."""
+    from destruction_sim.render.msg_frames import settings
+    from .render_bag import render_params
+    return settings(render_params(scene_file.read_text()))
 
 
 def cmd_run(args) -> int:
@@ -140,6 +148,8 @@ def cmd_run(args) -> int:
     except (ValueError, KeyError, OSError) as e:
         raise CliError(f"{scene_file}: {e}") from None
     frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
+    if not args.slow_motion > 0:
+        raise CliError(f"--slow-motion {args.slow_motion}: must be > 0 (1 = the simulated speed)")
     if args.duration is not None:
         frames = max(1, int(round(args.duration * frame_rate)))
     else:
@@ -178,7 +188,8 @@ def cmd_run(args) -> int:
     print(f"dsim: scene {scene_file.stem} ({scene_file}), mode {mode}, {frames} frames "
           f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
     t_start = time.monotonic()
-    topics = recorded_topics(["edem_node"] + nodes + (["viz_node"] if args.viz else []))
+    topics = recorded_topics(["edem_node"] + nodes + (["viz_node"] if args.viz else []),
+                             raw_images=bool(scene_render_settings(scene_file)["publish_raw"]))
     common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
     launcher.add("bag_recorder", "bag_recorder", pfile + [
         "-p", f"output:={out / 'bag'}", "-p", f"scene_file:={scene_file}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
@@ -188,6 +199,7 @@ def cmd_run(args) -> int:
         extra = ["-p", f"report_file:={reports / (n + '.json')}"]
         if n == "render_node":
             extra += ["-p", f"video:={out / 'run.mp4'}", "-p", f"contact_sheet:={out / 'contact_sheet.png'}",
+                      "-p", f"frame_rate:={frame_rate}", "-p", f"slow_motion:={float(args.slow_motion)}",
                       "-p", f"with_debris:={str('debris_node' in nodes).lower()}",
                       "-p", f"with_dust:={str('dust_node' in nodes).lower()}"]
         launcher.add(n, n, pfile + common + extra, netns=where(n))
@@ -348,6 +360,9 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
         "published": {"edem_node": edem.get("published", {}), "debris_node": debris.get("published", {}),
                       "dust_node": dust.get("published", {}), "render_node": render.get("published", {})},
         "video": render.get("video") or None,
+        # 1 s simulated = slow_motion s of video (video_fps = frame_rate / every_n_frames / slow_motion)
+        "video_fps": render.get("video_fps"),
+        "slow_motion": render.get("slow_motion"),
         "render_ms_median": render.get("render_ms_median"),
         "viz": _read_json(out / "reports" / "viz_node.json") or None,
         "messages_recorded": rec.get("counts", {}),
@@ -385,6 +400,9 @@ def parser() -> argparse.ArgumentParser:
                         "resumes (offline: the frames it missed are reported as gaps in summary.json)")
     r.add_argument("--max-restarts", type=int, default=3, help="restarts per node with --restart (default 3)")
     r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the run's nodes")
+    r.add_argument("--slow-motion", type=float, default=1.0, metavar="FACTOR",
+                   help="run.mp4 plays 1 s of simulation in FACTOR s (default 1: the simulated speed); "
+                        "written into the file's metadata and summary.json")
     r.add_argument("--multi-host", action="append", default=[], metavar="NODE",
                    help="run NODE in its own network namespace joined by a veth pair (a second host on "
                         "this machine; needs root); opens discovery to the subnet")

@@ -9,9 +9,12 @@ and dust of frame k; a frame whose parts are missing is skipped) and draws it th
 ``render.msg_frames.Drawer``, the node's own code path. The render settings come from the
 scene the recorder stored in the bag (MCAP metadata ``destruction_sim``, written by
 ``dsim run``) or from ``scene_yaml``; their render_node section, as the live node read it.
-Writes ``render.mp4``, ``contact_sheet.png`` and, with ``png_every``, ``frames/NNNNNN.png``.
-With ``compare`` it checks each image against the bag's ``/render/image`` of the same
-stamp (byte for byte) and reports how many were compared and how many differ.
+Writes ``render.mp4`` (at the simulated speed: the scene's ``frame_rate`` / ``every_n_frames``
+frames per second, unless ``video_fps`` is given), ``contact_sheet.png`` and, with
+``png_every``, ``frames/NNNNNN.png``. With ``compare`` it checks each image against the
+bag's recorded image of the same stamp and reports how many were compared and how many
+differ: ``/render/image/compressed`` (PNG: the decoded pixels, JPEG: the bytes of our image
+encoded with the scene's ``jpeg_quality``), or else the raw ``/render/image`` (the pixels).
 """
 from __future__ import annotations
 
@@ -24,8 +27,9 @@ import numpy as np
 
 __all__ = ["render_bag", "scene_from_bag"]
 
+COMPRESSED, RAW = "/render/image/compressed", "/render/image"
 TOPICS = ("/edem/element_geometry", "/edem/element_states", "/edem/spring_breaks", "/edem/broken_springs",
-          "/debris/states", "/dust/grid", "/render/image")
+          "/debris/states", "/dust/grid", COMPRESSED, RAW)
 
 
 def scene_from_bag(bag: Path) -> str | None:
@@ -43,11 +47,23 @@ def scene_from_bag(bag: Path) -> str | None:
     return None
 
 
-def _render_params(scene_yaml: str) -> dict:
+def render_params(scene_yaml: str) -> dict:
     import yaml
     doc = yaml.safe_load(scene_yaml) or {}
     sec = doc.get("render_node", doc.get("/render_node", {})) or {}
     return dict(sec.get("ros__parameters", {}) or {})
+
+
+def scene_frame_rate(scene_yaml: str, default: float = 60.0) -> float:
+    """edem_node's ``frame_rate`` in the scene YAML (simulated frames per second)."""
+    import yaml
+    doc = yaml.safe_load(scene_yaml) or {}
+    sec = doc.get("edem_node", doc.get("/edem_node", {})) or {}
+    return float((sec.get("ros__parameters", {}) or {}).get("frame_rate", default))
+
+
+def _digest(a) -> bytes:
+    return hashlib.blake2b(bytes(a), digest_size=16).digest()
 
 
 def _stamp_ns(header) -> int:
@@ -55,9 +71,10 @@ def _stamp_ns(header) -> int:
 
 
 def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, compare: bool = False,
-               video_fps: float = 30.0, progress=print) -> dict:
+               video_fps: float | None = None, progress=print) -> dict:
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import CompressedImage, Image
+    from destruction_sim.render.compressed import decode, encode
     from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
     from destruction_sim.bag.reader import BagReader
     from destruction_sim.nodes import conversions as cv
@@ -68,7 +85,9 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
     text = scene_yaml if scene_yaml is not None else scene_from_bag(bag)
     if text is None:
         raise ValueError(f"{bag}: no scene stored in the bag (recorded without dsim run?); give --scene FILE.yaml")
-    st = settings(_render_params(text))
+    st = settings(render_params(text))
+    if video_fps is None:
+        video_fps = scene_frame_rate(text) / int(st["every_n_frames"])
     reader = BagReader(bag)
     topics = reader.topics()
     if "/edem/element_geometry" not in topics or "/edem/element_states" not in topics:
@@ -77,14 +96,21 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
     need_dust = bool(st["with_dust"]) and "/dust/grid" in topics
     types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
              "/edem/spring_breaks": SpringBreaks, "/edem/broken_springs": SpringBreaks,
-             "/debris/states": DebrisStates, "/dust/grid": DustGrid, "/render/image": Image}
+             "/debris/states": DebrisStates, "/dust/grid": DustGrid, COMPRESSED: CompressedImage, RAW: Image}
+    # the images compared: the compressed ones when the bag has them, else the raw ones
+    ref_topic = COMPRESSED if COMPRESSED in topics else RAW
+    ref_jpeg = [False]
+    if compare and ref_topic == COMPRESSED:       # the format of the first image tells how to compare
+        for m in reader.messages(topics=[COMPRESSED]):
+            ref_jpeg[0] = "jpeg" in deserialize_message(m.data, CompressedImage).format.lower()
+            break
     out.mkdir(parents=True, exist_ok=True)
     if png_every:
         (out / "frames").mkdir(exist_ok=True)
     drawer = Drawer(st)
     breaks: dict[int, list] = {}          # frame -> springs broken in it, not yet applied
     parts: dict[int, dict] = {}
-    recorded: dict[int, bytes] = {}       # stamp -> digest of the bag's /render/image
+    recorded: dict[int, bytes] = {}       # stamp -> digest of the bag's image (see compare)
     drawn: dict[int, bytes] = {}          # stamp -> digest of our image
     writer = None
     keep, times = [], []
@@ -126,11 +152,12 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
         if png_every and (stats["frames_drawn"] - 1) % png_every == 0:
             write_png(out / "frames" / f"{k:06d}.png", img)
         if compare:
-            drawn[_stamp_ns(p["states"].header)] = hashlib.blake2b(img.tobytes(), digest_size=16).digest()
+            mine = encode(img, "jpeg", int(st["jpeg_quality"]))[1] if ref_jpeg[0] else img.tobytes()
+            drawn[_stamp_ns(p["states"].header)] = _digest(mine)
         if progress and stats["frames_drawn"] % 50 == 0:
             progress(f"  rendered {stats['frames_drawn']} frames (frame {k})")
 
-    want = [t for t in TOPICS if t in topics and (compare or t != "/render/image")]
+    want = [t for t in TOPICS if t in topics and ((compare and t == ref_topic) or t not in (COMPRESSED, RAW))]
     for m in reader.messages(topics=want):
         msg = deserialize_message(m.data, types[m.topic])
         if m.topic == "/edem/element_geometry":
@@ -140,8 +167,11 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
         elif m.topic == "/edem/spring_breaks":
             if int(msg.frame) > done:
                 breaks.setdefault(int(msg.frame), []).append(np.asarray(cv.get(msg, "springs"), np.int64))
-        elif m.topic == "/render/image":
-            recorded[_stamp_ns(msg.header)] = hashlib.blake2b(bytes(msg.data), digest_size=16).digest()
+        elif m.topic == RAW:
+            recorded[_stamp_ns(msg.header)] = _digest(msg.data)
+        elif m.topic == COMPRESSED:
+            recorded[_stamp_ns(msg.header)] = _digest(msg.data) if "jpeg" in msg.format.lower() else \
+                _digest(decode(msg.format, bytes(msg.data)).tobytes())
         else:
             k = int(msg.frame)
             if k <= done:
@@ -155,6 +185,7 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
         try_frame(j)
     stats["frames_skipped"] += len(parts)
     if compare:
+        stats["compared_with"] = ref_topic
         both = set(drawn) & set(recorded)
         stats["compared"] = len(both)
         stats["mismatched"] = sum(drawn[t] != recorded[t] for t in both)
@@ -189,7 +220,7 @@ def cmd_render(args) -> int:
     print(f"dsim: {s['frames_drawn']} frames drawn ({s['frames_skipped']} incomplete skipped), "
           f"{s['width']}x{s['height']}, median {s['render_ms_median'] or 0:.1f} ms/frame; {s['video']}")
     if args.compare:
-        print(f"dsim: compared with the bag's /render/image ({s['recorded_images']} images): "
+        print(f"dsim: compared with the bag's {s['compared_with']} ({s['recorded_images']} images): "
               f"{s['compared']} frames compared, {s['mismatched']} differ")
         if s["compared"] == 0 or s["mismatched"]:
             return 1

@@ -66,8 +66,11 @@ TOPICS: dict[str, Topic] = {
                            "debris_node", "dust mass injected per fracture (eq. 7)"),
     "/dust/grid": Topic("destruction_sim_msgs/msg/DustGrid", "state", "per frame", "dust_node",
                         "dust density grid"),
-    "/render/image": Topic("sensor_msgs/msg/Image", "state", "per frame", "render_node",
-                           "rendered frame, rgb8"),
+    "/render/image/compressed": Topic("sensor_msgs/msg/CompressedImage", "state", "per frame", "render_node",
+                                      "rendered frame, JPEG (default, `jpeg_quality` 90) or PNG (`image_format`); format "
+                                      "`rgb8; jpeg compressed bgr8` as image_transport writes it; recorded"),
+    "/render/image": Topic("sensor_msgs/msg/Image", "state", "per frame with `publish_raw`", "render_node",
+                           "rendered frame, rgb8, uncompressed; not published (nor recorded) by default"),
     "/pipeline/ack": Topic("destruction_sim_msgs/msg/FrameAck", "event", "per frame per consumer",
                            "every consumer", "offline lockstep acknowledgements"),
     "/viz/elements": Topic("visualization_msgs/msg/MarkerArray", "latched", "<= rate_hz, when changed", "viz_node",

@@ -1,7 +1,11 @@
-"""render_node: draws each frame headless (Sect. 3.4, 4.4) and publishes it as an Image.
+"""render_node: draws each frame headless (Sect. 3.4, 4.4) and publishes it compressed.
 
-Thin: messages -> ``render.Renderer`` -> ``sensor_msgs/Image`` (rgb8) on /render/image,
-optionally an MP4 (``video``) and a PNG contact sheet of key frames (``contact_sheet``).
+Thin: messages -> ``render.Renderer`` -> ``sensor_msgs/CompressedImage`` on
+/render/image/compressed (image_transport's naming and ``format``; PNG or JPEG by
+``image_format``, ``render.compressed``), the raw ``sensor_msgs/Image`` (rgb8) on
+/render/image only with ``publish_raw``; optionally an MP4 (``video``) at the simulated speed
+(``frame_rate`` / ``every_n_frames`` / ``slow_motion`` frames per second, the factor in the
+file's metadata) and a PNG contact sheet of key frames (``contact_sheet``).
 
 Inputs: /edem/element_geometry (latched: the cell meshes and springs, uploaded once),
 /edem/spring_breaks (events: only the weight texels of the faces of a broken spring are
@@ -16,7 +20,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 
 from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry, ElementStates,
                                       SpringBreaks)
@@ -29,6 +33,7 @@ from destruction_sim.render.msg_frames import RENDER_DEFAULTS, Drawer
 BREAKS = "/edem/spring_breaks"
 
 
+COMPRESSED, RAW = "/render/image/compressed", "/render/image"
 HELD_FRAMES = 64   # frames kept while a spawn's geometry is on its way (render_node._draw)
 
 
@@ -51,26 +56,40 @@ class RenderNode(Node):
         self.with_dust = declare(self, "with_dust", D["with_dust"], "wait for and draw /dust/grid")
         self.every = declare(self, "every_n_frames", D["every_n_frames"], "draw every n-th frame (acks every frame)",
                              1, 10_000)
+        self.image_format = declare(self, "image_format", D["image_format"],
+                                    "/render/image/compressed: jpeg or png (lossless)", choices=("jpeg", "png"))
+        self.jpeg_quality = declare(self, "jpeg_quality", D["jpeg_quality"], "JPEG quality (image_format jpeg)", 1, 95)
+        self.publish_raw = declare(self, "publish_raw", D["publish_raw"], "also publish /render/image (rgb8, raw)")
         self.video = declare(self, "video", "", "write an MP4 here (empty: none)")
-        self.video_fps = declare(self, "video_fps", 30.0, "frames per second of the MP4", 1.0, 240.0)
+        self.frame_rate = declare(self, "frame_rate", 60.0, "simulated frames per second (the scene's)", 1.0, 10_000.0)
+        self.slow_motion = declare(self, "slow_motion", 1.0, "MP4 slow-motion factor: 1 s simulated plays "
+                                   "this many seconds (written into the file's metadata)", 0.01, 1000.0)
+        self.video_fps = declare(self, "video_fps", 0.0, "frames per second of the MP4 (0: frame_rate / "
+                                 "every_n_frames / slow_motion, the simulated speed)", 0.0, 10_000.0)
+        if self.video_fps == 0.0:
+            self.video_fps = self.frame_rate / self.every / self.slow_motion
         self.sheet = declare(self, "contact_sheet", "", "write a PNG contact sheet of key frames here")
-        self.publish_image = declare(self, "publish_image", True, "publish /render/image")
+        self.publish_image = declare(self, "publish_image", True, "publish /render/image/compressed")
         self.report_file = declare(self, "report_file", "", "JSON report written at exit")
         self.drawer = Drawer({k: getattr(self, a) for k, a in (
             ("width", "width"), ("height", "height"), ("fov_y_deg", "fov"), ("camera_azimuth_deg", "azimuth"),
             ("camera_elevation_deg", "elevation"), ("camera_eye", "eye"), ("camera_target", "target"),
-            ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"))})
+            ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"),
+            ("image_format", "image_format"), ("jpeg_quality", "jpeg_quality"), ("publish_raw", "publish_raw"))})
         self.frames_drawn = 0
         self.frames_seen = 0
         self.frames_skipped = 0         # older than the geometry (see _draw)
         self._held: dict[int, dict] = {}   # newer than the geometry, until it comes
         self.times = []
+        self.encode_times = []
+        self.image_bytes = 0
         self.keep = []                  # frames kept for the contact sheet (subsampled)
         self.writer = None
-        self.counts = {"/render/image": 0}
+        self.counts = {COMPRESSED: 0} | ({RAW: 0} if self.publish_raw else {})
         self.pending: dict[int, dict] = {}
         self.gate = FrameGate(self._on_states_complete, [BREAKS])
-        self.pub = self.create_publisher(Image, "/render/image", qos_for("state", mode))
+        self.pub = self.create_publisher(CompressedImage, COMPRESSED, qos_for("state", mode))
+        self.pub_raw = self.create_publisher(Image, RAW, qos_for("state", mode)) if self.publish_raw else None
         self.create_subscription(ElementGeometry, "/edem/element_geometry", self._on_geometry, qos_for("latched"))
         self.create_subscription(SpringBreaks, BREAKS, lambda m: self.gate.event(BREAKS, m), qos_for("event"))
         # after a restart: every spring broken before this node (re)joined
@@ -154,12 +173,20 @@ class RenderNode(Node):
             self.times.append(time.perf_counter() - t0)
             self.frames_drawn += 1
             if self.publish_image:
-                self.pub.publish(image_msg(img, st.header.stamp))
-                self.counts["/render/image"] += 1
+                t1 = time.perf_counter()
+                m = compressed_msg(img, st.header.stamp, self.image_format, self.jpeg_quality)
+                self.encode_times.append(time.perf_counter() - t1)
+                self.image_bytes += len(m.data)
+                self.pub.publish(m)
+                self.counts[COMPRESSED] += 1
+            if self.pub_raw is not None:
+                self.pub_raw.publish(image_msg(img, st.header.stamp))
+                self.counts[RAW] += 1
             if self.video:
                 if self.writer is None:
                     from destruction_sim.render.video import VideoWriter
-                    self.writer = VideoWriter(self.video, fps=self.video_fps)
+                    self.writer = VideoWriter(self.video, fps=self.video_fps, metadata=video_metadata(
+                        self.slow_motion, self.frame_rate, self.every, self.video_fps))
                 self.writer.write(img)
             if self.sheet:
                 self.keep.append(img[::2, ::2].copy())
@@ -169,10 +196,15 @@ class RenderNode(Node):
 
     def report(self) -> dict:
         t = np.asarray(self.times) if self.times else np.zeros(1)
+        e = np.asarray(self.encode_times) if self.encode_times else np.zeros(1)
+        n = max(len(self.encode_times), 1)
         return {"frames_seen": self.frames_seen, "frames_drawn": self.frames_drawn,
                 "frames_skipped": self.frames_skipped,
                 "render_ms_median": float(np.median(t) * 1e3), "width": self.width, "height": self.height,
+                "image_format": self.image_format, "encode_ms_median": float(np.median(e) * 1e3),
+                "image_bytes_mean": self.image_bytes / n,
                 "video": self.video if self.writer is not None else "",
+                "video_fps": self.video_fps, "slow_motion": self.slow_motion,
                 "published": dict(self.counts)}
 
     def close(self) -> None:
@@ -184,6 +216,23 @@ class RenderNode(Node):
             write_png(self.sheet, contact_sheet([self.keep[i] for i in idx], columns=4))
         write_report(self.report_file, self.report())
         self.drawer.release()
+
+
+def compressed_msg(img: np.ndarray, stamp, fmt: str, quality: int) -> CompressedImage:
+    from destruction_sim.render.compressed import encode
+    f, data = encode(img, fmt, quality)
+    m = CompressedImage(format=f)
+    m.header.stamp = stamp
+    m.header.frame_id = "camera"
+    cv.put(m, "data", np.frombuffer(data, np.uint8))
+    return m
+
+
+def video_metadata(slow_motion: float, frame_rate: float, every: int, fps: float) -> dict:
+    """MP4 metadata: how the video's time relates to the simulated time."""
+    return {"comment": f"destruction_sim: slow_motion={slow_motion:g} (1 s simulated = {slow_motion:g} s of "
+                       f"video); {frame_rate:g} Hz simulated, every {every} frame(s), {fps:g} fps",
+            "slow_motion": f"{slow_motion:g}"}
 
 
 def image_msg(img: np.ndarray, stamp) -> Image:

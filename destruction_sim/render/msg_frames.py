@@ -29,6 +29,9 @@ RENDER_DEFAULTS = {
     "with_debris": True,                 # wait for and draw /debris/states
     "with_dust": True,                   # wait for and draw /dust/grid
     "every_n_frames": 1,                 # draw every n-th frame
+    "image_format": "jpeg",              # /render/image/compressed: jpeg or png (lossless)
+    "jpeg_quality": 90,                  # 1..95, with image_format jpeg
+    "publish_raw": False,                # also publish the uncompressed /render/image (rgb8)
 }
 
 

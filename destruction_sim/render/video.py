@@ -154,14 +154,20 @@ def find_ffmpeg(explicit: Optional[str] = None) -> str:
 class VideoWriter:
     """Stream (H, W, 3) uint8 frames into an H.264 MP4 (yuv420p, even sizes padded).
 
-    with VideoWriter("run.mp4", fps=30) as vw:
+    with VideoWriter("run.mp4", fps=60, metadata={"comment": "..."}) as vw:
         vw.write(img)
+
+    ``metadata``: key -> text, written into the container (``ffmpeg -metadata``; MP4 keeps
+    the standard keys such as ``comment`` and, with ``use_metadata_tags``, any other).
     """
 
     def __init__(self, path, fps: float = 30.0, crf: int = 20, preset: str = "veryfast",
-                 ffmpeg: Optional[str] = None, codec: str = "libx264"):
+                 ffmpeg: Optional[str] = None, codec: str = "libx264", metadata: Optional[dict] = None):
         self.path = Path(path)
         self.fps, self.crf, self.preset, self.codec = float(fps), int(crf), preset, codec
+        if not self.fps > 0:
+            raise ValueError(f"video fps must be > 0, got {fps}")
+        self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.exe = find_ffmpeg(ffmpeg)
         self._proc = None
         self._size = None
@@ -172,7 +178,10 @@ class VideoWriter:
         cmd = [self.exe, "-hide_banner", "-loglevel", "error", "-y",
                "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", f"{self.fps:g}", "-i", "-",
                "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", self.codec, "-pix_fmt", "yuv420p",
-               "-crf", str(self.crf), "-preset", self.preset, "-movflags", "+faststart", str(self.path)]
+               "-crf", str(self.crf), "-preset", self.preset]
+        for k, v in self.metadata.items():
+            cmd += ["-metadata", f"{k}={v}"]
+        cmd += ["-movflags", "+faststart+use_metadata_tags", str(self.path)]
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
         self._size = (h, w)
 

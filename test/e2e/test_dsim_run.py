@@ -50,6 +50,7 @@ def test_summary_has_every_field(run_dir):
     assert s["elements"] >= 2048 and s["pore_springs_initial"] > 4 * 2048
     assert s["bag_finalized"] is True and s["failure"] is None
     assert abs(s["sim_time_s"] - FRAMES / 60.0) < 1e-6
+    assert s["video_fps"] == 60.0 and s["slow_motion"] == 1.0          # run.mp4 at the simulated speed
     assert "frame" in res.stdout and "springs broken" in res.stdout          # progress was shown
 
 
@@ -207,7 +208,8 @@ def test_dsim_render_redraws_the_recorded_images_from_the_bag_alone(run_dir, tmp
                wrap=lambda c: c)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     st = json.loads((rr / "render.json").read_text())
-    assert st["recorded_images"] == summary(out)["messages_recorded"]["/render/image"] > 0
+    assert st["recorded_images"] == summary(out)["messages_recorded"]["/render/image/compressed"] > 0
+    assert st["compared_with"] == "/render/image/compressed"
     assert st["compared"] == st["recorded_images"] == st["frames_drawn"] and st["mismatched"] == 0
     assert (rr / "render.mp4").stat().st_size > 0 and (rr / "contact_sheet.png").is_file()
     assert len(list((rr / "frames").glob("*.png"))) == -(-st["frames_drawn"] // 30)

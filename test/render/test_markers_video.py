@@ -1,6 +1,7 @@
 """RViz/Foxglove messages (MarkerArray, PointCloud2), PNG, contact sheet and MP4."""
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -169,3 +170,22 @@ def test_mp4_has_every_frame(tmp_path):
                        capture_output=True, text=True, check=True)
     w, h, n = r.stdout.strip().split(",")
     assert (int(w), int(h), int(n)) == (82, 46, 7)
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None or shutil.which("ffprobe") is None, reason="no ffmpeg")
+def test_mp4_plays_at_the_given_rate_with_its_metadata(tmp_path):
+    from destruction_sim.nodes.render_node import video_metadata
+    out = tmp_path / "v.mp4"
+    # 30 frames of a 60 Hz simulation shown 2x slowed: 30 fps, 1 s of video for 0.5 s simulated
+    with video.VideoWriter(out, fps=60 / 2.0, metadata=video_metadata(2.0, 60.0, 1, 30.0)) as vw:
+        for k in range(30):
+            vw.write(np.full((36, 64, 3), 8 * k, np.uint8))
+    r = subprocess.run(["ffprobe", "-v", "error", "-show_entries", "format=duration:format_tags:stream=r_frame_rate",
+                        "-of", "json", str(out)], capture_output=True, text=True, check=True)
+    info = json.loads(r.stdout)
+    assert info["streams"][0]["r_frame_rate"] == "30/1"
+    assert abs(float(info["format"]["duration"]) - 1.0) < 1e-6
+    tags = info["format"]["tags"]
+    assert tags["slow_motion"] == "2" and "1 s simulated = 2 s of video" in tags["comment"]
+    with pytest.raises(ValueError, match="fps"):
+        video.VideoWriter(tmp_path / "w.mp4", fps=0.0)
