@@ -2,13 +2,16 @@
 EGL context gives (Mesa llvmpipe on the CPU here).
 
 Usage: python bench/bench_render.py [--frames N] [--sizes 320x180,640x360,...] [--debris D]
-                                    [--dust N] [--no-detail] [--json out.json]
+                                    [--dust N] [--no-detail] [--json out.json] [--diff-dir DIR]
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
 weight texture do real work); debris: D pieces of random source elements (default 2000);
 dust: an N^3 grid (default 64) with a plume in front of the wall and a detail field.
-Prints per configuration and resolution the median frame time, fps and each pass's share.
+Prints per configuration and resolution the median frame time, fps and each pass's share, for
+the fast path (``RenderParams()``) and the previous renderer (``RenderParams.previous()``), their
+frames alternated in one process; and the fast path's per-pixel difference from the full-detail
+path (``RenderParams.full_detail()``) at the same resolution (difference images x8 in --diff-dir).
 Times are wall-clock with glFinish after every pass (RenderParams.sync_timings).
 """
 from __future__ import annotations
@@ -49,6 +52,22 @@ def wall_scene(n=2048, size=(1.0, 0.08, 1.0), seed=0):
     return compute_cells(c, v, t, e), e
 
 
+def quality(r, pos, quat, kw, diff_dir, tag):
+    """The fast path's frame against the full-detail path's, same renderer and resolution."""
+    r.params = RenderParams.full_detail()
+    full = r.render(pos, quat, **kw)
+    r.params = RenderParams()
+    fast = r.render(pos, quat, **kw)
+    d = np.abs(fast.astype(np.int16) - full.astype(np.int16)).max(axis=2)
+    if diff_dir:
+        from destruction_sim.render.video import write_png
+        os.makedirs(diff_dir, exist_ok=True)
+        write_png(os.path.join(diff_dir, f"{tag}_full.png"), full)
+        write_png(os.path.join(diff_dir, f"{tag}_fast.png"), fast)
+        write_png(os.path.join(diff_dir, f"{tag}_diff_x8.png"), np.clip(8 * d, 0, 255).astype(np.uint8))
+    return {"pct_over_24": float(100 * (d > 24).mean()), "mean": float(d.mean()), "max": int(d.max())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5)
@@ -58,6 +77,7 @@ def main(argv=None):
     ap.add_argument("--dust", type=int, default=64)
     ap.add_argument("--no-detail", action="store_true")
     ap.add_argument("--json")
+    ap.add_argument("--diff-dir", help="write fast / full-detail images and their difference (x8) here")
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -92,6 +112,7 @@ def main(argv=None):
     drawn = {}
     rows = []
     renderer_name = None
+    paths = {"fast": RenderParams(), "previous": RenderParams.previous()}
     for w, hgt in sizes:
         r = Renderer(w, hgt, params=RenderParams())
         renderer_name = r.gl_renderer
@@ -104,16 +125,23 @@ def main(argv=None):
         r.update_springs(np.ones(len(springs), bool))
         t_upd = time.perf_counter() - t1
         for name, kw in configs:
-            r.render(pos, quat, **kw)   # warm-up (shader JIT in llvmpipe)
-            times = []
-            for _ in range(a.frames):
+            times = {k: [] for k in paths}
+            for k, prm in paths.items():     # warm-up (shader JIT in llvmpipe)
+                r.params = prm
                 r.render(pos, quat, **kw)
-                times.append(dict(r.last_timings))
+            for _ in range(a.frames):        # alternated: the machine's load hits both alike
+                for k, prm in paths.items():
+                    r.params = prm
+                    r.render(pos, quat, **kw)
+                    times[k].append(dict(r.last_timings))
             drawn[name] = r.n_drawn_triangles
-            tot = np.median([t["total"] for t in times])
-            share = {p: float(np.median([t[p] for t in times])) for p in PASSES}
-            rows.append({"size": f"{w}x{hgt}", "config": name, "ms": float(tot), "fps": 1e3 / tot,
-                         "passes_ms": share})
+            for k in paths:
+                tot = np.median([t["total"] for t in times[k]])
+                share = {p: float(np.median([t[p] for t in times[k]])) for p in PASSES}
+                rows.append({"size": f"{w}x{hgt}", "config": name, "path": k, "ms": float(tot), "fps": 1e3 / tot,
+                             "passes_ms": share})
+            rows[-2]["speedup"] = rows[-1]["ms"] / rows[-2]["ms"]
+            rows[-2]["vs_full_detail"] = quality(r, pos, quat, kw, a.diff_dir, f"{w}x{hgt}_{name}")
         r.release()
 
     print(f"GL: {renderer_name}; elements {n}, vertices {g.vertex_positions.shape[0]}, faces {len(g.face_normals)}, "
@@ -122,12 +150,17 @@ def main(argv=None):
           f"set_geometry {t_set * 1e3:.0f} ms; median of {a.frames} frames")
     print(f"triangles {r.n_triangles}; drawn after culling sealed faces: "
           + ", ".join(f"{k} {v}" for k, v in drawn.items()) + "  ('intact' = all springs intact, the others 25% broken)")
-    hdr = f"{'size':>9} {'config':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
+    hdr = (f"{'size':>9} {'config':>8} {'path':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
+           + " | x prev | vs full detail: % > 24, mean")
     print(hdr)
     print("-" * len(hdr))
     for row in rows:
-        sh = " ".join(f"{100 * row['passes_ms'][p] / row['ms']:9.1f}%" for p in PASSES)
-        print(f"{row['size']:>9} {row['config']:>8} {row['ms']:8.1f} {row['fps']:6.1f} | {sh}")
+        sh = " ".join(f"{row['passes_ms'][p]:8.1f}ms" for p in PASSES)
+        extra = ""
+        if "speedup" in row:
+            q = row["vs_full_detail"]
+            extra = f" | {row['speedup']:6.2f} | {q['pct_over_24']:.3f} %, {q['mean']:.3f}"
+        print(f"{row['size']:>9} {row['config']:>8} {row['path']:>8} {row['ms']:8.1f} {row['fps']:6.1f} | {sh}{extra}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"renderer": renderer_name, "rows": rows}, f, indent=1)

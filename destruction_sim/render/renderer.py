@@ -70,6 +70,8 @@ class RenderParams:
     specular: float = 0.06
     shininess: float = 24.0
     debris_color: tuple = (0.60, 0.55, 0.48)
+    debris_lod_px: float = 4.0          # pieces smaller on screen (pixels across) are drawn as a
+                                        # 20-triangle proxy of their cell; 0: always the cell mesh
     floor: bool = True
     floor_z: float = 0.0
     floor_tile: float = 0.25                       # m, checker tile (dark lines every metre)
@@ -84,14 +86,45 @@ class RenderParams:
     dust_step_cells: float = 1.0        # view-march step, in cells
     dust_light_steps: int = 256         # cap on light-march steps per light cell
     dust_light_downsample: int = 2      # density cells per light-transmittance cell (1 or 2)
-    dust_resolution_scale: int = 2      # screen pixels per dust ray along x and y (1 or 2); the
-                                        # ray stops at the nearest opaque depth of its footprint
+    dust_resolution_scale: int = 0      # screen pixels per dust ray along x and y (1, 2 or 4; 0: by
+                                        # the width, 2 up to 1279 px, 4 from 1280: ~320 x 180 rays);
+                                        # the ray stops at the nearest opaque depth of its footprint
+    dust_upsample: str = "depth"        # low-res dust to the screen: "depth" (bilinear, nearest
+                                        # depth across edges) or "nearest"
+    dust_depth_tol: float = 0.02        # relative depth difference that counts as an edge
+    dust_skip_empty: bool = True        # jump over empty bricks (exact: the samples are the same)
+    dust_brick: int = 4                 # density cells per brick edge of the occupancy grid
     detail_strength: float = 0.6        # 0: detail field ignored
     noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
     noise_size: int = 32
     noise_seed: int = 7
     sync_timings: bool = True           # ctx.finish() after every pass (true per-pass times)
     cull_hidden_faces: bool = True      # skip interior faces sealed on both sides (see Renderer)
+    cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
+                                        # their back faces are hidden by their own front faces
+
+    @classmethod
+    def previous(cls, **kw) -> "RenderParams":
+        """The renderer before the fast path (for side-by-side timing): no back-face culling,
+        every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
+        base = dict(cull_back_faces=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
+                    dust_skip_empty=False)
+        return cls(**(base | kw))
+
+    @classmethod
+    def full_detail(cls, **kw) -> "RenderParams":
+        """The reference the fast path is compared with: every debris its cell mesh, one dust
+        ray per pixel, no culling beyond the sealed faces, no skip."""
+        return cls.previous(**({"dust_resolution_scale": 1} | kw))
+
+    def dust_scale(self, width: int) -> int:
+        """Screen pixels per dust ray (``dust_resolution_scale``, or by the width when 0)."""
+        s = int(self.dust_resolution_scale)
+        if s == 0:
+            s = 4 if width >= 1280 else 2
+        if s not in (1, 2, 4):
+            raise ValueError(f"dust_resolution_scale {s}: must be 0 (auto), 1, 2 or 4")
+        return s
 
 
 @dataclass
@@ -249,6 +282,51 @@ def sealed_faces(weights, vertex_elements, active, cluster, face_vertex_indices,
     return (nb >= 0) & face_full & active[face_owner] & active[np.maximum(nb, 0)]
 
 
+def brick_occupancy(occupied: np.ndarray, brick: int) -> np.ndarray:
+    """(bz, by, bx) bool from (nz, ny, nx) bool cells: a brick of ``brick``^3 cells is marked when
+    it or one of its 26 neighbours holds an occupied cell, so a trilinear sample anywhere inside
+    an unmarked brick (it reads cells at most one beyond the brick) is exactly 0."""
+    o = np.asarray(occupied, bool)
+    pad = [(0, -(-n // brick) * brick - n) for n in o.shape]
+    o = np.pad(o, pad)
+    nb = [n // brick for n in o.shape]
+    b = o.reshape(nb[0], brick, nb[1], brick, nb[2], brick).any(axis=(1, 3, 5))
+    d = np.pad(b, 1)
+    out = np.zeros_like(b)
+    for dz in range(3):
+        for dy in range(3):
+            for dx in range(3):
+                out |= d[dz:dz + nb[0], dy:dy + nb[1], dx:dx + nb[2]]
+    return out
+
+
+def _icosahedron():
+    """12 unit directions and 20 triangles wound CCW seen from outside."""
+    from scipy.spatial import ConvexHull
+    phi = (1.0 + 5.0 ** 0.5) / 2.0
+    v = np.array([(0, a, b * phi) for a in (-1, 1) for b in (-1, 1)] + [(a, b * phi, 0) for a in (-1, 1) for b in (-1, 1)]
+                 + [(a * phi, 0, b) for a in (-1, 1) for b in (-1, 1)], float)
+    v /= np.linalg.norm(v, axis=1)[:, None]
+    t = ConvexHull(v).simplices.copy()
+    flip = np.einsum("ij,ij->i", np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), v[t].sum(1)) < 0
+    t[flip] = t[flip][:, ::-1]
+    return v, t
+
+
+PROXY_DIRS, PROXY_TRIS = _icosahedron()
+
+
+def support_distances(g, dirs) -> np.ndarray:
+    """(N, K) float32: for each cell, max over its vertices (owner frame) of dot(v, dir_k); the
+    debris proxy puts its vertex k at support_k * dir_k, an icosahedron fitted to the cell."""
+    off = np.asarray(g.cell_vertex_offsets, dtype=np.int64)
+    d = np.asarray(g.vertex_positions, float) @ np.asarray(dirs, float).T
+    out = np.full((len(off) - 1, d.shape[1]), 0.0)
+    ne = np.diff(off) > 0
+    out[ne] = np.maximum.reduceat(d, off[:-1][ne], axis=0)
+    return out.astype(np.float32)
+
+
 def triangulate_faces(g):
     """Fan triangulation of every (convex, CCW) cell face.  Returns (tris (T,3) uint32 global
     vertex ids, face of each triangle (T,), per-element triangle offsets (N+1,))."""
@@ -298,6 +376,7 @@ class Renderer:
         self.fbo_dust = ctx.framebuffer(color_attachments=[self.color_tex])
         self.prog_mesh = ctx.program(vertex_shader=_shader("mesh.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_debris = ctx.program(vertex_shader=_shader("debris.vert"), fragment_shader=_shader("lit.frag"))
+        self.prog_proxy = ctx.program(vertex_shader=_shader("debris_proxy.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_floor = ctx.program(vertex_shader=_shader("floor.vert"), fragment_shader=_shader("floor.frag"))
         self.prog_dust = ctx.program(vertex_shader=_shader("fullscreen.vert"), fragment_shader=_shader("dust.frag"))
         self.prog_feedback = ctx.program(vertex_shader=_shader("feedback.vert"), varyings=["out_pos"])
@@ -307,6 +386,8 @@ class Renderer:
         self.fullscreen_vao = ctx.vertex_array(self.prog_dust, [])
         self._noise_tex = None
         self._dust_tex = {}
+        self._dust_lo_targets: dict = {}
+        self._prog_comp = None
         self.geometry = None
         self.last_timings: dict = {}
         self.last_weight_texels: np.ndarray = np.zeros(0, dtype=np.int64)
@@ -423,6 +504,12 @@ class Renderer:
         self._debris_inst = None
         self._debris_vao = None
         self._debris_cap = 0
+        self._support = support_distances(g, PROXY_DIRS)
+        self._proxy_vbo = ctx.buffer(PROXY_DIRS.astype(np.float32).tobytes())
+        self._proxy_ibo = ctx.buffer(PROXY_TRIS.astype(np.uint32).tobytes())
+        self._proxy_inst = None
+        self._proxy_vao = None
+        self._proxy_cap = 0
 
         ph = -(-(2 * n) // POSE_TEX_WIDTH)
         self._pose_tex = ctx.texture((POSE_TEX_WIDTH, ph), 4, dtype="f4")
@@ -486,7 +573,8 @@ class Renderer:
 
     def _release_geometry(self):
         for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_mesh_ibo", "_debris_vbo", "_debris_inst",
-                     "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex"):
+                     "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex", "_proxy_vao", "_proxy_vbo",
+                     "_proxy_ibo", "_proxy_inst"):
             obj = getattr(self, name, None)
             if obj is not None:
                 obj.release()
@@ -642,9 +730,9 @@ class Renderer:
         if springs_intact is not None:
             self.update_springs(springs_intact)
         self._upload_poses(positions, orientations, active)
-        n_debris = 0
+        n_near = n_far = 0
         if debris is not None and len(np.asarray(debris.sizes).reshape(-1)):
-            n_debris = self._upload_debris(debris)
+            n_near, n_far = self._upload_debris(debris)
         dust_ok = dust is not None and self._upload_dust(dust)
         lap("upload")
 
@@ -667,6 +755,9 @@ class Renderer:
             p["u_floor_b"].value = pr.floor_b
             p["u_background"].value = pr.background
             self.floor_vao.render(mgl.TRIANGLE_STRIP)
+        if pr.cull_back_faces:
+            ctx.enable(mgl.CULL_FACE)
+            ctx.front_face, ctx.cull_face = "ccw", "back"
         p = self.prog_mesh
         self._set_common(p, vp, cam.eye)
         self._bind_eq8(p, naive)
@@ -679,12 +770,19 @@ class Renderer:
             self._mesh_vao.render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
         lap("meshes")
 
-        if n_debris:
+        if n_near:           # one multi-draw: each piece its scaled cell mesh
             p = self.prog_debris
             self._set_common(p, vp, cam.eye)
             if "u_use_tri_kind" in p:
                 p["u_use_tri_kind"].value = 0
-            self._debris_vao.render_indirect(self._debris_ind, mgl.TRIANGLES, count=n_debris)
+            self._debris_vao.render_indirect(self._debris_ind, mgl.TRIANGLES, count=n_near)
+        if n_far:            # one instanced draw: the few-pixel pieces as their 20-triangle proxy
+            p = self.prog_proxy
+            self._set_common(p, vp, cam.eye)
+            if "u_use_tri_kind" in p:
+                p["u_use_tri_kind"].value = 0
+            self._proxy_vao.render(mgl.TRIANGLES, instances=n_far)
+        ctx.disable(mgl.CULL_FACE)
         lap("debris")
 
         if dust_ok:
@@ -703,8 +801,20 @@ class Renderer:
         return img
 
     # ------------------------------------------------------------------ debris
-    def _upload_debris(self, d: DebrisFrame) -> int:
-        ctx = self.ctx
+    def debris_pixels(self, positions, sizes) -> np.ndarray:
+        """(D,) on-screen diameter in pixels of debris of size R at ``positions`` (the cell
+        mesh scaled by R / (2 r) is about R across); inf for a piece at or behind the eye."""
+        cam = self.camera
+        fwd = np.asarray(cam.target, float) - np.asarray(cam.eye, float)
+        fwd /= np.linalg.norm(fwd)
+        z = (np.asarray(positions, float).reshape(-1, 3) - np.asarray(cam.eye, float)) @ fwd
+        f_px = self.height / (2.0 * np.tan(np.radians(cam.fov_y_deg) / 2.0))
+        with np.errstate(divide="ignore"):
+            return np.where(z > 1e-9, np.asarray(sizes, float).reshape(-1) * f_px / np.maximum(z, 1e-9), np.inf)
+
+    def _upload_debris(self, d: DebrisFrame) -> tuple:
+        """Instance data of the debris: pieces under ``debris_lod_px`` pixels as the proxy
+        (instanced), the others as their scaled cell mesh (indirect). Returns (near, far)."""
         src = np.asarray(d.source_elements, dtype=np.int64).reshape(-1)
         nd = len(src)
         if np.any((src < 0) | (src >= self._n)):
@@ -715,6 +825,15 @@ class Renderer:
         inst["scale"] = np.asarray(d.sizes, dtype=np.float64).reshape(nd) / (2.0 * self._radii[src])
         inst["color"] = (np.asarray(d.colors, dtype=np.float32).reshape(nd, 3) if d.colors is not None
                          else np.asarray(self.params.debris_color, dtype=np.float32))
+        lod = float(self.params.debris_lod_px)
+        far = (self.debris_pixels(inst["pos"], d.sizes) < lod) if lod > 0 else np.zeros(nd, bool)
+        self._upload_near(inst[~far], src[~far])
+        self._upload_far(inst[far], src[far])
+        self.last_debris_lod = (int(nd - far.sum()), int(far.sum()))
+        return self.last_debris_lod
+
+    def _upload_near(self, inst, src) -> None:
+        ctx, nd = self.ctx, len(src)
         ind = np.zeros((nd, 5), dtype=np.uint32)     # count, instances, first index, base vertex, base instance
         ind[:, 0] = self._elem_index_count[src]
         ind[:, 1] = 1
@@ -733,9 +852,33 @@ class Renderer:
                  (self._debris_inst, "3f4 4f4 f4 3f4/i", "i_pos", "i_quat", "i_scale", "i_color")],
                 index_buffer=self._ibo, index_element_size=4)
             self._debris_cap = cap
-        self._debris_inst.write(inst.tobytes())
-        self._debris_ind.write(ind.tobytes())
-        return nd
+        if nd:
+            self._debris_inst.write(inst.tobytes())
+            self._debris_ind.write(ind.tobytes())
+
+    def _upload_far(self, inst, src) -> None:
+        ctx, nd = self.ctx, len(src)
+        if nd == 0:
+            return
+        far = np.zeros(nd, dtype=[("pos", "<f4", 3), ("quat", "<f4", 4), ("scale", "<f4"), ("color", "<f4", 3),
+                                  ("support", "<f4", PROXY_DIRS.shape[0])])
+        for k in ("pos", "quat", "scale", "color"):
+            far[k] = inst[k]
+        far["support"] = self._support[src]
+        if nd > self._proxy_cap:
+            for name in ("_proxy_vao", "_proxy_inst"):
+                if getattr(self, name, None) is not None:
+                    getattr(self, name).release()
+            cap = max(nd, 2 * self._proxy_cap, 256)
+            self._proxy_inst = ctx.buffer(reserve=cap * far.itemsize)
+            self._proxy_vao = ctx.vertex_array(
+                self.prog_proxy,
+                [(self._proxy_vbo, "3f4", "in_dir"),
+                 (self._proxy_inst, "3f4 4f4 f4 3f4 4f4 4f4 4f4/i", "i_pos", "i_quat", "i_scale", "i_color",
+                  "i_support0", "i_support1", "i_support2")],
+                index_buffer=self._proxy_ibo, index_element_size=4)
+            self._proxy_cap = cap
+        self._proxy_inst.write(far.tobytes())
 
     # ------------------------------------------------------------------ dust
     def _tex3d(self, key, dims, comps):
@@ -791,6 +934,15 @@ class Renderer:
         h = float(dust.cell_size)
         box = (origin + h * np.array([r[0] for r in rng_]), origin + h * np.array([r[1] for r in rng_]))
         self._dust_frame = (origin, h, dims, len(layers), w, box)
+        occ = brick_occupancy(occ, max(1, int(self.params.dust_brick)))
+        t = self._dust_tex.get("occ")
+        if t is None or t.size != occ.shape[::-1]:
+            if t is not None:
+                t.release()
+            t = self.ctx.texture3d(occ.shape[::-1], 1, dtype="f1")
+            t.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+            self._dust_tex["occ"] = t
+        t.write((occ * 255).astype(np.uint8).tobytes())
         return True
 
     def _light_dir(self):
@@ -816,7 +968,7 @@ class Renderer:
     def _dust_march(self, vp, eye):
         origin, h, dims, n_layers, w, box = self._dust_frame
         pr, p, mgl, ctx = self.params, self.prog_dust, self._mgl, self.ctx
-        sc = max(1, int(pr.dust_resolution_scale))
+        sc = pr.dust_scale(self.width)
         ctx.disable(mgl.DEPTH_TEST)
         if sc == 1:
             self.fbo_dust.use()
@@ -824,10 +976,13 @@ class Renderer:
             ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
         else:
             lo_size = (-(-self.width // sc), -(-self.height // sc))
-            if getattr(self, "_dust_lo", None) is None or self._dust_lo.size != lo_size:
-                self._dust_lo = ctx.texture(lo_size, 4, dtype="f2")
-                self._dust_lo.filter = (mgl.NEAREST, mgl.NEAREST)
-                self._fbo_lo = ctx.framebuffer(color_attachments=[self._dust_lo])
+            if lo_size not in self._dust_lo_targets:      # kept per size (the bench alternates scales)
+                lo = ctx.texture(lo_size, 4, dtype="f2")
+                lo_depth = ctx.texture(lo_size, 1, dtype="f4")
+                lo.filter = lo_depth.filter = (mgl.NEAREST, mgl.NEAREST)
+                self._dust_lo_targets[lo_size] = (lo, lo_depth, ctx.framebuffer(color_attachments=[lo, lo_depth]))
+            self._dust_lo, self._dust_lo_depth, self._fbo_lo = self._dust_lo_targets[lo_size]
+            if self._prog_comp is None:
                 self._prog_comp = ctx.program(vertex_shader=_shader("fullscreen.vert"),
                                               fragment_shader=_shader("composite.frag"))
                 self._comp_vao = ctx.vertex_array(self._prog_comp, [])
@@ -836,7 +991,8 @@ class Renderer:
             ctx.disable(mgl.BLEND)
             self._fbo_lo.clear(0.0, 0.0, 0.0, 1.0)
         units = {"u_density": (self._dust_tex["density"], 0), "u_light_tr": (self._dust_tex["light"], 1),
-                 "u_noise": (self._noise(), 2), "u_depth": (self.depth_tex, 3)}
+                 "u_noise": (self._noise(), 2), "u_depth": (self.depth_tex, 3),
+                 "u_occ": (self._dust_tex["occ"], 6)}
         for i in range(2):
             t = self._dust_tex.get(f"detail{min(i, n_layers - 1)}") if n_layers else self._noise()
             units[f"u_detail{i}"] = (t, 4 + i)
@@ -854,7 +1010,8 @@ class Renderer:
                 "u_max_steps": int(np.ceil(np.linalg.norm(dims) / pr.dust_step_cells)) + 2,
                 "u_sigma": pr.dust_extinction, "u_albedo": pr.dust_albedo,
                 "u_light_dir": tuple(self._light_dir()), "u_light_color": pr.light_color,
-                "u_ambient": pr.dust_ambient, "u_g": pr.dust_g}
+                "u_ambient": pr.dust_ambient, "u_g": pr.dust_g,
+                "u_brick": max(1, int(pr.dust_brick)), "u_skip": int(bool(pr.dust_skip_empty))}
         for k, v in vals.items():
             if k in p:
                 p[k].value = v
@@ -865,9 +1022,17 @@ class Renderer:
             ctx.viewport = (0, 0, self.width, self.height)
             ctx.enable(mgl.BLEND)
             ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+            pc = self._prog_comp
             self._dust_lo.use(0)
-            self._prog_comp["u_lo"].value = 0
-            self._prog_comp["u_scale"].value = sc
+            self._dust_lo_depth.use(1)
+            self.depth_tex.use(2)
+            cam = self.camera
+            vals = {"u_lo": 0, "u_lo_depth": 1, "u_depth": 2, "u_scale": sc,
+                    "u_depth_aware": int(pr.dust_upsample == "depth"), "u_near": float(cam.near),
+                    "u_far": float(cam.far), "u_depth_tol": float(pr.dust_depth_tol)}
+            for k, v in vals.items():
+                if k in pc:
+                    pc[k].value = v
             self._comp_vao.render(mgl.TRIANGLES, vertices=3)
         ctx.disable(mgl.BLEND)
         self.fbo.use()
@@ -877,7 +1042,11 @@ class Renderer:
         for t in self._dust_tex.values():
             t.release()
         self._dust_tex = {}
-        for obj in (self.prog_mesh, self.prog_debris, self.prog_floor, self.prog_dust, self.prog_feedback,
+        for targets in self._dust_lo_targets.values():
+            for obj in targets:
+                obj.release()
+        self._dust_lo_targets = {}
+        for obj in (self.prog_mesh, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
                     self.cs_light, self.fbo, self.fbo_dust, self.color_tex, self.depth_tex, self._noise_tex):
             if obj is not None:
                 obj.release()

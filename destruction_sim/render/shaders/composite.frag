@@ -1,8 +1,48 @@
 #version 450
-// Nearest upsampling of the low-resolution dust layer (L, T), blended ONE, SRC_ALPHA.
+// Upsampling of the low-resolution dust layer (L, T), blended ONE, SRC_ALPHA.
+// u_depth_aware 0: nearest.  1: bilinear among the 4 nearest dust pixels while their ray-stop
+// depths agree with this pixel's opaque depth (within u_depth_tol, relative, linear depth);
+// across a depth edge, the dust pixel whose depth is closest (no dust bleeds over silhouettes).
 uniform sampler2D u_lo;
+uniform sampler2D u_lo_depth;
+uniform sampler2D u_depth;
 uniform int u_scale;
+uniform int u_depth_aware;
+uniform float u_near;
+uniform float u_far;
+uniform float u_depth_tol;
 out vec4 f_color;
+
+float linear_depth(float d) {
+    return u_near * u_far / (u_far - d * (u_far - u_near));
+}
+
 void main() {
-    f_color = texelFetch(u_lo, ivec2(gl_FragCoord.xy) / u_scale, 0);
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    if (u_depth_aware == 0) {
+        f_color = texelFetch(u_lo, px / u_scale, 0);
+        return;
+    }
+    ivec2 lo_max = textureSize(u_lo, 0) - 1;
+    vec2 q = (vec2(px) + 0.5) / float(u_scale) - 0.5;
+    ivec2 b = ivec2(floor(q));
+    vec2 f = q - vec2(b);
+    float z = linear_depth(texelFetch(u_depth, px, 0).r);
+    vec4 acc = vec4(0.0);
+    float wsum = 0.0;
+    float best = 1e30;
+    vec4 nearest = vec4(0.0, 0.0, 0.0, 1.0);
+    bool edge = false;
+    for (int k = 0; k < 4; ++k) {
+        ivec2 o = ivec2(k & 1, k >> 1);
+        ivec2 c = clamp(b + o, ivec2(0), lo_max);
+        vec4 s = texelFetch(u_lo, c, 0);
+        float dz = abs(linear_depth(texelFetch(u_lo_depth, c, 0).r) - z) / z;
+        float w = (o.x == 1 ? f.x : 1.0 - f.x) * (o.y == 1 ? f.y : 1.0 - f.y);
+        acc += w * s;
+        wsum += w;
+        if (dz > u_depth_tol) edge = true;
+        if (dz < best) { best = dz; nearest = s; }
+    }
+    f_color = edge ? nearest : acc / max(wsum, 1e-6);
 }

@@ -21,7 +21,10 @@ uniform vec3 u_grid_lo;
 uniform vec3 u_grid_hi;
 uniform vec3 u_box_lo;            // occupied part of the grid (rays are clipped to it)
 uniform vec3 u_box_hi;
-uniform int u_depth_scale;        // full-res pixels per dust pixel (1 or 2): nearest of the footprint
+uniform int u_depth_scale;        // full-res pixels per dust pixel (1, 2 or 4): nearest of the footprint
+uniform sampler3D u_occ;          // 1 where a brick (or a neighbour) holds dust: empty-space skip
+uniform int u_brick;              // density cells per brick edge
+uniform int u_skip;               // 1: jump over empty bricks (on the step lattice: same samples)
 uniform float u_step;             // m
 uniform int u_max_steps;
 uniform float u_sigma;            // extinction per unit density, 1/m per (kg/m^3)
@@ -31,7 +34,8 @@ uniform vec3 u_light_color;
 uniform vec3 u_ambient;
 uniform float u_g;                // Henyey-Greenstein asymmetry
 in vec2 v_ndc;
-out vec4 f_color;
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out float f_depth;   // where the ray stopped (NDC depth 0..1), for the upsample
 
 float hash12(vec2 p) {
     vec3 p3 = fract(vec3(p.xyx) * 0.1031);
@@ -59,7 +63,8 @@ void main() {
         vec4 w = u_inv_vp * vec4(v_ndc, d * 2.0 - 1.0, 1.0);
         tf = min(tf, dot(w.xyz / w.w - u_eye, dir));
     }
-    if (tf <= tn) discard;
+    f_depth = d;
+    if (tf <= tn) { f_color = vec4(0.0, 0.0, 0.0, 1.0); return; }
     vec3 size = u_grid_hi - u_grid_lo;
     vec3 dims = vec3(textureSize(u_density, 0));
     float cosang = dot(dir, u_light_dir);
@@ -68,9 +73,26 @@ void main() {
     vec3 L = vec3(0.0);
     float T = 1.0;
     float t = tn + u_step * hash12(gl_FragCoord.xy);
+    vec3 h = size / dims;
+    ivec3 nb = textureSize(u_occ, 0);
     for (int i = 0; i < u_max_steps && t < tf; ++i) {
         vec3 p = u_eye + dir * t;
         vec3 uvw = (p - u_grid_lo) / size;
+        if (u_skip != 0) {
+            ivec3 b = clamp(ivec3(floor(uvw * dims / float(u_brick))), ivec3(0), nb - 1);
+            if (texelFetch(u_occ, b, 0).r < 0.5) {
+                // no sample in this brick can see dust (trilinear reach included): skip to its
+                // exit, rounded up to the step lattice so the samples after it are the full march's
+                vec3 blo = u_grid_lo + vec3(b) * float(u_brick) * h;
+                vec3 bhi = blo + float(u_brick) * h;
+                vec3 te = (mix(blo, bhi, greaterThan(dir, vec3(0.0))) - u_eye) * inv;
+                float t_exit = min(min(te.x, te.y), te.z);
+                float n = max(ceil((t_exit - t) / u_step), 1.0);
+                t += n * u_step;
+                i += int(n) - 1;
+                continue;
+            }
+        }
         float rho = texture(u_density, uvw).r;
         if (rho > 0.0) {
             if (u_detail_layers > 0) {

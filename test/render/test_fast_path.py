@@ -1,0 +1,181 @@
+"""The renderer's fast path against the full-detail path at the same resolution: back-face
+culling, debris drawn as a fitted proxy when a few pixels across, dust marched at a reduced
+resolution with an empty-space skip and a depth-aware upsample. Compared per pixel with the
+golden images' tolerance; the difference images go to the test's tmp directory."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from render_scenes import wall  # noqa: E402
+
+moderngl = pytest.importorskip("moderngl")
+
+from destruction_sim.render.renderer import (DebrisFrame, DustFrame, Renderer, RenderParams,  # noqa: E402
+                                              brick_occupancy)
+from destruction_sim.render.video import write_png  # noqa: E402
+
+# as test_golden: at most 1 % of the pixels off by more than 24 levels, mean difference < 1.5
+TOL_FRACTION, TOL_LEVEL, TOL_MEAN = 0.01, 24, 1.5
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    try:
+        c = moderngl.create_standalone_context(backend="egl")
+    except Exception as e:  # noqa: BLE001
+        pytest.skip(f"no EGL context: {e}")
+    yield c
+    c.release()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return wall(n=48, seed=1)
+
+
+def frame_inputs(g, sp, seed=2):
+    """A broken, perturbed wall with debris in front of it (near and far) and a dust plume."""
+    rng = np.random.default_rng(seed)
+    p = g.centres + rng.normal(0.0, 0.002, g.centres.shape)
+    q = Rotation.from_rotvec(rng.normal(0.0, 0.05, (g.n_elements, 3))).as_quat()
+    intact = np.ones(len(sp), bool)
+    intact[::6] = False
+    nd = 120
+    deb = DebrisFrame(positions=rng.uniform([-0.1, -0.6, 0.01], [0.5, 0.0, 0.3], (nd, 3)),
+                      orientations=Rotation.random(nd, random_state=5).as_quat(),
+                      sizes=rng.uniform(0.004, 0.03, nd), source_elements=rng.integers(0, g.n_elements, nd))
+    n, h, origin = 32, 0.8 / 32, np.array([-0.2, -0.5, 0.0])
+    c = origin + (np.arange(n) + 0.5)[:, None] * h
+    x, y, z = np.meshgrid(c[:, 0], c[:, 1], c[:, 2], indexing="ij")
+    rho = 0.02 * np.exp(-(((x - 0.2) / 0.15) ** 2 + ((y + 0.05) / 0.15) ** 2 + ((z - 0.15) / 0.12) ** 2))
+    rho[rho < 1e-5] = 0
+    detail = np.indices((n, n, n)).astype(np.float32) + rng.normal(0, 0.3, (3, n, n, n)).astype(np.float32)
+    dust = DustFrame(rho.astype(np.float32), origin=origin, cell_size=h, detail=detail)
+    return dict(positions=p, orientations=q, springs_intact=intact, debris=deb, dust=dust)
+
+
+def diff_stats(a, b, tmp_path, name):
+    d = np.abs(a.astype(np.int16) - b.astype(np.int16)).max(axis=2)
+    write_png(tmp_path / f"{name}_diff_x8.png", np.clip(8 * d, 0, 255).astype(np.uint8))
+    return float((d > TOL_LEVEL).mean()), float(d.mean()), d
+
+
+def render_with(ctx, g, sp, params, w, h, inputs):
+    r = Renderer(w, h, params=params, ctx=ctx)
+    r.set_geometry(g, sp)
+    img = r.render(**inputs)
+    r.release_geometry()
+    return img, r
+
+
+@pytest.mark.parametrize("w,h", [(320, 180), (640, 360)])
+def test_fast_path_matches_the_full_detail_path(ctx, scene, tmp_path, w, h):
+    g, sp = scene
+    inp = frame_inputs(g, sp)
+    full, _ = render_with(ctx, g, sp, RenderParams.full_detail(), w, h, inp)
+    fast, r = render_with(ctx, g, sp, RenderParams(), w, h, inp)
+    write_png(tmp_path / "full.png", full)
+    write_png(tmp_path / "fast.png", fast)
+    frac, mean, _ = diff_stats(fast, full, tmp_path, "fast_vs_full")
+    # the fast path did take its shortcuts here (else the comparison proves nothing)
+    near, far = r.last_debris_lod
+    assert far > 0 and near > 0
+    assert RenderParams().dust_scale(w) >= 2
+    assert frac <= TOL_FRACTION and mean < TOL_MEAN, f"{100 * frac:.2f} % > {TOL_LEVEL}, mean {mean:.2f} ({tmp_path})"
+    # and the comparison can fail: the same frame without its dust is far off
+    nodust, _ = render_with(ctx, g, sp, RenderParams(), w, h, inp | {"dust": None})
+    assert diff_stats(nodust, full, tmp_path, "nodust")[0] > TOL_FRACTION
+
+
+def test_back_face_culling_changes_no_visible_pixel_of_note(ctx, scene, tmp_path):
+    g, sp = scene
+    inp = frame_inputs(g, sp, seed=3) | {"dust": None}
+    a, _ = render_with(ctx, g, sp, RenderParams(cull_back_faces=True, debris_lod_px=0.0), 320, 180, inp)
+    b, _ = render_with(ctx, g, sp, RenderParams(cull_back_faces=False, debris_lod_px=0.0), 320, 180, inp)
+    _, _, d = diff_stats(a, b, tmp_path, "cull")
+    assert (d > 0).mean() < 1e-3        # a few edge-on pixels where coincident copies z-fight
+
+
+def test_debris_proxy_covers_its_cell(ctx, scene):
+    g, sp = scene
+    bg = (1.0, 0.0, 1.0)
+    off = np.zeros(g.n_elements, bool)
+    p0, q0 = g.centres, np.tile([0.0, 0.0, 0.0, 1.0], (g.n_elements, 1))
+    areas = {}
+    for lod in (0.0, 1e9):              # always the mesh / always the proxy
+        r = Renderer(320, 180, params=RenderParams(background=bg, floor=False, debris_lod_px=lod), ctx=ctx)
+        r.set_geometry(g, sp, radii=np.full(g.n_elements, 0.02))
+        d = DebrisFrame(positions=[[0.2, -0.1, 0.2]], orientations=[[0.1, 0.2, 0.3, 0.93]], sizes=[0.04],
+                        source_elements=[10])
+        img = r.render(p0, q0, active=off, debris=d)
+        areas[lod] = ~np.all(img == (255, 0, 255), axis=2)
+        assert r.last_debris_lod == ((1, 0) if lod == 0 else (0, 1))
+        r.release_geometry()
+    mesh, proxy = areas[0.0], areas[1e9]
+    assert mesh.sum() > 100
+    assert (mesh ^ proxy).sum() < 0.25 * mesh.sum()        # a 20-triangle fit of a ~14-face cell
+
+
+def test_debris_size_on_screen_picks_the_level(ctx, scene):
+    g, sp = scene
+    r = Renderer(320, 180, params=RenderParams(debris_lod_px=4.0), ctx=ctx)
+    r.set_geometry(g, sp)
+    eye = np.asarray(r.camera.eye, float)
+    fwd = np.asarray(r.camera.target, float) - eye
+    fwd /= np.linalg.norm(fwd)
+    px = r.debris_pixels([eye + fwd * 1.0, eye + fwd * 2.0, eye - fwd], [0.01, 0.01, 0.01])
+    f_px = 180 / (2 * np.tan(np.radians(r.camera.fov_y_deg) / 2))
+    assert np.allclose(px[:2], [0.01 * f_px, 0.005 * f_px]) and np.isinf(px[2])
+    r.release_geometry()
+
+
+def test_brick_occupancy_is_the_brute_force_one():
+    rng = np.random.default_rng(0)
+    occ = rng.random((13, 9, 17)) > 0.995
+    for brick in (2, 4):
+        got = brick_occupancy(occ, brick)
+        nb = [-(-n // brick) for n in occ.shape]
+        assert got.shape == tuple(nb)
+        for b in np.ndindex(*nb):
+            lo = [max((bi - 1) * brick, 0) for bi in b]
+            hi = [(bi + 2) * brick for bi in b]
+            want = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].any()
+            assert got[b] == want, (brick, b)
+
+
+def test_empty_space_skip_gives_the_same_image(ctx, scene, tmp_path):
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"debris": None}
+    # two separate blobs: the rays cross empty bricks between them
+    rho = np.zeros((32, 32, 32), np.float32)
+    rho[4:9, 10:16, 3:9] = 0.004
+    rho[22:28, 10:16, 3:9] = 0.003
+    inp["dust"] = DustFrame(rho, origin=np.array([-0.2, -0.5, 0.0]), cell_size=0.8 / 32)
+    imgs = [render_with(ctx, g, sp, RenderParams(dust_resolution_scale=1, dust_skip_empty=s), 320, 180, inp)[0]
+            for s in (False, True)]
+    _, _, d = diff_stats(imgs[1], imgs[0], tmp_path, "skip")
+    assert d.max() <= 1                 # the same samples (float rounding of t aside)
+    assert (np.abs(imgs[0].astype(int) - render_with(ctx, g, sp, RenderParams(), 320, 180,
+                                                     inp | {"dust": None})[0]).max(axis=2) > 3).sum() > 100
+
+
+def test_depth_aware_upsample_beats_nearest_at_silhouettes(ctx, scene, tmp_path):
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"debris": None}
+    full, _ = render_with(ctx, g, sp, RenderParams.full_detail(), 320, 180, inp)
+    err = {}
+    for mode in ("nearest", "depth"):
+        img, _ = render_with(ctx, g, sp, RenderParams(dust_resolution_scale=4, dust_upsample=mode), 320, 180, inp)
+        err[mode] = diff_stats(img, full, tmp_path, f"up_{mode}")[1]
+    assert err["depth"] < err["nearest"], err
+
+
+def test_bad_dust_scale_is_refused():
+    with pytest.raises(ValueError, match="dust_resolution_scale"):
+        RenderParams(dust_resolution_scale=3).dust_scale(640)
