@@ -3,6 +3,7 @@ EGL context gives (Mesa llvmpipe on the CPU here).
 
 Usage: python bench/bench_render.py [--frames N] [--sizes 320x180,640x360,...] [--debris D]
                                     [--dust N] [--no-detail] [--json out.json] [--diff-dir DIR]
+       python bench/bench_render.py --bag RUN/bag [--sizes 640x360,1280x720]   (a recorded run)
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
@@ -68,6 +69,58 @@ def quality(r, pos, quat, kw, diff_dir, tag):
     return {"pct_over_24": float(100 * (d > 24).mean()), "mean": float(d.mean()), "max": int(d.max())}
 
 
+def bench_bag(bag, sizes, every=1):
+    """A recorded run (``dsim run``) re-drawn through render_node's own drawing code
+    (msg_frames.Drawer) by the fast path and the previous renderer, frame after frame in turn;
+    returns one row per size and path with the median ms per frame."""
+    from rclpy.serialization import deserialize_message
+    from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.cli.render_bag import render_params, scene_from_bag
+    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.render.msg_frames import Drawer, settings
+    types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
+             "/edem/spring_breaks": SpringBreaks, "/debris/states": DebrisStates, "/dust/grid": DustGrid}
+    geometry, frames = None, {}
+    for m in BagReader(bag).messages(topics=list(types)):
+        msg = deserialize_message(m.data, types[m.topic])
+        if m.topic == "/edem/element_geometry":
+            geometry = msg
+            continue
+        key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust",
+               "/edem/spring_breaks": "breaks"}[m.topic]
+        f = frames.setdefault(int(msg.frame), {"breaks": []})
+        f["breaks"].append(msg) if key == "breaks" else f.__setitem__(key, msg)
+    base = settings(render_params(scene_from_bag(bag) or ""))
+    rows = []
+    for w, h in sizes:
+        drawers = {}
+        for name, prm in (("fast", RenderParams()), ("previous", RenderParams.previous())):
+            d = Drawer(base | {"width": w, "height": h})
+            d.set_geometry(geometry)
+            d.renderer.params = prm
+            drawers[name] = d
+        times = {k: [] for k in drawers}
+        for i, k in enumerate(sorted(frames)[::every]):
+            f = frames[k]
+            if "states" not in f:
+                continue
+            order = list(drawers) if i % 2 == 0 else list(drawers)[::-1]
+            for name in order:
+                d = drawers[name]
+                for b in f["breaks"]:
+                    d.break_springs(cv.get(b, "springs"))
+                t0 = time.perf_counter()
+                d.draw(f["states"], d.intact, f.get("debris"), f.get("dust"))
+                times[name].append((time.perf_counter() - t0) * 1e3)
+        for name, d in drawers.items():
+            t = np.asarray(times[name][1:])      # the first frame compiles the shaders
+            rows.append({"size": f"{w}x{h}", "path": name, "frames": len(t), "ms_median": float(np.median(t)),
+                         "ms_p90": float(np.percentile(t, 90))})
+            d.release()
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5)
@@ -78,7 +131,18 @@ def main(argv=None):
     ap.add_argument("--no-detail", action="store_true")
     ap.add_argument("--json")
     ap.add_argument("--diff-dir", help="write fast / full-detail images and their difference (x8) here")
+    ap.add_argument("--bag", help="instead of the stress scene: re-draw this recorded run (dsim run) through "
+                                  "render_node's drawing code, fast path and previous renderer in turn")
     a = ap.parse_args(argv)
+    if a.bag:
+        rows = bench_bag(a.bag, [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")])
+        for r in rows:
+            print(f"{r['size']:>9} {r['path']:>8} median {r['ms_median']:7.1f} ms/frame  p90 {r['ms_p90']:7.1f}  "
+                  f"({r['frames']} frames)")
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"bag": a.bag, "rows": rows}, f, indent=1)
+        return
 
     t0 = time.perf_counter()
     g, springs = wall_scene(a.elements)

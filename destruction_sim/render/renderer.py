@@ -70,7 +70,7 @@ class RenderParams:
     specular: float = 0.06
     shininess: float = 24.0
     debris_color: tuple = (0.60, 0.55, 0.48)
-    debris_lod_px: float = 4.0          # pieces smaller on screen (pixels across) are drawn as a
+    debris_lod_px: float = 2.0          # pieces smaller on screen (pixels across) are drawn as a
                                         # 20-triangle proxy of their cell; 0: always the cell mesh
     floor: bool = True
     floor_z: float = 0.0
@@ -100,6 +100,8 @@ class RenderParams:
     noise_seed: int = 7
     sync_timings: bool = True           # ctx.finish() after every pass (true per-pass times)
     cull_hidden_faces: bool = True      # skip interior faces sealed on both sides (see Renderer)
+    sort_front_to_back: bool = True     # draw the cells nearest first (by rest centre; early depth test)
+    floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
 
@@ -107,7 +109,7 @@ class RenderParams:
     def previous(cls, **kw) -> "RenderParams":
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
-        base = dict(cull_back_faces=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
+        base = dict(cull_back_faces=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
                     dust_skip_empty=False)
         return cls(**(base | kw))
 
@@ -629,7 +631,8 @@ class Renderer:
         solid.  91% of a wall's triangles are interior; at rest they are all culled."""
         act = np.ones(self._n, bool) if active is None else np.asarray(active, bool).reshape(self._n)
         cull = bool(self.params.cull_hidden_faces) and not naive   # rigid cells do not seal
-        key = (self._intact.tobytes(), act.tobytes(), cull)
+        key = (self._intact.tobytes(), act.tobytes(), cull, bool(self.params.sort_front_to_back),
+               None if self.camera is None else tuple(np.r_[self.camera.eye, self.camera.target]))
         if key == self._cull_key:
             return
         self._cull_key = key
@@ -639,7 +642,10 @@ class Renderer:
             keep_face = ~sealed_faces(self._weights, self._vertex_elements, act, self._cluster,
                                       self._face_vertex_indices, self._face_starts, self._face_nonempty,
                                       self._face_owner, self._face_neighbor)
-        keep = keep_face[self._tri_face]
+        keep = np.nonzero(keep_face[self._tri_face])[0]
+        if self.params.sort_front_to_back and self.camera is not None:
+            # nearest cells first: the depth test then rejects most hidden fragments before shading
+            keep = keep[np.argsort(self._element_depth()[self._owners[self._tris[keep, 0]]], kind="stable")]
         tris = self._tris[keep]
         self._mesh_ibo.orphan(max(tris.nbytes, 12))
         if len(tris):
@@ -648,6 +654,12 @@ class Renderer:
         tk[:len(tris)] = self._tri_interior[keep]
         self._tri_kind_tex.write(tk.tobytes())
         self.n_drawn_triangles = int(len(tris))
+
+    def _element_depth(self) -> np.ndarray:
+        """(N,) view depth of each element's rest centre (the draw order of the cells)."""
+        cam = self.camera
+        fwd = np.asarray(cam.target, float) - np.asarray(cam.eye, float)
+        return (np.asarray(self.geometry.centres, float) - np.asarray(cam.eye, float)) @ (fwd / np.linalg.norm(fwd))
 
     def read_weight_texture(self) -> np.ndarray:
         """(V,4) uint8 read back from the GPU (for tests)."""
@@ -744,17 +756,8 @@ class Renderer:
         ctx.clear(*pr.background, 1.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST)
         ctx.disable(mgl.BLEND | mgl.CULL_FACE)
-        if pr.floor:
-            p = self.prog_floor
-            self._set_common(p, vp, cam.eye)
-            c, half = self._floor_extent()
-            p["u_floor_center"].value = c
-            p["u_floor_half"].value = half
-            p["u_tile"].value = pr.floor_tile
-            p["u_floor_a"].value = pr.floor_a
-            p["u_floor_b"].value = pr.floor_b
-            p["u_background"].value = pr.background
-            self.floor_vao.render(mgl.TRIANGLE_STRIP)
+        if pr.floor and not pr.floor_last:
+            self._draw_floor(vp)
         if pr.cull_back_faces:
             ctx.enable(mgl.CULL_FACE)
             ctx.front_face, ctx.cull_face = "ccw", "back"
@@ -783,6 +786,8 @@ class Renderer:
                 p["u_use_tri_kind"].value = 0
             self._proxy_vao.render(mgl.TRIANGLES, instances=n_far)
         ctx.disable(mgl.CULL_FACE)
+        if pr.floor and pr.floor_last:
+            self._draw_floor(vp)
         lap("debris")
 
         if dust_ok:
@@ -799,6 +804,16 @@ class Renderer:
         tm["total"] = (time.perf_counter() - t0) * 1e3
         self.last_timings = tm
         return img
+
+    def _draw_floor(self, vp):
+        p, pr = self.prog_floor, self.params
+        self._set_common(p, vp, self.camera.eye)
+        c, half = self._floor_extent()
+        vals = {"u_floor_center": c, "u_floor_half": half, "u_tile": pr.floor_tile, "u_floor_a": pr.floor_a,
+                "u_floor_b": pr.floor_b, "u_background": pr.background}
+        for k, v in vals.items():
+            p[k].value = v
+        self.floor_vao.render(self._mgl.TRIANGLE_STRIP)
 
     # ------------------------------------------------------------------ debris
     def debris_pixels(self, positions, sizes) -> np.ndarray:

@@ -49,7 +49,7 @@ def frame_inputs(g, sp, seed=2):
     nd = 120
     deb = DebrisFrame(positions=rng.uniform([-0.1, -0.6, 0.01], [0.5, 0.0, 0.3], (nd, 3)),
                       orientations=Rotation.random(nd, random_state=5).as_quat(),
-                      sizes=rng.uniform(0.004, 0.03, nd), source_elements=rng.integers(0, g.n_elements, nd))
+                      sizes=rng.uniform(0.0015, 0.03, nd), source_elements=rng.integers(0, g.n_elements, nd))
     n, h, origin = 32, 0.8 / 32, np.array([-0.2, -0.5, 0.0])
     c = origin + (np.arange(n) + 0.5)[:, None] * h
     x, y, z = np.meshgrid(c[:, 0], c[:, 1], c[:, 2], indexing="ij")
