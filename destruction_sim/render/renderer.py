@@ -100,6 +100,8 @@ class RenderParams:
     noise_seed: int = 7
     sync_timings: bool = True           # ctx.finish() after every pass (true per-pass times)
     cull_hidden_faces: bool = True      # skip interior faces sealed on both sides (see Renderer)
+    cache_vertices: bool = True         # keep eq. (8) vertices of elements that did not move (vertex_cache)
+    vertex_tolerance_px: float = 0.25   # ... by more than this many pixels
     sort_front_to_back: bool = True     # draw the cells nearest first (by rest centre; early depth test)
     floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
@@ -109,7 +111,7 @@ class RenderParams:
     def previous(cls, **kw) -> "RenderParams":
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
-        base = dict(cull_back_faces=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
+        base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
                     dust_skip_empty=False)
         return cls(**(base | kw))
 
@@ -378,6 +380,7 @@ class Renderer:
         self.fbo_dust = ctx.framebuffer(color_attachments=[self.color_tex])
         self.prog_mesh = ctx.program(vertex_shader=_shader("mesh.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_debris = ctx.program(vertex_shader=_shader("debris.vert"), fragment_shader=_shader("lit.frag"))
+        self.prog_cached = ctx.program(vertex_shader=_shader("mesh_cached.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_proxy = ctx.program(vertex_shader=_shader("debris_proxy.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_floor = ctx.program(vertex_shader=_shader("floor.vert"), fragment_shader=_shader("floor.frag"))
         self.prog_dust = ctx.program(vertex_shader=_shader("fullscreen.vert"), fragment_shader=_shader("dust.frag"))
@@ -502,6 +505,12 @@ class Renderer:
                                           index_element_size=4)
         self.n_drawn_triangles = len(tris)
         self._fb_vao = ctx.vertex_array(self.prog_feedback, [(self._vbo, "4u4 i4 3f4 3f4 3f4 3f4 12x", *names[:6])])
+        self._n, self._nv = n, nv
+        from .vertex_cache import VertexCache
+        self._vcache = VertexCache(self)
+        self._cached_vao = ctx.vertex_array(self.prog_cached, [(self._vcache.buffer, "4f4", "in_pos"),
+                                                               (self._vbo, "68x 3f4", "in_color")],
+                                            index_buffer=self._mesh_ibo, index_element_size=4)
         self._debris_vbo = ctx.buffer(g.vertex_positions.astype(np.float32).tobytes())
         self._debris_inst = None
         self._debris_vao = None
@@ -576,7 +585,7 @@ class Renderer:
     def _release_geometry(self):
         for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_mesh_ibo", "_debris_vbo", "_debris_inst",
                      "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex", "_proxy_vao", "_proxy_vbo",
-                     "_proxy_ibo", "_proxy_inst"):
+                     "_proxy_ibo", "_proxy_inst", "_cached_vao", "_vcache"):
             obj = getattr(self, name, None)
             if obj is not None:
                 obj.release()
@@ -611,6 +620,8 @@ class Renderer:
         ptr = self._spring_vptr
         verts = np.unique(np.concatenate([self._spring_verts[ptr[s]:ptr[s + 1]] for s in changed]))
         self._weights[verts] = eq8_weights(self._slot_spring[verts], self._intact)
+        if getattr(self, "_vcache", None) is not None:
+            self._vcache.weights_changed(verts)
         # contiguous runs within a texture row -> one write each
         rows = verts // WEIGHT_TEX_WIDTH
         brk = np.nonzero((np.diff(verts) != 1) | (np.diff(rows) != 0))[0] + 1
@@ -761,16 +772,24 @@ class Renderer:
         if pr.cull_back_faces:
             ctx.enable(mgl.CULL_FACE)
             ctx.front_face, ctx.cull_face = "ccw", "back"
-        p = self.prog_mesh
+        cached = bool(pr.cache_vertices) and not naive
+        if cached:
+            fwd = np.asarray(cam.target, float) - np.asarray(cam.eye, float)
+            f_px = self.height / (2.0 * np.tan(np.radians(cam.fov_y_deg) / 2.0))
+            self.last_vertices_transformed = self._vcache.update(
+                positions, orientations, active, f_px, np.asarray(cam.eye, float), fwd / np.linalg.norm(fwd),
+                float(pr.vertex_tolerance_px))
+        p = self.prog_cached if cached else self.prog_mesh
         self._set_common(p, vp, cam.eye)
-        self._bind_eq8(p, naive)
+        if not cached:
+            self._bind_eq8(p, naive)
         self._tri_kind_tex.use(2)
         p["u_tri_kind"].value = 2
         p["u_tri_kind_width"].value = TRI_KIND_WIDTH
         p["u_use_tri_kind"].value = 1
         self._update_culling(active, naive)
         if self.n_drawn_triangles:
-            self._mesh_vao.render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
+            (self._cached_vao if cached else self._mesh_vao).render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
         lap("meshes")
 
         if n_near:           # one multi-draw: each piece its scaled cell mesh
@@ -1061,7 +1080,7 @@ class Renderer:
             for obj in targets:
                 obj.release()
         self._dust_lo_targets = {}
-        for obj in (self.prog_mesh, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
+        for obj in (self.prog_mesh, self.prog_cached, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
                     self.cs_light, self.fbo, self.fbo_dust, self.color_tex, self.depth_tex, self._noise_tex):
             if obj is not None:
                 obj.release()

@@ -179,3 +179,54 @@ def test_depth_aware_upsample_beats_nearest_at_silhouettes(ctx, scene, tmp_path)
 def test_bad_dust_scale_is_refused():
     with pytest.raises(ValueError, match="dust_resolution_scale"):
         RenderParams(dust_resolution_scale=3).dust_scale(640)
+
+
+def cache_positions(r):
+    return np.frombuffer(r._vcache.buffer.read(), np.float32).reshape(-1, 4).copy()
+
+
+def test_vertex_cache_redoes_exactly_the_vertices_of_moved_elements(ctx, scene):
+    from scipy.spatial import cKDTree
+    g, sp = scene
+    r = Renderer(320, 180, params=RenderParams(vertex_tolerance_px=0.25), ctx=ctx)
+    r.set_geometry(g, sp)
+    p0, q0 = frame_inputs(g, sp)["positions"], frame_inputs(g, sp)["orientations"]
+    r.render(p0, q0)
+    assert r.last_vertices_transformed == r._nv                      # first frame: all
+    assert np.array_equal(cache_positions(r), r.eq8_vertex_positions(p0, q0))
+    r.render(p0, q0)
+    assert r.last_vertices_transformed == 0                          # nothing moved: nothing redone
+    # one element moves by ~3 px, another by a hundredth of a pixel
+    p1 = p0.copy()
+    px_m = 1.0 / r.debris_pixels([p0[5]], [1.0])[0]                  # metres per pixel at its depth
+    p1[5, 0] += 3 * px_m
+    p1[9, 2] += 0.01 * px_m
+    before = cache_positions(r)
+    r.render(p1, q0)
+    after = cache_positions(r)
+    exact = r.eq8_vertex_positions(p1, q0)
+    ve = r.vertex_slots[0]
+    touches5 = np.any(ve == 5, axis=1)
+    assert r.last_vertices_transformed == touches5.sum() > 0
+    assert np.array_equal(after[touches5], exact[touches5])          # redone: the exact eq. (8)
+    assert np.array_equal(after[~touches5], before[~touches5])       # kept (element 9 moved too little)
+    # copies of shared vertices still coincide bit for bit
+    wv = g.world_vertices()
+    pairs = cKDTree(wv).query_pairs(1e-9, output_type="ndarray")
+    assert np.array_equal(after[pairs[:, 0], :3], after[pairs[:, 1], :3])
+    # a broken spring redoes the vertices of its faces even though nothing moved
+    intact = np.ones(len(sp), bool)
+    s = int(np.unique(g.face_springs[g.face_springs >= 0])[3])
+    intact[s] = False
+    r.render(p1, q0, springs_intact=intact)
+    assert r.last_vertices_transformed == len(r.vertices_of_spring(s))
+    assert np.array_equal(cache_positions(r)[r.vertices_of_spring(s)], r.eq8_vertex_positions(p1, q0)[r.vertices_of_spring(s)])
+    r.release_geometry()
+
+
+def test_cached_vertices_draw_what_eq8_in_the_shader_draws(ctx, scene, tmp_path):
+    g, sp = scene
+    inp = frame_inputs(g, sp, seed=4) | {"dust": None, "debris": None}
+    a, _ = render_with(ctx, g, sp, RenderParams(cache_vertices=True), 320, 180, inp)
+    b, _ = render_with(ctx, g, sp, RenderParams(cache_vertices=False), 320, 180, inp)
+    assert np.array_equal(a, b)

@@ -1,0 +1,96 @@
+"""Eq. (8) vertex positions kept on the GPU between frames; only the vertices whose elements moved
+are transformed again.
+
+Contract
+--------
+``VertexCache(renderer)`` owns a buffer of (V, 4) float32 (xyz, owner active) that the renderer's
+transform-feedback program (the same eq. (8) code as the mesh shader) fills.
+``update(positions, orientations, active, f_px, eye, fwd, tol_px)`` (poses already in the pose
+texture) marks an element *moved* when its centre moved, or its rotation swept a point at its
+radius, by more than ``tol_px`` pixels at its depth since the pose its vertices were last
+computed with, or its active flag changed; a vertex is redone when any element of its slots
+moved or its weights changed (``weights_changed``). Copies of one geometric vertex share their
+slots, so they are redone together and stay bit-identical while their weights agree; a kept
+vertex is off its exact eq. (8) position by less than ``tol_px`` pixels per slot element.
+Returns the number of vertices transformed (``last_runs``: the transform calls).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["VertexCache", "moved_elements", "dirty_vertices"]
+
+MAX_RUNS = 256   # more separate runs than this: one transform of every vertex instead
+
+
+def moved_elements(p, q, act, p_ref, q_ref, act_ref, radii, tol_world) -> np.ndarray:
+    """(N,) bool: displacement + radius x rotation angle since the reference > tol_world, or the
+    active flag changed."""
+    dp = np.linalg.norm(p - p_ref, axis=1)
+    dot = np.abs(np.einsum("ij,ij->i", q, q_ref))
+    ang = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return (dp + radii * ang > tol_world) | (act != act_ref)
+
+
+def dirty_vertices(moved, vertex_elements, weights_changed) -> np.ndarray:
+    """Sorted vertex ids with a moved element in one of their slots, or changed weights."""
+    ve = np.asarray(vertex_elements, dtype=np.int64)
+    used = ve != 0xFFFFFFFF
+    hit = np.any(np.where(used, moved[np.where(used, ve, 0)], False), axis=1)
+    hit[np.asarray(weights_changed, dtype=np.int64)] = True
+    return np.nonzero(hit)[0]
+
+
+def runs(ids: np.ndarray):
+    """(start, count) of each maximal run of consecutive ids."""
+    if len(ids) == 0:
+        return []
+    brk = np.nonzero(np.diff(ids) != 1)[0] + 1
+    starts = np.concatenate([[0], brk])
+    ends = np.concatenate([brk, [len(ids)]])
+    return [(int(ids[a]), int(b - a)) for a, b in zip(starts, ends)]
+
+
+class VertexCache:
+    def __init__(self, renderer):
+        self.r = renderer
+        self.buffer = renderer.ctx.buffer(reserve=renderer._nv * 16)
+        self.p_ref = None
+        self.pending = np.zeros(0, dtype=np.int64)     # vertices whose weights changed
+        self.last_transformed = 0
+        self.last_runs = 0
+
+    def weights_changed(self, verts) -> None:
+        self.pending = np.union1d(self.pending, np.asarray(verts, dtype=np.int64))
+
+    def update(self, positions, orientations, active, f_px, eye, fwd, tol_px) -> int:
+        r = self.r
+        n, nv = r._n, r._nv
+        p = np.asarray(positions, np.float64).reshape(n, 3)
+        q = np.asarray(orientations, np.float64).reshape(n, 4)
+        act = np.ones(n, bool) if active is None else np.asarray(active, bool).reshape(n)
+        if self.p_ref is None:
+            todo = [(0, nv)]
+            moved = np.ones(n, bool)
+        else:
+            depth = np.maximum((p - eye) @ fwd, 1e-3)
+            moved = moved_elements(p, q, act, self.p_ref, self.q_ref, self.act_ref, r._radii, tol_px * depth / f_px)
+            ids = dirty_vertices(moved, r._vertex_elements, self.pending)
+            todo = runs(ids)
+            if len(todo) > MAX_RUNS:
+                todo, moved = [(0, nv)], np.ones(n, bool)
+        if self.p_ref is None:
+            self.p_ref, self.q_ref, self.act_ref = p.copy(), q.copy(), act.copy()
+        else:
+            self.p_ref[moved], self.q_ref[moved], self.act_ref[moved] = p[moved], q[moved], act[moved]
+        self.pending = np.zeros(0, dtype=np.int64)
+        r._bind_eq8(r.prog_feedback, False)
+        for start, count in todo:
+            r._fb_vao.transform(self.buffer, mode=r._mgl.POINTS, vertices=count, first=start,
+                                buffer_offset=start * 16)
+        self.last_transformed = int(sum(c for _, c in todo))
+        self.last_runs = len(todo)
+        return self.last_transformed
+
+    def release(self) -> None:
+        self.buffer.release()
