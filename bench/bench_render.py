@@ -4,6 +4,7 @@ EGL context gives (Mesa llvmpipe on the CPU here).
 Usage: python bench/bench_render.py [--frames N] [--sizes 320x180,640x360,...] [--debris D]
                                     [--dust N] [--no-detail] [--json out.json] [--diff-dir DIR]
        python bench/bench_render.py --bag RUN/bag [--sizes 640x360,1280x720]   (a recorded run)
+       python bench/bench_render.py --topic-rates RUN/bag           (MB per simulated second per topic)
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
@@ -121,6 +122,27 @@ def bench_bag(bag, sizes, every=1):
     return rows
 
 
+def topic_rates(bag, frame_rate=60.0, chunk=768 * 1024):
+    """MB per simulated second of each topic of a recorded run: serialized, and zstd-compressed in
+    chunks as the recorder writes them (each topic's messages alone, so the shares add up)."""
+    import zstandard
+    from destruction_sim.bag.reader import BagReader
+    data = {}
+    for m in BagReader(bag).messages():
+        data.setdefault(m.topic, []).append(bytes(m.data))
+    sim_s = len(data.get("/edem/element_states", [])) / frame_rate
+    if sim_s == 0:
+        raise ValueError(f"{bag}: no /edem/element_states, cannot tell the simulated time")
+    z = zstandard.ZstdCompressor()
+    rows = []
+    for t, msgs in data.items():
+        blob = b"".join(msgs)
+        packed = sum(len(z.compress(blob[i:i + chunk])) for i in range(0, len(blob), chunk))
+        rows.append({"topic": t, "messages": len(msgs), "raw_MB_per_s": len(blob) / sim_s / 1e6,
+                     "zstd_MB_per_s": packed / sim_s / 1e6})
+    return sim_s, sorted(rows, key=lambda r: -r["zstd_MB_per_s"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5)
@@ -133,7 +155,18 @@ def main(argv=None):
     ap.add_argument("--diff-dir", help="write fast / full-detail images and their difference (x8) here")
     ap.add_argument("--bag", help="instead of the stress scene: re-draw this recorded run (dsim run) through "
                                   "render_node's drawing code, fast path and previous renderer in turn")
+    ap.add_argument("--topic-rates", metavar="BAG", help="only print MB per simulated second of each topic "
+                                                         "of a recorded run (60 Hz frames)")
     a = ap.parse_args(argv)
+    if a.topic_rates:
+        sim_s, rows = topic_rates(a.topic_rates)
+        print(f"{a.topic_rates}: {sim_s:.3f} s simulated")
+        for r in rows:
+            print(f"{r['topic']:28s} {r['messages']:5d} msgs  serialized {r['raw_MB_per_s']:8.2f} MB/s  "
+                  f"zstd {r['zstd_MB_per_s']:7.2f} MB/s")
+        print(f"{'total':28s} {'':10s}  serialized {sum(r['raw_MB_per_s'] for r in rows):8.2f} MB/s  "
+              f"zstd {sum(r['zstd_MB_per_s'] for r in rows):7.2f} MB/s")
+        return
     if a.bag:
         rows = bench_bag(a.bag, [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")])
         for r in rows:
