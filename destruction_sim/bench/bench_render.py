@@ -2,13 +2,18 @@
 EGL context gives (Mesa llvmpipe on the CPU here).
 
 Usage: python -m destruction_sim.bench.bench_render [--frames N] [--sizes 320x180,640x360,...] [--debris D]
-                                    [--dust N] [--no-detail] [--json out.json]
+                                    [--dust N] [--no-detail] [--json out.json] [--diff-dir DIR]
+       python -m destruction_sim.bench.bench_render --bag RUN/bag [--sizes 640x360,1280x720]   (a recorded run)
+       python -m destruction_sim.bench.bench_render --topic-rates RUN/bag           (MB per simulated second per topic)
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
 weight texture do real work); debris: D pieces of random source elements (default 2000);
 dust: an N^3 grid (default 64) with a plume in front of the wall and a detail field.
-Prints per configuration and resolution the median frame time, fps and each pass's share.
+Prints per configuration and resolution the median frame time, fps and each pass's share, for
+the fast path (``RenderParams()``) and the previous renderer (``RenderParams.previous()``), their
+frames alternated in one process; and the fast path's per-pixel difference from the full-detail
+path (``RenderParams.full_detail()``) at the same resolution (difference images x8 in --diff-dir).
 Times are wall-clock with glFinish after every pass (RenderParams.sync_timings).
 """
 from __future__ import annotations
@@ -47,6 +52,95 @@ def wall_scene(n=2048, size=(1.0, 0.08, 1.0), seed=0):
     return compute_cells(c, v, t, e), e
 
 
+def quality(r, pos, quat, kw, diff_dir, tag):
+    """The fast path's frame against the full-detail path's, same renderer and resolution."""
+    r.params = RenderParams.full_detail()
+    full = r.render(pos, quat, **kw)
+    r.params = RenderParams()
+    fast = r.render(pos, quat, **kw)
+    d = np.abs(fast.astype(np.int16) - full.astype(np.int16)).max(axis=2)
+    if diff_dir:
+        from destruction_sim.render.video import write_png
+        os.makedirs(diff_dir, exist_ok=True)
+        write_png(os.path.join(diff_dir, f"{tag}_full.png"), full)
+        write_png(os.path.join(diff_dir, f"{tag}_fast.png"), fast)
+        write_png(os.path.join(diff_dir, f"{tag}_diff_x8.png"), np.clip(8 * d, 0, 255).astype(np.uint8))
+    return {"pct_over_24": float(100 * (d > 24).mean()), "mean": float(d.mean()), "max": int(d.max())}
+
+
+def bench_bag(bag, sizes, every=1):
+    """A recorded run (``dsim run``) re-drawn through render_node's own drawing code
+    (msg_frames.Drawer) by the fast path and the previous renderer, frame after frame in turn;
+    returns one row per size and path with the median ms per frame."""
+    from rclpy.serialization import deserialize_message
+    from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
+    from destruction_sim.bag.reader import BagReader
+    from destruction_sim.cli.render_bag import render_params, scene_from_bag
+    from destruction_sim.nodes import conversions as cv
+    from destruction_sim.render.msg_frames import Drawer, settings
+    types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
+             "/edem/spring_breaks": SpringBreaks, "/debris/states": DebrisStates, "/dust/grid": DustGrid}
+    geometry, frames = None, {}
+    for m in BagReader(bag).messages(topics=list(types)):
+        msg = deserialize_message(m.data, types[m.topic])
+        if m.topic == "/edem/element_geometry":
+            geometry = msg
+            continue
+        key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust",
+               "/edem/spring_breaks": "breaks"}[m.topic]
+        f = frames.setdefault(int(msg.frame), {"breaks": []})
+        f["breaks"].append(msg) if key == "breaks" else f.__setitem__(key, msg)
+    base = settings(render_params(scene_from_bag(bag) or ""))
+    rows = []
+    for w, h in sizes:
+        drawers = {}
+        for name, prm in (("fast", RenderParams()), ("previous", RenderParams.previous())):
+            d = Drawer(base | {"width": w, "height": h})
+            d.set_geometry(geometry)
+            d.renderer.params = prm
+            drawers[name] = d
+        times = {k: [] for k in drawers}
+        for i, k in enumerate(sorted(frames)[::every]):
+            f = frames[k]
+            if "states" not in f:
+                continue
+            order = list(drawers) if i % 2 == 0 else list(drawers)[::-1]
+            for name in order:
+                d = drawers[name]
+                for b in f["breaks"]:
+                    d.break_springs(cv.get(b, "springs"))
+                t0 = time.perf_counter()
+                d.draw(f["states"], d.intact, f.get("debris"), f.get("dust"))
+                times[name].append((time.perf_counter() - t0) * 1e3)
+        for name, d in drawers.items():
+            t = np.asarray(times[name][1:])      # the first frame compiles the shaders
+            rows.append({"size": f"{w}x{h}", "path": name, "frames": len(t), "ms_median": float(np.median(t)),
+                         "ms_p90": float(np.percentile(t, 90))})
+            d.release()
+    return rows
+
+
+def topic_rates(bag, frame_rate=60.0, chunk=768 * 1024):
+    """MB per simulated second of each topic of a recorded run: serialized, and zstd-compressed in
+    chunks as the recorder writes them (each topic's messages alone, so the shares add up)."""
+    import zstandard
+    from destruction_sim.bag.reader import BagReader
+    data = {}
+    for m in BagReader(bag).messages():
+        data.setdefault(m.topic, []).append(bytes(m.data))
+    sim_s = len(data.get("/edem/element_states", [])) / frame_rate
+    if sim_s == 0:
+        raise ValueError(f"{bag}: no /edem/element_states, cannot tell the simulated time")
+    z = zstandard.ZstdCompressor()
+    rows = []
+    for t, msgs in data.items():
+        blob = b"".join(msgs)
+        packed = sum(len(z.compress(blob[i:i + chunk])) for i in range(0, len(blob), chunk))
+        rows.append({"topic": t, "messages": len(msgs), "raw_MB_per_s": len(blob) / sim_s / 1e6,
+                     "zstd_MB_per_s": packed / sim_s / 1e6})
+    return sim_s, sorted(rows, key=lambda r: -r["zstd_MB_per_s"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5)
@@ -56,7 +150,30 @@ def main(argv=None):
     ap.add_argument("--dust", type=int, default=64)
     ap.add_argument("--no-detail", action="store_true")
     ap.add_argument("--json")
+    ap.add_argument("--diff-dir", help="write fast / full-detail images and their difference (x8) here")
+    ap.add_argument("--bag", help="instead of the stress scene: re-draw this recorded run (dsim run) through "
+                                  "render_node's drawing code, fast path and previous renderer in turn")
+    ap.add_argument("--topic-rates", metavar="BAG", help="only print MB per simulated second of each topic "
+                                                         "of a recorded run (60 Hz frames)")
     a = ap.parse_args(argv)
+    if a.topic_rates:
+        sim_s, rows = topic_rates(a.topic_rates)
+        print(f"{a.topic_rates}: {sim_s:.3f} s simulated")
+        for r in rows:
+            print(f"{r['topic']:28s} {r['messages']:5d} msgs  serialized {r['raw_MB_per_s']:8.2f} MB/s  "
+                  f"zstd {r['zstd_MB_per_s']:7.2f} MB/s")
+        print(f"{'total':28s} {'':10s}  serialized {sum(r['raw_MB_per_s'] for r in rows):8.2f} MB/s  "
+              f"zstd {sum(r['zstd_MB_per_s'] for r in rows):7.2f} MB/s")
+        return
+    if a.bag:
+        rows = bench_bag(a.bag, [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")])
+        for r in rows:
+            print(f"{r['size']:>9} {r['path']:>8} median {r['ms_median']:7.1f} ms/frame  p90 {r['ms_p90']:7.1f}  "
+                  f"({r['frames']} frames)")
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"bag": a.bag, "rows": rows}, f, indent=1)
+        return
 
     t0 = time.perf_counter()
     g, springs = wall_scene(a.elements)
@@ -90,6 +207,7 @@ def main(argv=None):
     drawn = {}
     rows = []
     renderer_name = None
+    paths = {"fast": RenderParams(), "previous": RenderParams.previous()}
     for w, hgt in sizes:
         r = Renderer(w, hgt, params=RenderParams())
         renderer_name = r.gl_renderer
@@ -102,16 +220,23 @@ def main(argv=None):
         r.update_springs(np.ones(len(springs), bool))
         t_upd = time.perf_counter() - t1
         for name, kw in configs:
-            r.render(pos, quat, **kw)   # warm-up (shader JIT in llvmpipe)
-            times = []
-            for _ in range(a.frames):
+            times = {k: [] for k in paths}
+            for k, prm in paths.items():     # warm-up (shader JIT in llvmpipe)
+                r.params = prm
                 r.render(pos, quat, **kw)
-                times.append(dict(r.last_timings))
+            for _ in range(a.frames):        # alternated: the machine's load hits both alike
+                for k, prm in paths.items():
+                    r.params = prm
+                    r.render(pos, quat, **kw)
+                    times[k].append(dict(r.last_timings))
             drawn[name] = r.n_drawn_triangles
-            tot = np.median([t["total"] for t in times])
-            share = {p: float(np.median([t[p] for t in times])) for p in PASSES}
-            rows.append({"size": f"{w}x{hgt}", "config": name, "ms": float(tot), "fps": 1e3 / tot,
-                         "passes_ms": share})
+            for k in paths:
+                tot = np.median([t["total"] for t in times[k]])
+                share = {p: float(np.median([t[p] for t in times[k]])) for p in PASSES}
+                rows.append({"size": f"{w}x{hgt}", "config": name, "path": k, "ms": float(tot), "fps": 1e3 / tot,
+                             "passes_ms": share})
+            rows[-2]["speedup"] = rows[-1]["ms"] / rows[-2]["ms"]
+            rows[-2]["vs_full_detail"] = quality(r, pos, quat, kw, a.diff_dir, f"{w}x{hgt}_{name}")
         r.release()
 
     print(f"GL: {renderer_name}; elements {n}, vertices {g.vertex_positions.shape[0]}, faces {len(g.face_normals)}, "
@@ -120,12 +245,17 @@ def main(argv=None):
           f"set_geometry {t_set * 1e3:.0f} ms; median of {a.frames} frames")
     print(f"triangles {r.n_triangles}; drawn after culling sealed faces: "
           + ", ".join(f"{k} {v}" for k, v in drawn.items()) + "  ('intact' = all springs intact, the others 25% broken)")
-    hdr = f"{'size':>9} {'config':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
+    hdr = (f"{'size':>9} {'config':>8} {'path':>8} {'ms':>8} {'fps':>6} | " + " ".join(f"{p:>10}" for p in PASSES)
+           + " | x prev | vs full detail: % > 24, mean")
     print(hdr)
     print("-" * len(hdr))
     for row in rows:
-        sh = " ".join(f"{100 * row['passes_ms'][p] / row['ms']:9.1f}%" for p in PASSES)
-        print(f"{row['size']:>9} {row['config']:>8} {row['ms']:8.1f} {row['fps']:6.1f} | {sh}")
+        sh = " ".join(f"{row['passes_ms'][p]:8.1f}ms" for p in PASSES)
+        extra = ""
+        if "speedup" in row:
+            q = row["vs_full_detail"]
+            extra = f" | {row['speedup']:6.2f} | {q['pct_over_24']:.3f} %, {q['mean']:.3f}"
+        print(f"{row['size']:>9} {row['config']:>8} {row['path']:>8} {row['ms']:8.1f} {row['fps']:6.1f} | {sh}{extra}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"renderer": renderer_name, "rows": rows}, f, indent=1)
