@@ -28,9 +28,14 @@ import numpy as np
 from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
+from destruction_sim.bag.reader import BagReader
+from destruction_sim.cli.render_bag import render_params, scene_from_bag
 from destruction_sim.core.cells import compute_cells
+from destruction_sim.messages import conversions as cv
+from destruction_sim.messages.msg_frames import Drawer, settings
 from destruction_sim.render.camera import Camera
 from destruction_sim.render.renderer import DebrisFrame, DustFrame, Renderer, RenderParams
+from destruction_sim.render.video import write_png
 
 PASSES = ("upload", "meshes", "debris", "dust_light", "dust", "readback")
 
@@ -60,7 +65,6 @@ def quality(r, pos, quat, kw, diff_dir, tag):
     fast = r.render(pos, quat, **kw)
     d = np.abs(fast.astype(np.int16) - full.astype(np.int16)).max(axis=2)
     if diff_dir:
-        from destruction_sim.render.video import write_png
         os.makedirs(diff_dir, exist_ok=True)
         write_png(os.path.join(diff_dir, f"{tag}_full.png"), full)
         write_png(os.path.join(diff_dir, f"{tag}_fast.png"), fast)
@@ -72,12 +76,10 @@ def bench_bag(bag, sizes, every=1):
     """A recorded run (``dsim run``) re-drawn through render_node's own drawing code
     (msg_frames.Drawer) by the fast path and the previous renderer, frame after frame in turn;
     returns one row per size and path with the median ms per frame."""
+    # deferred: rclpy and the message types take ~1 s to import; the synthetic benches run without them
     from rclpy.serialization import deserialize_message
-    from destruction_sim_msgs.msg import DebrisStates, DustGrid, ElementGeometry, ElementStates, SpringBreaks
-    from destruction_sim.bag.reader import BagReader
-    from destruction_sim.cli.render_bag import render_params, scene_from_bag
-    from destruction_sim.nodes import conversions as cv
-    from destruction_sim.render.msg_frames import Drawer, settings
+    from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry,  # deferred: as above
+                                          ElementStates, SpringBreaks)
     types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
              "/edem/spring_breaks": SpringBreaks, "/debris/states": DebrisStates, "/dust/grid": DustGrid}
     geometry, frames = None, {}
@@ -123,8 +125,7 @@ def bench_bag(bag, sizes, every=1):
 def topic_rates(bag, frame_rate=60.0, chunk=768 * 1024):
     """MB per simulated second of each topic of a recorded run: serialized, and zstd-compressed in
     chunks as the recorder writes them (each topic's messages alone, so the shares add up)."""
-    import zstandard
-    from destruction_sim.bag.reader import BagReader
+    import zstandard  # deferred: only --topic-rates needs it
     data = {}
     for m in BagReader(bag).messages():
         data.setdefault(m.topic, []).append(bytes(m.data))

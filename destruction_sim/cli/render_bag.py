@@ -63,7 +63,6 @@ def render_params(scene_yaml: str) -> dict:
 
 def scene_frame_rate(scene_yaml: str, default: float = 60.0) -> float:
     """edem_node's ``frame_rate`` in the scene YAML (simulated frames per second)."""
-    import yaml
     doc = yaml.safe_load(scene_yaml) or {}
     sec = doc.get("edem_node", doc.get("/edem_node", {})) or {}
     return float((sec.get("ros__parameters", {}) or {}).get("frame_rate", default))

@@ -27,6 +27,7 @@ from destruction_sim_msgs.msg import (DebrisStates, DustGrid, ElementGeometry, E
 
 from destruction_sim.messages import conversions as cv
 from destruction_sim.messages.msg_frames import RENDER_DEFAULTS, Drawer
+from destruction_sim.render.compressed import encode
 from destruction_sim.render.video import VideoWriter, contact_sheet, key_frame_indices, write_png
 
 from .common import FrameAcker, FrameGate, declare, run_node, write_report
@@ -219,7 +220,6 @@ class RenderNode(Node):
 
 
 def compressed_msg(img: np.ndarray, stamp, fmt: str, quality: int) -> CompressedImage:
-    from destruction_sim.render.compressed import encode
     f, data = encode(img, fmt, quality)
     m = CompressedImage(format=f)
     m.header.stamp = stamp

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from PIL import Image
 
 __all__ = ["FORMATS", "encode", "decode", "image_of", "check_format"]
 
@@ -34,7 +35,6 @@ def check_format(fmt: str, quality: int = 90) -> None:
 
 def encode(img: np.ndarray, fmt: str = "png", quality: int = 90, png_level: int = 1) -> tuple[str, bytes]:
     """(format string, file bytes) of an (H, W, 3) uint8 RGB frame (see module doc)."""
-    from PIL import Image
     check_format(fmt, quality)
     a = np.ascontiguousarray(img, dtype=np.uint8)
     if a.ndim != 3 or a.shape[2] != 3:
@@ -51,7 +51,6 @@ def encode(img: np.ndarray, fmt: str = "png", quality: int = 90, png_level: int 
 
 def decode(fmt: str, data: bytes) -> np.ndarray:
     """(H, W, 3) uint8 RGB of a PNG or JPEG payload; ``fmt`` must name png or jpeg."""
-    from PIL import Image
     f = fmt.lower()
     if "png" not in f and "jpeg" not in f and "jpg" not in f:
         raise ValueError(f"compressed image format {fmt!r}: neither png nor jpeg")

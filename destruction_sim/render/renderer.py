@@ -36,8 +36,10 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from .camera import Camera
+from .vertex_cache import VertexCache
 
 NO_ELEMENT = np.uint32(0xFFFFFFFF)
 POSE_TEX_WIDTH = 2048     # texels per row of the pose texture (1024 elements per row)
@@ -306,7 +308,6 @@ def brick_occupancy(occupied: np.ndarray, brick: int) -> np.ndarray:
 
 def _icosahedron():
     """12 unit directions and 20 triangles wound CCW seen from outside."""
-    from scipy.spatial import ConvexHull
     phi = (1.0 + 5.0 ** 0.5) / 2.0
     v = np.array([(0, a, b * phi) for a in (-1, 1) for b in (-1, 1)] + [(a, b * phi, 0) for a in (-1, 1) for b in (-1, 1)]
                  + [(a * phi, 0, b) for a in (-1, 1) for b in (-1, 1)], float)
@@ -506,7 +507,6 @@ class Renderer:
         self.n_drawn_triangles = len(tris)
         self._fb_vao = ctx.vertex_array(self.prog_feedback, [(self._vbo, "4u4 i4 3f4 3f4 3f4 3f4 12x", *names[:6])])
         self._n, self._nv = n, nv
-        from .vertex_cache import VertexCache
         self._vcache = VertexCache(self)
         self._cached_vao = ctx.vertex_array(self.prog_cached, [(self._vcache.buffer, "4f4", "in_pos"),
                                                                (self._vbo, "68x 3f4", "in_color")],
