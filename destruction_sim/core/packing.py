@@ -15,6 +15,16 @@
    on the hull of flat objects) and, for non-convex surfaces, edges whose segment leaves
    the surface (``segment_samples`` points tested).
 4. Elements are sorted by grid cell (z, y, x) so that neighbours are near in memory.
+
+Sizing and checks: ``element_size`` derives the element count from the radius or the
+radius from the count at a packing fraction (sphere volume / object volume, default
+``DEFAULT_FRACTION``) and refuses, before any packing, a fill denser than
+``MAX_FRACTION`` (stating the achievable count) or sparser than ``MIN_FRACTION`` (no
+bonded solid). ``check_solid`` refuses a packed result whose springs do not make one
+solid (too few springs per element, isolated elements or disconnected bonded parts).
+Only elements that may be within r of the surface are tested against it in each
+relaxation step: an element's depth below the surface can shrink by at most the
+distance it moved (signed distance is 1-Lipschitz), so the others are skipped.
 """
 
 from __future__ import annotations
@@ -69,22 +79,101 @@ def _random_inside(shape, n, radius, rng):
     return np.concatenate(out)[:n]
 
 
-def _project_inside(shape, pos, radius, max_rounds=20):
+def _project_inside(shape, pos, radius, depth=None, max_rounds=20):
     """Move every centre with signed distance > -radius to radius inside its closest surface
     point; repeated because near edges and corners one projection can leave it too close to
-    another face."""
+    another face. ``depth`` (N,), if given, holds a lower bound of each centre's depth below
+    the surface: centres deeper than radius are not tested, and it is updated."""
     moved = 0
-    idx = np.arange(len(pos))
+    idx = np.arange(len(pos)) if depth is None else np.nonzero(depth <= radius * (1 + 1e-9))[0]
     for _ in range(max_rounds):
+        if len(idx) == 0:
+            break
         sd = shape.signed_distance(pos[idx])
+        if depth is not None:
+            depth[idx] = -sd
         bad = sd > -radius * (1 - 1e-12)
         if not np.any(bad):
             break
         idx = idx[bad]
         cp, nrm = shape.closest_point_and_normal(pos[idx])
         pos[idx] = cp - nrm * radius
+        if depth is not None:
+            depth[idx] = -np.inf      # unknown until tested again in the next round
         moved += len(idx)
     return moved
+
+
+DEFAULT_FRACTION = 0.55   # sphere volume / object volume: the paper-figure scenes have 0.53
+MAX_FRACTION = 0.62       # denser than this the relaxation cannot remove the overlaps
+MIN_FRACTION = 0.35       # sparser than this the elements are too far apart for springs
+MIN_SPRINGS_PER_ELEMENT = 4.0   # mean; a relaxed fill of a solid has 8-13
+
+
+def _sphere_volume(r):
+    return 4.0 / 3.0 * np.pi * r ** 3
+
+
+def element_size(shape, elements=0, radius=0.0, fraction=None):
+    """(count, radius): the missing one of ``elements`` / ``radius`` (0 = missing) derived at
+    ``fraction`` of the shape's volume (default DEFAULT_FRACTION); both given: checked
+    against MIN_FRACTION .. MAX_FRACTION. Raises ValueError with the figures."""
+    vol = float(shape.volume)
+    phi = DEFAULT_FRACTION if fraction is None else float(fraction)
+    n, r = int(elements or 0), float(radius or 0.0)
+    if n <= 0 and r <= 0:
+        raise ValueError("give 'elements' or 'element_radius' (or both)")
+    if r <= 0:
+        r = (phi * vol / (n * _sphere_volume(1.0))) ** (1.0 / 3.0)
+    elif n <= 0:
+        n = int(round(phi * vol / _sphere_volume(r)))
+        if n < 2:
+            raise ValueError(f"element_radius {r:g} m: only {n} element(s) fit in the volume {vol:.4g} m^3 "
+                             f"at packing fraction {phi:g}")
+    got = n * _sphere_volume(r) / vol
+    hi = int(MAX_FRACTION * vol / _sphere_volume(r))
+    if got > MAX_FRACTION:
+        raise ValueError(f"impossible fill: {n} elements of radius {r:g} m fill {got:.0%} of the volume "
+                         f"{vol:.4g} m^3, more than the {MAX_FRACTION:.0%} a relaxed packing reaches: at most "
+                         f"{hi} elements of this radius (or element_radius <= "
+                         f"{(MAX_FRACTION * vol / (n * _sphere_volume(1.0))) ** (1 / 3):.4g} m)")
+    if got < MIN_FRACTION:
+        raise ValueError(f"too sparse for a bonded solid: {n} elements of radius {r:g} m fill {got:.1%} of the "
+                         f"volume {vol:.4g} m^3, less than {MIN_FRACTION:.0%}: use at least "
+                         f"{int(np.ceil(MIN_FRACTION * vol / _sphere_volume(r)))} elements, or element_radius "
+                         f"{(DEFAULT_FRACTION * vol / (n * _sphere_volume(1.0))) ** (1 / 3):.4g} m "
+                         f"(fraction {DEFAULT_FRACTION})")
+    return n, r
+
+
+def check_solid(pr):
+    """Raise ValueError unless the springs of PackResult ``pr`` bond one solid: mean springs
+    per element >= MIN_SPRINGS_PER_ELEMENT, no element without a spring, one connected part."""
+    st = pr.stats
+    n = len(pr.positions)
+    if n < 2:
+        return
+    if "bonded_parts" not in st:
+        st.update(_bond_stats(pr.springs, n))
+    spe = st["springs_per_element"]
+    if spe < MIN_SPRINGS_PER_ELEMENT or st["isolated_elements"] or st["bonded_parts"] > 1:
+        raise ValueError(f"not a bonded solid: {st['springs']} springs for {n} elements ({spe:.2f} per element, "
+                         f"a solid needs >= {MIN_SPRINGS_PER_ELEMENT:g}), {st['isolated_elements']} element(s) "
+                         f"without a spring, {st['bonded_parts']} bonded part(s) (largest "
+                         f"{st['largest_part']} elements); use more or larger elements")
+
+
+def _bond_stats(springs, n):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    deg = np.bincount(springs.ravel(), minlength=n) if len(springs) else np.zeros(n, int)
+    g = coo_matrix((np.ones(len(springs)), (springs[:, 0], springs[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    sizes = np.bincount(lab[deg > 0]) if np.any(deg > 0) else np.zeros(0, int)
+    sizes = sizes[sizes > 0]
+    return dict(isolated_elements=int((deg == 0).sum()), bonded_parts=int(len(sizes)),
+                largest_part=int(sizes.max()) if len(sizes) else 0)
 
 
 def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):
@@ -131,6 +220,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         raise ValueError(f"radius must be a positive finite number, got {radius!r}")
     rng = np.random.default_rng(seed)
     pos = np.ascontiguousarray(_random_inside(shape, n, radius, rng))
+    depth = -shape.signed_distance(pos)
     rad = np.full(n, radius)
     disp = np.empty_like(pos)
     mo = np.empty(n)
@@ -145,7 +235,8 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         K.relax_displacements(pos, rad, lo, h, dims, cs, ce, disp, mo, relax)
         old = pos.copy()
         pos += disp
-        _project_inside(shape, pos, radius)
+        depth -= np.sqrt((disp ** 2).sum(axis=1))
+        _project_inside(shape, pos, radius, depth)
         max_move = float(np.sqrt(((pos - old) ** 2).sum(axis=1)).max())
         max_ov = float(mo.max())
         if max_move < still_displacement * radius and max_ov < still_overlap * radius:
@@ -185,5 +276,6 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
                    f"{still_overlap} r; or max overlap not improved 1% in 200 iterations; "
                    f"or {max_iterations} iterations"),
         packing_fraction=float(n * 4.0 / 3.0 * np.pi * radius ** 3 / shape.volume),
+        **_bond_stats(springs, n),
     )
     return PackResult(positions=pos, springs=springs, radius=radius, stats=stats)

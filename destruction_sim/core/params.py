@@ -195,14 +195,20 @@ class ObjectParams:
     size: tuple | None = None       # m, box full size (x, y, z)
     radius: float | None = None     # m, sphere / cylinder radius
     height: float | None = None     # m, cylinder height (axis z)
-    mesh_file: str | None = None    # OBJ / STL path (relative to the scene file's folder)
+    mesh_file: str | None = None    # STL/OBJ/PLY/OFF/glTF/GLB/3MF path (relative to the scene file's folder)
+    scale: tuple = (1.0, 1.0, 1.0)  # 1, mesh: file units -> m, per axis (0.001 for a model in mm)
+    fit_size: float | None = None   # m, mesh: then scaled uniformly so the largest bounding-box side is this
+    repair: bool = False            # mesh: fix duplicate faces, winding, holes (reported) instead of refusing
+    body: int | None = None         # mesh: which body of a multi-body file (0 = the largest)
+    weld_tolerance: float = 1e-6    # 1 (x bounding-box diagonal), mesh: closer vertices are merged
+    packing_fraction: float | None = None  # 1, edem: sphere volume / object volume (derives elements or radius)
     material: str = "concrete"      # preset name (materials.py)
     material_overrides: dict = field(default_factory=dict)
     elements: int = 0               # number of EDEM elements (edem)
     element_radius: float = 0.0     # m, EDEM element radius r (edem)
     velocity: tuple = (0.0, 0.0, 0.0)          # m/s, initial velocity
     angular_velocity: tuple = (0.0, 0.0, 0.0)  # rad/s, initial angular velocity (rigid)
-    orientation: tuple = (0.0, 0.0, 0.0, 1.0)  # quaternion x y z w (rigid)
+    orientation: tuple = (0.0, 0.0, 0.0, 1.0)  # quaternion x y z w (rigid; mesh: rotates the model)
     mass: float | None = None       # kg (rigid); default density * volume
     kinematic: bool = False         # pose and velocity set from outside (rigid, or edem: moved rigidly, unbreakable)
     seed: int | None = None         # packing seed; default scene seed + object index
@@ -244,6 +250,34 @@ _FLOOR = {"enabled": None, "height": dict(), "half_size": dict(positive=True), "
 _OBJ_KEYS = {f.name for f in dataclasses.fields(ObjectParams)} - {"name"}
 
 
+_MESH_ONLY = ("mesh_file", "scale", "fit_size", "repair", "body", "weld_tolerance")
+
+
+def _parse_mesh_keys(o: ObjectParams, d: dict, key: str) -> None:
+    """The keys of a shape: mesh object: file, units and placement, repair, body."""
+    if "mesh_file" not in d:
+        raise ConfigError(key + "mesh_file", "mesh needs 'mesh_file' (STL, OBJ, PLY, OFF, glTF/GLB or 3MF)")
+    o.mesh_file = _str(d["mesh_file"], key + "mesh_file")
+    if o.kind == "rigid":
+        raise ConfigError(key + "kind", "rigid impactors must be a sphere or a box")
+    sc = d.get("scale", 1.0)
+    if isinstance(sc, (list, tuple)):
+        o.scale = _vec(sc, key + "scale", positive=True)
+    else:
+        o.scale = (_num(sc, key + "scale", positive=True),) * 3
+    if "fit_size" in d:
+        o.fit_size = _num(d["fit_size"], key + "fit_size", positive=True)
+    o.repair = _bool(d.get("repair", False), key + "repair")
+    if "body" in d:
+        o.body = _num(d["body"], key + "body", integer=True, nonneg=True)
+    o.weld_tolerance = _num(d.get("weld_tolerance", 1e-6), key + "weld_tolerance", nonneg=True, hi=0.01)
+    q = _vec(d.get("orientation", (0.0, 0.0, 0.0, 1.0)), key + "orientation", n=4)
+    nq = math.sqrt(sum(x * x for x in q))
+    if nq < 1e-9:
+        raise ConfigError(key + "orientation", "quaternion must be non-zero")
+    o.orientation = tuple(x / nq for x in q)
+
+
 def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
     key = name + "."
     if not isinstance(d, dict):
@@ -268,11 +302,11 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
             raise ConfigError(key + "height", "cylinder needs 'height' in m")
         o.height = _num(d["height"], key + "height", positive=True)
     if o.shape == "mesh":
-        if "mesh_file" not in d:
-            raise ConfigError(key + "mesh_file", "mesh needs 'mesh_file' (OBJ or STL)")
-        o.mesh_file = _str(d["mesh_file"], key + "mesh_file")
-        if o.kind == "rigid":
-            raise ConfigError(key + "kind", "rigid impactors must be a sphere or a box")
+        _parse_mesh_keys(o, d, key)
+    else:
+        for k in _MESH_ONLY:
+            if k in d:
+                raise ConfigError(key + k, "only for shape: mesh")
     if o.kind == "rigid" and o.shape == "cylinder":
         raise ConfigError(key + "shape", "rigid impactors must be a sphere or a box")
     o.material = _str(d.get("material", "steel" if o.kind == "rigid" else "concrete"), key + "material")
@@ -282,17 +316,21 @@ def _parse_object(name: str, d: Any, index: int) -> ObjectParams:
     make_material(o.material, mo, key=key + "material")  # validate now
     o.material_overrides = dict(mo)
     if o.kind == "edem":
-        for k in ("elements", "element_radius"):
-            if k not in d:
-                raise ConfigError(key + k, "an edem object needs 'elements' and 'element_radius'")
-        o.elements = _num(d["elements"], key + "elements", integer=True, lo=2)
-        o.element_radius = _num(d["element_radius"], key + "element_radius", positive=True)
-        for k in ("mass", "angular_velocity", "orientation"):
+        if "elements" not in d and "element_radius" not in d:
+            raise ConfigError(key + "elements", "an edem object needs 'elements' or 'element_radius' (or both); "
+                              "the other is derived from the volume and 'packing_fraction'")
+        if "elements" in d:
+            o.elements = _num(d["elements"], key + "elements", integer=True, lo=2)
+        if "element_radius" in d:
+            o.element_radius = _num(d["element_radius"], key + "element_radius", positive=True)
+        if "packing_fraction" in d:
+            o.packing_fraction = _num(d["packing_fraction"], key + "packing_fraction", positive=True, hi=0.74)
+        for k in ("mass", "angular_velocity") + (() if o.shape == "mesh" else ("orientation",)):
             if k in d:
                 raise ConfigError(key + k, "only for kind: rigid")
         o.kinematic = _bool(d.get("kinematic", False), key + "kinematic")
     else:
-        for k in ("elements", "element_radius"):
+        for k in ("elements", "element_radius", "packing_fraction"):
             if k in d:
                 raise ConfigError(key + k, "only for kind: edem")
         if "mass" in d:

@@ -13,7 +13,7 @@ import os
 import numpy as np
 import yaml
 
-from . import cache, packing
+from . import cache, meshbvh, packing
 from .edem import kernels as K
 from .edem.sim import EdemSim
 from .params import ConfigError, SceneConfig, make_material, parse_scene_dict, unflatten
@@ -90,9 +90,25 @@ def make_shape(o, base_dir: str = "."):
     if o.shape == "cylinder":
         return Cylinder(c, o.radius, o.height / 2.0)
     p = o.mesh_file if os.path.isabs(o.mesh_file) else os.path.join(base_dir, o.mesh_file)
-    m = TriangleMesh.from_file(p)
-    # mesh_file coordinates are taken relative to the object's center
-    return TriangleMesh(m.vertices + np.asarray(c), m.triangles, name=p)
+    m = TriangleMesh.from_file(p, weld_tolerance=o.weld_tolerance, repair=o.repair, body=o.body)
+    v = place_mesh(m.vertices, o.scale, o.orientation, o.fit_size, c)
+    placed = TriangleMesh(v, m.triangles, name=p)
+    placed.changes = m.changes
+    return placed
+
+
+def place_mesh(v, scale=(1.0, 1.0, 1.0), orientation=(0.0, 0.0, 0.0, 1.0), fit_size=None, center=(0.0, 0.0, 0.0)):
+    """File coordinates -> metres: scaled per axis, rotated by the quaternion (x y z w) about
+    the file's origin, scaled uniformly so the largest bounding-box side is ``fit_size`` (m)
+    if given, and the file's origin moved to ``center``."""
+    x, y, z, w = orientation
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    v = (np.asarray(v, dtype=np.float64) * np.asarray(scale, dtype=np.float64)) @ rot.T
+    if fit_size is not None:
+        v = v * (float(fit_size) / float(np.ptp(v, axis=0).max()))
+    return v + np.asarray(center, dtype=np.float64)
 
 
 def _shape_state(shape) -> dict:
@@ -118,17 +134,21 @@ def build(cfg: SceneConfig) -> EdemSim:
     for idx, o in enumerate(cfg.objects):
         mat = make_material(o.material, o.material_overrides, key=f"{o.name}.material")
         if o.kind == "edem":
-            shape = make_shape(o, cfg.base_dir)
+            try:
+                shape = make_shape(o, cfg.base_dir)
+                n_el, r_el = packing.element_size(shape, o.elements, o.element_radius, o.packing_fraction)
+            except ValueError as e:
+                raise ConfigError(o.name, str(e)) from None
             seed = o.seed if o.seed is not None else cfg.seed + idx
             kw = dict(max_iterations=pk.max_iterations, still_displacement=pk.still_displacement,
                       still_overlap=pk.still_overlap, max_spring_length=pk.max_spring_length,
                       segment_samples=pk.segment_samples)
             try:
                 # deterministic for (shape, n, r, seed, packing parameters, code): cached on disk
-                ck = cache.key(type(shape).__name__, _shape_state(shape), int(o.elements), float(o.element_radius),
-                               int(seed), kw, cache.source_hash(packing, K))
-                pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, o.elements, o.element_radius,
-                                                                             seed, **kw))
+                ck = cache.key(type(shape).__name__, _shape_state(shape), n_el, r_el,
+                               int(seed), kw, cache.source_hash(packing, K, meshbvh))
+                pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, n_el, r_el, seed, **kw))
+                packing.check_solid(pr)
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
             sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity, kinematic=o.kinematic)

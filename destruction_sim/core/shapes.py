@@ -19,22 +19,21 @@ Every shape offers the same interface (units: metres):
   triangle mesh (an inscribed polytope); a convex TriangleMesh gives its face planes
   (coplanar faces merged).
 
-``TriangleMesh.from_file`` reads OBJ and STL (ascii and binary) and refuses empty,
-open, non-manifold, inconsistently oriented and inverted meshes with ``MeshError``
-whose message names the file and the defect.
+``TriangleMesh.from_file`` reads STL, OBJ, PLY, OFF, glTF/GLB and 3MF through
+``meshio.load_mesh`` (welding, defect checks, optional repair, body selection) and
+refuses an unusable mesh with ``MeshError`` whose message names the file, the defect and
+its count. A TriangleMesh answers inside/distance queries through a bounding-volume
+hierarchy (``meshbvh``); ``_mesh_query`` is the brute-force reference.
 """
 
 from __future__ import annotations
 
 import os
-import struct
 
 import numpy as np
 from numba import njit, prange
 
-
-class MeshError(ValueError):
-    """A triangle mesh is unusable as a closed surface (message names file and defect)."""
+from .meshio import MeshError  # noqa: F401  (re-exported: part of this module's interface)
 
 
 def _as_points(points) -> np.ndarray:
@@ -371,7 +370,8 @@ def _closest_on_triangle(p, a, b, c):
 
 @njit(cache=True, parallel=True)
 def _mesh_query(points, verts, tris, fnormal):
-    """Closest point, pseudo-normal-free winding number inside test, per point."""
+    """Brute-force reference for ``MeshBVH.query``: closest point over every triangle and
+    the generalised winding number (inside > 0.5), per point. O(N x T)."""
     n = points.shape[0]
     closest = np.empty((n, 3))
     normal = np.empty((n, 3))
@@ -416,68 +416,6 @@ def _mesh_query(points, verts, tris, fnormal):
     return closest, normal, wind
 
 
-def _read_obj(path):
-    verts, tris = [], []
-    with open(path, "r", errors="replace") as f:
-        for ln, line in enumerate(f, 1):
-            s = line.split()
-            if not s:
-                continue
-            if s[0] == "v":
-                try:
-                    verts.append([float(x) for x in s[1:4]])
-                except ValueError:
-                    raise MeshError(f"{path}: line {ln}: bad vertex {line.strip()!r}") from None
-            elif s[0] == "f":
-                try:
-                    idx = [int(tok.split("/")[0]) for tok in s[1:]]
-                except ValueError:
-                    raise MeshError(f"{path}: line {ln}: bad face {line.strip()!r}") from None
-                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
-                if len(idx) < 3:
-                    raise MeshError(f"{path}: line {ln}: face with fewer than 3 vertices")
-                for k in range(1, len(idx) - 1):
-                    tris.append([idx[0], idx[k], idx[k + 1]])
-    v = np.array(verts, dtype=np.float64).reshape(-1, 3)
-    t = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    if t.size and (t.min() < 0 or t.max() >= len(v)):
-        raise MeshError(f"{path}: face index out of range (file has {len(v)} vertices)")
-    return v, t
-
-
-def _read_stl(path):
-    with open(path, "rb") as f:
-        data = f.read()
-    if len(data) >= 84:
-        n = struct.unpack("<I", data[80:84])[0]
-        if 84 + 50 * n == len(data):
-            rec = np.frombuffer(data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]),
-                                count=n, offset=84)
-            return _weld(rec["v"].reshape(-1, 3).astype(np.float64), path)
-    text = data.decode("ascii", errors="replace")
-    if not text.lstrip().lower().startswith("solid"):
-        raise MeshError(f"{path}: not an ascii STL (no 'solid') and size does not match binary STL")
-    pts = []
-    for ln, line in enumerate(text.splitlines(), 1):
-        s = line.split()
-        if s and s[0].lower() == "vertex":
-            try:
-                pts.append([float(x) for x in s[1:4]])
-            except ValueError:
-                raise MeshError(f"{path}: line {ln}: bad vertex {line.strip()!r}") from None
-    if len(pts) % 3:
-        raise MeshError(f"{path}: vertex count {len(pts)} is not a multiple of 3")
-    return _weld(np.array(pts, dtype=np.float64).reshape(-1, 3), path)
-
-
-def _weld(p, path):
-    """STL stores triangle soup: merge identical vertices (exact coordinates)."""
-    if len(p) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    uniq, inv = np.unique(p, axis=0, return_inverse=True)
-    return uniq, inv.reshape(-1, 3).astype(np.int64)
-
-
 def validate_mesh(v: np.ndarray, t: np.ndarray, name: str = "<mesh>") -> None:
     """Raise MeshError naming ``name`` and the defect unless (v, t) is a closed,
     2-manifold, consistently and outward oriented, non-degenerate triangle mesh."""
@@ -485,8 +423,9 @@ def validate_mesh(v: np.ndarray, t: np.ndarray, name: str = "<mesh>") -> None:
         raise MeshError(f"{name}: empty mesh ({len(v)} vertices, {len(t)} triangles)")
     if not np.all(np.isfinite(v)):
         raise MeshError(f"{name}: non-finite vertex coordinates")
-    if np.any(t[:, 0] == t[:, 1]) | np.any(t[:, 1] == t[:, 2]) | np.any(t[:, 0] == t[:, 2]):
-        raise MeshError(f"{name}: degenerate triangle (repeated vertex index)")
+    rep = (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
+    if np.any(rep):
+        raise MeshError(f"{name}: degenerate triangles (repeated vertex index): {int(rep.sum())}")
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     und = np.sort(e, axis=1)
     _, cnt = np.unique(und, axis=0, return_counts=True)
@@ -509,9 +448,10 @@ def validate_mesh(v: np.ndarray, t: np.ndarray, name: str = "<mesh>") -> None:
 class TriangleMesh(Shape):
     """Closed triangle mesh. vertices (V,3) m, triangles (T,3) int, outward oriented.
 
-    Inside test: generalised winding number (robust to points near edges). Distance:
-    brute-force closest point over all triangles (numba, O(N*T)); fine for meshes of a
-    few thousand triangles.
+    Queries go through a bounding-volume hierarchy built on first use (``meshbvh``):
+    closest point in O(log T), inside from the angle-weighted pseudo-normal of the
+    closest feature (exact for a closed, outward 2-manifold). ``changes`` lists what
+    ``from_file`` repaired.
     """
 
     def __init__(self, vertices, triangles, name: str = "<mesh>"):
@@ -523,30 +463,30 @@ class TriangleMesh(Shape):
         self.name = name
         self.vertices = v
         self.triangles = t
+        self.changes = []
         a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
         fn = np.cross(b - a, c - a)
         ln = np.linalg.norm(fn, axis=1)
         if np.any(ln == 0):
-            raise MeshError(f"{name}: {int(np.sum(ln == 0))} zero-area triangle(s)")
+            raise MeshError(f"{name}: zero-area triangles: {int(np.sum(ln == 0))}")
         self._fn = fn / ln[:, None]
         self._volume = _mesh_volume(v, t)
-        d = np.einsum("ij,ij->i", self._fn, a)
-        tol = 1e-9 * float(np.ptp(v, axis=0).max())
-        self.is_convex = bool(np.all(v @ self._fn.T <= d[None, :] + tol))
+        self._bvh = None
+        from scipy.spatial import ConvexHull
+
+        self.is_convex = bool(ConvexHull(v).volume <= self._volume * (1 + 1e-9))
 
     @classmethod
-    def from_file(cls, path) -> "TriangleMesh":
+    def from_file(cls, path, weld_tolerance=None, repair: bool = False, body=None) -> "TriangleMesh":
+        """Read a model file (formats, welding, checks: ``meshio.load_mesh``), file units."""
+        from . import meshio
+
         path = os.fspath(path)
-        if not os.path.isfile(path):
-            raise MeshError(f"{path}: no such file")
-        ext = os.path.splitext(path)[1].lower()
-        if ext == ".obj":
-            v, t = _read_obj(path)
-        elif ext == ".stl":
-            v, t = _read_stl(path)
-        else:
-            raise MeshError(f"{path}: unsupported mesh format {ext!r} (use .obj or .stl)")
-        return cls(v, t, name=path)
+        wt = meshio.WELD_TOLERANCE if weld_tolerance is None else weld_tolerance
+        r = meshio.load_mesh(path, weld_tolerance=wt, repair=repair, body=body)
+        m = cls(r.vertices, r.triangles, name=path)
+        m.changes = list(r.changes)
+        return m
 
     def __repr__(self):
         return f"TriangleMesh({self.name!r}, {len(self.vertices)} vertices, {len(self.triangles)} triangles)"
@@ -559,20 +499,26 @@ class TriangleMesh(Shape):
         return self.vertices.min(axis=0).copy(), self.vertices.max(axis=0).copy()
 
     def _query(self, points):
-        p = np.ascontiguousarray(_as_points(points))
-        return _mesh_query(p, self.vertices, self.triangles, self._fn)
+        if self._bvh is None:
+            from .meshbvh import MeshBVH
+
+            self._bvh = MeshBVH(self.vertices, self.triangles)
+        return self._bvh.query(_as_points(points))
 
     def contains(self, points) -> np.ndarray:
-        return self._query(points)[2] > 0.5
+        return self._query(points)[2] <= 0.0
 
     def signed_distance(self, points) -> np.ndarray:
-        p = _as_points(points)
-        cp, _, w = self._query(p)
-        d = np.linalg.norm(p - cp, axis=1)
-        return np.where(w > 0.5, -d, d)
+        return self._query(points)[2]
 
     def closest_point_and_normal(self, points):
-        cp, n, _ = self._query(points)
+        p = _as_points(points)
+        cp, tri, sd = self._query(p)
+        d = p - cp
+        ln = np.linalg.norm(d, axis=1)
+        n = self._fn[tri].copy()
+        ok = ln > 1e-12 * max(1.0, float(np.abs(self.vertices).max()))
+        n[ok] = d[ok] / (ln[ok] * np.where(sd[ok] < 0, -1.0, 1.0))[:, None]
         return cp, n
 
     def triangle_mesh(self, resolution=None):

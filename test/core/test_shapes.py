@@ -119,7 +119,7 @@ def test_bad_meshes_are_refused_naming_file_and_defect(tmp_path):
     cases = {
         "not closed": _cube(tmp_path, "open.obj", tris=t[:-1]),
         "inverted": _cube(tmp_path, "inverted.obj", flip=True),
-        "non-manifold": _cube(tmp_path, "nonmanifold.obj", tris=np.vstack([t, [[0, 1, 6]], [[0, 6, 1]]])),
+        "non-manifold": _cube(tmp_path, "nonmanifold.obj", tris=np.vstack([t, [[0, 1, 6]]])),
         "inconsistently oriented": _cube(tmp_path, "flipped_one.obj",
                                          tris=np.vstack([t[:-1], t[-1:, ::-1]])),
     }
