@@ -18,9 +18,9 @@
 
 Sizing and checks: ``element_size`` derives the element count from the radius or the
 radius from the count at a packing fraction (sphere volume / object volume, default
-``DEFAULT_FRACTION``) and refuses, before any packing, a fill denser than
-``MAX_FRACTION`` (stating the achievable count) or sparser than ``MIN_FRACTION`` (no
-bonded solid). ``check_solid`` refuses a packed result whose springs do not make one
+``DEFAULT_FRACTION``) and refuses, before any packing, a fill of more elements than
+``max_elements`` (the volume deeper than r/2 at ``MAX_DEEP_FRACTION``; the message states
+the achievable count) or sparser than ``MIN_FRACTION`` (no bonded solid). ``check_solid`` refuses a packed result whose springs do not make one
 solid (too few springs per element, isolated elements or disconnected bonded parts).
 Only elements that may be within r of the surface are tested against it in each
 relaxation step: an element's depth below the surface can shrink by at most the
@@ -105,8 +105,11 @@ def _project_inside(shape, pos, radius, depth=None, max_rounds=20):
 
 
 DEFAULT_FRACTION = 0.55   # sphere volume / object volume: the paper-figure scenes have 0.53
-MAX_FRACTION = 0.62       # denser than this the relaxation cannot remove the overlaps
-MIN_FRACTION = 0.35       # sparser than this the elements are too far apart for springs
+# Sphere volume / volume deeper than r/2 below the surface that still relaxes to overlaps of
+# ~0.15 r (measured: a cube 7.6 diameters wide at total fraction 0.62, a wall 2.4 diameters
+# thick at 0.58); the layer next to the surface holds fewer centres, so a thin object holds less.
+MAX_DEEP_FRACTION = 0.76
+MIN_FRACTION = 0.15       # sparser: <= 4 springs per element and unbonded elements (measured)
 MIN_SPRINGS_PER_ELEMENT = 4.0   # mean; a relaxed fill of a solid has 8-13
 
 
@@ -114,10 +117,22 @@ def _sphere_volume(r):
     return 4.0 / 3.0 * np.pi * r ** 3
 
 
+def deep_volume(shape, depth, samples=40000, seed=0):
+    """Monte Carlo volume (m^3) of the points more than ``depth`` below the surface."""
+    lo, hi = shape.bounds()
+    p = lo + (hi - lo) * np.random.default_rng(seed).random((samples, 3))
+    return float(np.prod(hi - lo) * np.mean(shape.signed_distance(p) <= -depth))
+
+
+def max_elements(shape, radius):
+    """Elements of ``radius`` a relaxed packing of ``shape`` reaches (MAX_DEEP_FRACTION)."""
+    return int(MAX_DEEP_FRACTION * deep_volume(shape, 0.5 * radius) / _sphere_volume(radius))
+
+
 def element_size(shape, elements=0, radius=0.0, fraction=None):
     """(count, radius): the missing one of ``elements`` / ``radius`` (0 = missing) derived at
     ``fraction`` of the shape's volume (default DEFAULT_FRACTION); both given: checked
-    against MIN_FRACTION .. MAX_FRACTION. Raises ValueError with the figures."""
+    against MIN_FRACTION and ``max_elements``. Raises ValueError with the figures."""
     vol = float(shape.volume)
     phi = DEFAULT_FRACTION if fraction is None else float(fraction)
     n, r = int(elements or 0), float(radius or 0.0)
@@ -131,12 +146,12 @@ def element_size(shape, elements=0, radius=0.0, fraction=None):
             raise ValueError(f"element_radius {r:g} m: only {n} element(s) fit in the volume {vol:.4g} m^3 "
                              f"at packing fraction {phi:g}")
     got = n * _sphere_volume(r) / vol
-    hi = int(MAX_FRACTION * vol / _sphere_volume(r))
-    if got > MAX_FRACTION:
-        raise ValueError(f"impossible fill: {n} elements of radius {r:g} m fill {got:.0%} of the volume "
-                         f"{vol:.4g} m^3, more than the {MAX_FRACTION:.0%} a relaxed packing reaches: at most "
-                         f"{hi} elements of this radius (or element_radius <= "
-                         f"{(MAX_FRACTION * vol / (n * _sphere_volume(1.0))) ** (1 / 3):.4g} m)")
+    cap = max_elements(shape, r)
+    if n > cap:
+        r_ok = r * (cap / n) ** (1.0 / 3.0)          # the cap grows a little as r shrinks: conservative
+        raise ValueError(f"impossible fill: {n} elements of radius {r:g} m (fraction {got:.0%} of the volume "
+                         f"{vol:.4g} m^3) cannot be relaxed inside the shape: at most {cap} elements of this "
+                         f"radius, or element_radius <= {r_ok:.4g} m for {n}")
     if got < MIN_FRACTION:
         raise ValueError(f"too sparse for a bonded solid: {n} elements of radius {r:g} m fill {got:.1%} of the "
                          f"volume {vol:.4g} m^3, less than {MIN_FRACTION:.0%}: use at least "

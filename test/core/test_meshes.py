@@ -256,9 +256,17 @@ def test_impossible_fill_refused_at_once_with_the_achievable_count():
     c = Box([0, 0, 0.75], [0.05, 0.05, 0.75])                  # a tall square column, 0.015 m^3
     with pytest.raises(ValueError) as e:
         packing.element_size(c, 600, 0.017)
-    cap = int(packing.MAX_FRACTION * 0.015 / (4 / 3 * np.pi * 0.017 ** 3))
-    assert str(e.value).startswith(f"impossible fill: 600 elements of radius 0.017 m fill 82% of the volume "
-                                   f"0.015 m^3, more than the 62% a relaxed packing reaches: at most {cap} elements")
+    # the volume deeper than r/2: the column shrunk by r/2 on every side
+    deep = (0.1 - 0.017) ** 2 * (1.5 - 0.017)
+    cap = packing.max_elements(c, 0.017)
+    assert cap == pytest.approx(packing.MAX_DEEP_FRACTION * deep / (4 / 3 * np.pi * 0.017 ** 3), rel=0.02)
+    assert str(e.value).startswith(f"impossible fill: 600 elements of radius 0.017 m (fraction 82% of the volume "
+                                   f"0.015 m^3) cannot be relaxed inside the shape: at most {cap} elements")
+    # a thin wall holds fewer per volume than a thick block
+    wall, block = Box([0, 0, 0], [0.5, 0.015, 0.5]), Box([0, 0, 0], [0.1, 0.1, 0.1])
+    assert packing.max_elements(wall, 0.017) / wall.volume < 0.7 * packing.max_elements(block, 0.017) / block.volume
+    # the paper's wall and column scenes are within reach
+    assert packing.element_size(Box([0, 0, 0], [0.5, 0.04, 0.5]), 2048, 0.017) == (2048, 0.017)
 
 
 def test_too_sparse_fill_refused_and_a_loose_pack_is_not_a_solid():
@@ -266,7 +274,7 @@ def test_too_sparse_fill_refused_and_a_loose_pack_is_not_a_solid():
     with pytest.raises(ValueError) as e:
         packing.element_size(cube, 500, 0.017)
     assert str(e.value).startswith("too sparse for a bonded solid: 500 elements of radius 0.017 m fill 4.8% of "
-                                   "the volume 0.216 m^3, less than 35%: use at least ")
+                                   "the volume 0.216 m^3, less than 15%: use at least ")
     pr = packing.fill(cube, 500, 0.017, seed=0, max_iterations=50)
     with pytest.raises(ValueError) as e:
         packing.check_solid(pr)
