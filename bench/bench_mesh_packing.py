@@ -6,7 +6,7 @@ Models (generated, written as binary STL triangle soup so that welding has work 
 a torus of ~5.7k and ~102k triangles, and a non-convex union (sphere + box + cylinder,
 manifold3d) of ~100k triangles. Numba compilation is excluded by a warm-up on a small
 model; the load average is printed next to the figures (they are only as good as the
-machine is idle).
+machine is idle; with one thread the CPU time is close to what an idle core takes).
 """
 from __future__ import annotations
 
@@ -56,14 +56,15 @@ def write_stl(path, v, t):
 
 
 def run(path, elements, seed=0):
-    t0 = time.perf_counter()
+    """(load s, pack s, load CPU s, pack CPU s, PackResult)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     m = TriangleMesh.from_file(path)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     n, r = packing.element_size(m, elements, 0)
     pr = packing.fill(m, n, r, seed)
     packing.check_solid(pr)
-    t2 = time.perf_counter()
-    return t1 - t0, t2 - t1, pr
+    t2, c2 = time.perf_counter(), time.process_time()
+    return t1 - t0, t2 - t1, c1 - c0, c2 - c1, pr
 
 
 def main():
@@ -71,7 +72,7 @@ def main():
     ap.add_argument("--elements", type=int, default=2048)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
-    models = {"torus-5.7k": torus(75, 38), "torus-102k": torus(320, 160), "union-100k": union(180)}
+    models = {"torus-5.7k": torus(75, 38), "torus-102k": torus(320, 160), "union-100k": union(470)}
     with tempfile.TemporaryDirectory() as d:
         warm = os.path.join(d, "warm.stl")
         write_stl(warm, *torus(24, 12))
@@ -80,11 +81,11 @@ def main():
             p = os.path.join(d, name + ".stl")
             write_stl(p, v, t)
             rows = [run(p, a.elements, seed=k) for k in range(a.repeats)]
-            ld = np.median([x[0] for x in rows])
-            pk = np.median([x[1] for x in rows])
-            st = rows[0][2].stats
+            ld, pk, cl, cp = (np.median([x[k] for x in rows]) for k in range(4))
+            st = rows[0][4].stats
             print(f"{name:11s} {len(t):7d} triangles  {a.elements} elements: load+weld+checks {ld:5.2f} s, "
-                  f"pack+relax+springs {pk:5.2f} s, total {ld + pk:5.2f} s (median of {a.repeats}); "
+                  f"pack+relax+springs {pk:5.2f} s, total {ld + pk:5.2f} s wall, {cl + cp:5.2f} s CPU "
+                  f"(median of {a.repeats}); "
                   f"{st['relax_iterations']} iterations ({st['stop_reason']}), {st['springs_per_element']:.1f} "
                   f"springs/element, max overlap {st['max_overlap_rel']:.3f} r; load avg "
                   f"{os.getloadavg()[0]:.1f}", flush=True)

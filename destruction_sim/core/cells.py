@@ -19,7 +19,8 @@ Method
    (cospherical centres, vertices on the surface) is one vertex on all those
    faces; near-coincident vertices are merged first.
 3. Non-convex surface: the convex cell is clipped to the surface's bounding box
-   and then intersected with the surface mesh by manifold3d.  Half-space clipping
+   and then, unless it lies inside a ball inside the surface, intersected with the
+   surface mesh by manifold3d.  Half-space clipping
    cannot represent a non-convex region, and a hand-made polyhedron/mesh boolean
    is where robustness bugs live; Manifold's booleans are guaranteed to return a
    closed manifold and carry a per-triangle ``face_id`` through, which tells for
@@ -421,7 +422,7 @@ def _cell_volume(verts, faces, c):
 # ----------------------------------------------------------------------------- main
 
 def compute_cells(centres, surface_vertices, surface_triangles, springs=None, convex=None,
-                  planes=None, share_tol=None, tol=None) -> CellGeometry:
+                  planes=None, share_tol=None, tol=None, skip_inside=True) -> CellGeometry:
     """Voronoi cells of ``centres`` clipped to a closed triangle surface.
 
     centres: (N, 3) element centres [m], strictly inside the surface.
@@ -435,6 +436,9 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
     tol: geometric tolerance [m] for "vertex on plane" and vertex merging
       (default 1e-9 x the surface's bounding-box diagonal); share_tol: tolerance
       on the distance excess for vertex sharing (default 1e-7 x diagonal).
+    skip_inside: non-convex surface: a cell within a ball around its centre that lies wholly
+      inside the surface (centre depth from ``meshbvh``) is kept as it is instead of being
+      intersected with the surface (the same cell, without the boolean's cost).
     """
     c = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
     sv = np.ascontiguousarray(surface_vertices, dtype=np.float64).reshape(-1, 3)
@@ -455,6 +459,7 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
     if len(np.unique(np.round(c / max(tol, 1e-300)), axis=0)) < n:
         raise ValueError("coincident element centres")
 
+    depth = None
     if convex:
         if planes is not None:
             pn = np.asarray(planes[0], dtype=np.float64).reshape(-1, 3)
@@ -475,6 +480,10 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
                                               face_id=(gid + _SURFACE_ID_BASE).astype(np.uint64)))
         if surf_manifold.status() != m3.Error.NoError:
             raise ValueError(f"surface mesh is not a closed manifold: {surf_manifold.status()}")
+        if skip_inside:
+            from .meshbvh import MeshBVH
+
+            depth = -MeshBVH(sv, st).query(c)[2]
 
     box_n = np.vstack([np.eye(3), -np.eye(3)])
     box_d = np.concatenate([hi + 0.01 * diag, -(lo - 0.01 * diag)])
@@ -505,7 +514,9 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
         b = np.concatenate([bb, -cd])
         labels = np.concatenate([js, np.full(len(cn), -1 if convex else -2)])
         verts, faces = _convex_cell(c[i], A, b, labels, tol, area_tol)
-        if not convex:
+        # a cell inside a ball that lies inside the surface needs no boolean
+        if not convex and not (depth is not None and
+                               depth[i] > np.linalg.norm(verts - c[i], axis=1).max() * (1 + 1e-9) + tol):
             verts, faces = _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol)
         cell_verts.append(verts)
         cell_faces.append(faces)

@@ -81,79 +81,88 @@ def _dot(ax, ay, az, bx, by, bz):
 
 
 @njit(cache=True)
-def closest_on_triangle(px, py, pz, a, b, c):
+def closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     """(x, y, z, feature) of the point of triangle (a, b, c) nearest to p; feature: 0 face,
     1/2/3 vertex a/b/c, 4/5/6 edge ab/bc/ca (Ericson, Real-Time Collision Detection, 5.1.5).
-    Scalar arithmetic: no array is allocated per triangle."""
-    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-    apx, apy, apz = px - a[0], py - a[1], pz - a[2]
+    Scalars only: nothing is allocated per triangle."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
     d1 = _dot(abx, aby, abz, apx, apy, apz)
     d2 = _dot(acx, acy, acz, apx, apy, apz)
     if d1 <= 0.0 and d2 <= 0.0:
-        return a[0], a[1], a[2], 1
-    bpx, bpy, bpz = px - b[0], py - b[1], pz - b[2]
+        return ax, ay, az, 1
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = _dot(abx, aby, abz, bpx, bpy, bpz)
     d4 = _dot(acx, acy, acz, bpx, bpy, bpz)
     if d3 >= 0.0 and d4 <= d3:
-        return b[0], b[1], b[2], 2
+        return bx, by, bz, 2
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
-        return a[0] + v * abx, a[1] + v * aby, a[2] + v * abz, 4
-    cpx, cpy, cpz = px - c[0], py - c[1], pz - c[2]
+        return ax + v * abx, ay + v * aby, az + v * abz, 4
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = _dot(abx, aby, abz, cpx, cpy, cpz)
     d6 = _dot(acx, acy, acz, cpx, cpy, cpz)
     if d6 >= 0.0 and d5 <= d6:
-        return c[0], c[1], c[2], 3
+        return cx, cy, cz, 3
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
-        return a[0] + w * acx, a[1] + w * acy, a[2] + w * acz, 6
+        return ax + w * acx, ay + w * acy, az + w * acz, 6
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return b[0] + w * (c[0] - b[0]), b[1] + w * (c[1] - b[1]), b[2] + w * (c[2] - b[2]), 5
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz), 5
     denom = 1.0 / (va + vb + vc)
     v = vb * denom
     w = vc * denom
-    return a[0] + abx * v + acx * w, a[1] + aby * v + acy * w, a[2] + abz * v + acz * w, 0
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w, 0
 
 
 @njit(cache=True)
-def _box_d2(px, py, pz, lo, hi):
-    dx = max(lo[0] - px, 0.0, px - hi[0])
-    dy = max(lo[1] - py, 0.0, py - hi[1])
-    dz = max(lo[2] - pz, 0.0, pz - hi[2])
+def _box_d2(px, py, pz, nlo, nhi, node):
+    dx = max(nlo[node, 0] - px, 0.0, px - nhi[node, 0])
+    dy = max(nlo[node, 1] - py, 0.0, py - nhi[node, 1])
+    dz = max(nlo[node, 2] - pz, 0.0, pz - nhi[node, 2])
     return dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True)
-def _query_one(px, py, pz, verts, tris, order, nlo, nhi, left, start, count, stack):
-    """(squared distance, triangle, feature, closest x, y, z) of one point."""
+def _query_one(px, py, pz, tv, order, nlo, nhi, left, start, count, stack, hint):
+    """(squared distance, triangle, feature, closest x, y, z) of one point; ``tv`` (T, 9):
+    the corners of the triangles in leaf order; ``hint``: a leaf-order triangle index likely
+    to be near (its distance bounds the search from the start), or -1."""
     stack[0] = 0
     sp = 1
     best = np.inf
-    bt = 0
+    bk = 0
     bf = 0
     bx = by = bz = 0.0
+    if hint >= 0:
+        k = hint
+        bx, by, bz, bf = closest_on_triangle(px, py, pz, tv[k, 0], tv[k, 1], tv[k, 2], tv[k, 3], tv[k, 4],
+                                             tv[k, 5], tv[k, 6], tv[k, 7], tv[k, 8])
+        best = (px - bx) ** 2 + (py - by) ** 2 + (pz - bz) ** 2
+        bk = k
     while sp > 0:
         sp -= 1
         node = stack[sp]
-        if _box_d2(px, py, pz, nlo[node], nhi[node]) >= best:
+        if _box_d2(px, py, pz, nlo, nhi, node) >= best:
             continue
         l = left[node]
         if l < 0:
             for k in range(start[node], start[node] + count[node]):
-                t = order[k]
-                qx, qy, qz, f = closest_on_triangle(px, py, pz, verts[tris[t, 0]], verts[tris[t, 1]],
-                                                    verts[tris[t, 2]])
+                if k == hint:
+                    continue
+                qx, qy, qz, f = closest_on_triangle(px, py, pz, tv[k, 0], tv[k, 1], tv[k, 2], tv[k, 3], tv[k, 4],
+                                                    tv[k, 5], tv[k, 6], tv[k, 7], tv[k, 8])
                 dd = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
                 if dd < best:
-                    best, bt, bf, bx, by, bz = dd, t, f, qx, qy, qz
+                    best, bk, bf, bx, by, bz = dd, k, f, qx, qy, qz
         else:
-            dl = _box_d2(px, py, pz, nlo[l], nhi[l])
-            dr = _box_d2(px, py, pz, nlo[l + 1], nhi[l + 1])
+            dl = _box_d2(px, py, pz, nlo, nhi, l)
+            dr = _box_d2(px, py, pz, nlo, nhi, l + 1)
             # the nearer child is pushed last, so visited first
             if dl < dr:
                 stack[sp] = l + 1
@@ -162,11 +171,11 @@ def _query_one(px, py, pz, verts, tris, order, nlo, nhi, left, start, count, sta
                 stack[sp] = l
                 stack[sp + 1] = l + 1
             sp += 2
-    return best, bt, bf, bx, by, bz
+    return best, bk, bf, bx, by, bz
 
 
 @njit(cache=True, parallel=True)
-def _query(points, verts, tris, order, nlo, nhi, left, start, count, fnormal, enormal, vnormal):
+def _query(points, hints, tv, tris, order, nlo, nhi, left, start, count, fnormal, enormal, vnormal):
     n = points.shape[0]
     closest = np.empty((n, 3))
     tri_of = np.empty(n, np.int64)
@@ -174,18 +183,20 @@ def _query(points, verts, tris, order, nlo, nhi, left, start, count, fnormal, en
     for i in prange(n):
         stack = np.empty(_STACK, np.int64)
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        best, bt, bf, bx, by, bz = _query_one(px, py, pz, verts, tris, order, nlo, nhi, left, start, count,
-                                              stack)
+        best, bk, bf, bx, by, bz = _query_one(px, py, pz, tv, order, nlo, nhi, left, start, count, stack,
+                                              hints[i])
+        bt = order[bk]
         if bf == 0:
-            nrm = fnormal[bt]
+            nx, ny, nz = fnormal[bt, 0], fnormal[bt, 1], fnormal[bt, 2]
         elif bf <= 3:
-            nrm = vnormal[tris[bt, bf - 1]]
+            vi = tris[bt, bf - 1]
+            nx, ny, nz = vnormal[vi, 0], vnormal[vi, 1], vnormal[vi, 2]
         else:
-            nrm = enormal[bt, bf - 4]
+            nx, ny, nz = enormal[bt, bf - 4, 0], enormal[bt, bf - 4, 1], enormal[bt, bf - 4, 2]
         dist = np.sqrt(best)
         closest[i, 0], closest[i, 1], closest[i, 2] = bx, by, bz
         tri_of[i] = bt
-        s = _dot(px - bx, py - by, pz - bz, nrm[0], nrm[1], nrm[2])
+        s = _dot(px - bx, py - by, pz - bz, nx, ny, nz)
         sd[i] = -dist if s < 0.0 or dist == 0.0 else dist
     return closest, tri_of, sd
 
@@ -308,15 +319,25 @@ class MeshBVH:
         self._thi = np.ascontiguousarray(tv.max(axis=1))
         cent = np.ascontiguousarray(tv.mean(axis=1))
         self._tree = _build(self._tlo, self._thi, cent, LEAF_SIZE)
+        self._tv = np.ascontiguousarray(tv[self._tree[0]].reshape(-1, 9))   # corners in leaf order
+        self._leaf_pos = np.empty(len(self.triangles), np.int64)
+        self._leaf_pos[self._tree[0]] = np.arange(len(self.triangles))
         self._fn, self._en, self._vn = pseudo_normals(self.vertices, self.triangles)
 
     @property
     def face_normals(self):
         return self._fn
 
-    def query(self, points):
+    def query(self, points, hints=None):
+        """See the module docstring; ``hints`` (N,) int64: a triangle likely near each point
+        (e.g. its closest one before it moved), -1 for none: a speed-up, same result."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        return _query(p, self.vertices, self.triangles, *self._tree, self._fn, self._en, self._vn)
+        if hints is None:
+            h = np.full(len(p), -1, np.int64)
+        else:
+            h = self._leaf_pos[np.asarray(hints, dtype=np.int64)]
+            h[np.asarray(hints) < 0] = -1
+        return _query(p, h, self._tv, self.triangles, *self._tree, self._fn, self._en, self._vn)
 
     def self_intersections(self):
         return int(_self_intersections(self.vertices, self.triangles, *self._tree, self._tlo, self._thi, 1e-9))

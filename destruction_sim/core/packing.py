@@ -5,7 +5,9 @@
 2. Relaxation with the contact force only: the overdamped limit of the linear contact
    spring (each element moves by half of every overlap along the contact normal,
    ``kernels.relax_displacements``), then every element is projected back so that its
-   sphere lies inside the surface (signed distance <= -r). Repeated until still:
+   sphere lies inside the surface (signed distance <= -r; one projection per iteration, and
+   after the last one until every sphere is inside, since near edges one projection can leave
+   a centre too near another face). Repeated until still:
    the largest move of an iteration is below ``still_displacement * r`` and the largest
    overlap is below ``still_overlap * r``; or, when the overlap cannot drop further
    (dense fills), until the largest overlap has not improved by 1 % in 200 iterations;
@@ -89,15 +91,14 @@ def _project_inside(shape, pos, radius, depth=None, max_rounds=20):
     for _ in range(max_rounds):
         if len(idx) == 0:
             break
-        sd = shape.signed_distance(pos[idx])
+        sd, cp, nrm = shape.surface_query(pos[idx])
         if depth is not None:
             depth[idx] = -sd
         bad = sd > -radius * (1 - 1e-12)
         if not np.any(bad):
             break
         idx = idx[bad]
-        cp, nrm = shape.closest_point_and_normal(pos[idx])
-        pos[idx] = cp - nrm * radius
+        pos[idx] = cp[bad] - nrm[bad] * radius
         if depth is not None:
             depth[idx] = -np.inf      # unknown until tested again in the next round
         moved += len(idx)
@@ -117,36 +118,57 @@ def _sphere_volume(r):
     return 4.0 / 3.0 * np.pi * r ** 3
 
 
-def deep_volume(shape, depth, samples=40000, seed=0):
-    """Monte Carlo volume (m^3) of the points more than ``depth`` below the surface."""
+def _depth_samples(shape, samples=40000, seed=0):
+    """(bounding-box volume, signed distances of uniform samples in the box)."""
     lo, hi = shape.bounds()
     p = lo + (hi - lo) * np.random.default_rng(seed).random((samples, 3))
-    return float(np.prod(hi - lo) * np.mean(shape.signed_distance(p) <= -depth))
+    return float(np.prod(hi - lo)), shape.signed_distance(p)
+
+
+def _cap(box_volume, sd, radius):
+    deep = box_volume * np.mean(sd <= -0.5 * radius)
+    return int(MAX_DEEP_FRACTION * deep / _sphere_volume(radius))
+
+
+def deep_volume(shape, depth, samples=40000, seed=0):
+    """Monte Carlo volume (m^3) of the points more than ``depth`` below the surface."""
+    bv, sd = _depth_samples(shape, samples, seed)
+    return float(bv * np.mean(sd <= -depth))
 
 
 def max_elements(shape, radius):
-    """Elements of ``radius`` a relaxed packing of ``shape`` reaches (MAX_DEEP_FRACTION)."""
-    return int(MAX_DEEP_FRACTION * deep_volume(shape, 0.5 * radius) / _sphere_volume(radius))
+    """Elements of ``radius`` a relaxed packing of ``shape`` reaches: MAX_DEEP_FRACTION of
+    the volume deeper than radius/2 (Monte Carlo, fixed seed)."""
+    return _cap(*_depth_samples(shape), radius)
 
 
 def element_size(shape, elements=0, radius=0.0, fraction=None):
     """(count, radius): the missing one of ``elements`` / ``radius`` (0 = missing) derived at
-    ``fraction`` of the shape's volume (default DEFAULT_FRACTION); both given: checked
-    against MIN_FRACTION and ``max_elements``. Raises ValueError with the figures."""
+    ``fraction`` of the shape's volume (default DEFAULT_FRACTION), lowered to what
+    ``max_elements`` allows for a thin shape; both given: checked against MIN_FRACTION and
+    ``max_elements``. Raises ValueError with the figures."""
     vol = float(shape.volume)
     phi = DEFAULT_FRACTION if fraction is None else float(fraction)
     n, r = int(elements or 0), float(radius or 0.0)
     if n <= 0 and r <= 0:
         raise ValueError("give 'elements' or 'element_radius' (or both)")
+    bv, sd = _depth_samples(shape)
     if r <= 0:
         r = (phi * vol / (n * _sphere_volume(1.0))) ** (1.0 / 3.0)
+        if _cap(bv, sd, r) < n:
+            # a thin shape reaches less than phi: the largest r at which n fit (bisection)
+            lo, hi = 0.0, r
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if _cap(bv, sd, mid) >= n else (lo, mid)
+            r = lo if lo > 0 else r
     elif n <= 0:
-        n = int(round(phi * vol / _sphere_volume(r)))
+        n = min(int(round(phi * vol / _sphere_volume(r))), _cap(bv, sd, r))
         if n < 2:
             raise ValueError(f"element_radius {r:g} m: only {n} element(s) fit in the volume {vol:.4g} m^3 "
                              f"at packing fraction {phi:g}")
     got = n * _sphere_volume(r) / vol
-    cap = max_elements(shape, r)
+    cap = _cap(bv, sd, r)
     if n > cap:
         r_ok = r * (cap / n) ** (1.0 / 3.0)          # the cap grows a little as r shrinks: conservative
         raise ValueError(f"impossible fill: {n} elements of radius {r:g} m (fraction {got:.0%} of the volume "
@@ -251,7 +273,8 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         old = pos.copy()
         pos += disp
         depth -= np.sqrt((disp ** 2).sum(axis=1))
-        _project_inside(shape, pos, radius, depth)
+        # one projection round: a centre it leaves too near another face is caught next time
+        _project_inside(shape, pos, radius, depth, max_rounds=1)
         max_move = float(np.sqrt(((pos - old) ** 2).sum(axis=1)).max())
         max_ov = float(mo.max())
         if max_move < still_displacement * radius and max_ov < still_overlap * radius:
@@ -263,6 +286,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         elif it - best_it >= 200 and max_ov < 0.5 * radius:
             reason = "no_progress"
             break
+    _project_inside(shape, pos, radius, depth)
     # reorder by grid cell for memory locality (deterministic: stable sort of cell index)
     lo, h, dims, cs, ce, ec = _grid_arrays(pos, radius)
     order = np.argsort(ec, kind="stable")

@@ -10,6 +10,7 @@ Every shape offers the same interface (units: metres):
 - ``closest_point_and_normal(points) -> (closest (N,3), outward normal (N,3))``: the
   nearest surface point and the outward unit normal there; used by the packer to keep
   elements inside.
+- ``surface_query(points) -> (signed distance, closest, normal)``: both in one call.
 - ``bounds() -> (lo (3,), hi (3,))``: axis-aligned bounding box.
 - ``is_convex``: bool.
 - ``triangle_mesh(resolution=...) -> (vertices (V,3) float64, triangles (T,3) int64)``:
@@ -85,6 +86,11 @@ class Shape:
 
     def contains(self, points) -> np.ndarray:
         return self.signed_distance(points) <= 0.0
+
+    def surface_query(self, points):
+        """(signed distance (N,), closest point (N,3), outward normal (N,3)) in one call."""
+        cp, n = self.closest_point_and_normal(points)
+        return self.signed_distance(points), cp, n
 
     def _mesh(self, resolution):
         return self.triangle_mesh() if resolution is None else self.triangle_mesh(resolution=resolution)
@@ -512,6 +518,9 @@ class TriangleMesh(Shape):
         return self._query(points)[2]
 
     def closest_point_and_normal(self, points):
+        return self.surface_query(points)[1:]
+
+    def surface_query(self, points):
         p = _as_points(points)
         cp, tri, sd = self._query(p)
         d = p - cp
@@ -519,7 +528,7 @@ class TriangleMesh(Shape):
         n = self._fn[tri].copy()
         ok = ln > 1e-12 * max(1.0, float(np.abs(self.vertices).max()))
         n[ok] = d[ok] / (ln[ok] * np.where(sd[ok] < 0, -1.0, 1.0))[:, None]
-        return cp, n
+        return sd, cp, n
 
     def triangle_mesh(self, resolution=None):
         return self.vertices.copy(), self.triangles.copy()

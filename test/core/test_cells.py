@@ -214,3 +214,30 @@ def test_manifold_path_survives_dropped_tiny_faces():
     b = compute_cells(sub, v, t, convex=False)
     assert b.cell_volumes.sum() == pytest.approx(0.08, rel=1e-9)
     np.testing.assert_allclose(a.cell_volumes, b.cell_volumes, rtol=1e-7)
+
+
+def test_inside_cells_skip_the_boolean_with_the_same_result():
+    import manifold3d as m3
+
+    solid = m3.Manifold.sphere(1.0, 48) - m3.Manifold.cube([1.2, 1.2, 1.2]).translate([0.3, 0.3, 0.3])
+    m = solid.to_mesh64()
+    v = np.asarray(m.vert_properties)[:, :3].copy()
+    t = np.asarray(m.tri_verts).astype(np.int64)
+    from destruction_sim.core.shapes import TriangleMesh
+
+    shape = TriangleMesh(v, t)
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-1, 1, (4000, 3))
+    c = p[shape.signed_distance(p) < -0.05][:300]
+    fast = compute_cells(c, v, t, convex=False)
+    plain = compute_cells(c, v, t, convex=False, skip_inside=False)
+    assert np.allclose(fast.cell_volumes, plain.cell_volumes, rtol=1e-9, atol=1e-15)
+    assert fast.cell_volumes.sum() == pytest.approx(shape.volume, rel=1e-6)
+    for i in range(len(c)):
+        a = sorted(fast.face_neighbors[fast.cell_face_offsets[i]:fast.cell_face_offsets[i + 1]].tolist())
+        b = sorted(plain.face_neighbors[plain.cell_face_offsets[i]:plain.cell_face_offsets[i + 1]].tolist())
+        assert a == b, i
+    # some cells did skip it: far enough inside
+    rad = np.array([np.linalg.norm(fast.vertex_positions[fast.cell_vertex_offsets[i]:fast.cell_vertex_offsets[i + 1]],
+                                   axis=1).max() for i in range(len(c))])
+    assert np.sum(-shape.signed_distance(c) > rad * 1.01) > 20

@@ -315,3 +315,38 @@ def test_non_convex_mesh_packs_inside_with_springs_inside():
     pr = packing.fill(m, n, r, seed=2)
     assert np.all(m.signed_distance(pr.positions) <= -r + 1e-9)
     packing.check_solid(pr)
+
+
+def test_hints_change_speed_not_results():
+    v, t = _l_union()
+    b = MeshBVH(v, t)
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-0.2, 1.7, (3000, 3))
+    cp, tri, sd = b.query(p)
+    hints = np.where(rng.random(3000) < 0.5, rng.integers(0, len(t), 3000), -1)   # good, bad or none
+    for h in (tri, hints):
+        c2, t2, s2 = b.query(p, h)
+        assert np.array_equal(s2, sd) and np.allclose(c2, cp, atol=1e-15)
+
+
+def test_radius_derived_for_a_thin_shape_is_reachable():
+    wall = Box([0, 0, 0], [0.5, 0.01, 0.5])                    # 0.02 m thick
+    n, r = packing.element_size(wall, 500, 0)
+    assert n == 500 and n <= packing.max_elements(wall, r)
+    assert n * 4 / 3 * np.pi * r ** 3 / wall.volume < packing.DEFAULT_FRACTION
+
+
+def test_sample_bunny_scene_is_listed_and_placed():
+    assert "bunny_ball" in scene.list_scenes()
+    cfg = scene.load_scene_file(scene.scene_path("bunny_ball"))
+    o = cfg.objects[0]
+    s = scene.make_shape(o, cfg.base_dir)
+    lo, hi = s.bounds()
+    assert np.ptp(s.vertices, axis=0).max() == pytest.approx(0.7)
+    assert lo[2] == pytest.approx(0.0, abs=1e-3) and not s.is_convex     # z up, on the floor
+    n, r = packing.element_size(s, o.elements, o.element_radius, o.packing_fraction)
+    assert n == 2048 and 0.015 < r < 0.018
+    ball = cfg.objects[1]
+    # the ball flies along +y at the height of the bunny's body and meets it
+    assert ball.velocity[1] > 0 and lo[2] < ball.center[2] < hi[2] and ball.center[1] < lo[1]
+    assert s.contains([[ball.center[0], 0.0, ball.center[2]]])[0]
