@@ -5,7 +5,9 @@
 2. Relaxation with the contact force only: the overdamped limit of the linear contact
    spring (each element moves by half of every overlap along the contact normal,
    ``kernels.relax_displacements``), then every element is projected back so that its
-   sphere lies inside the surface (signed distance <= -r). Repeated until still:
+   sphere lies inside the surface (signed distance <= -r; one projection per iteration, and
+   after the last one until every sphere is inside, since near edges one projection can leave
+   a centre too near another face). Repeated until still:
    the largest move of an iteration is below ``still_displacement * r`` and the largest
    overlap is below ``still_overlap * r``; or, when the overlap cannot drop further
    (dense fills), until the largest overlap has not improved by 1 % in 200 iterations;
@@ -15,6 +17,16 @@
    on the hull of flat objects) and, for non-convex surfaces, edges whose segment leaves
    the surface (``segment_samples`` points tested).
 4. Elements are sorted by grid cell (z, y, x) so that neighbours are near in memory.
+
+Sizing and checks: ``element_size`` derives the element count from the radius or the
+radius from the count at a packing fraction (sphere volume / object volume, default
+``DEFAULT_FRACTION``) and refuses, before any packing, a fill of more elements than
+``max_elements`` (the volume deeper than r/2 at ``MAX_DEEP_FRACTION``; the message states
+the achievable count) or sparser than ``MIN_FRACTION`` (no bonded solid). ``check_solid`` refuses a packed result whose springs do not make one
+solid (too few springs per element, isolated elements or disconnected bonded parts).
+Only elements that may be within r of the surface are tested against it in each
+relaxation step: an element's depth below the surface can shrink by at most the
+distance it moved (signed distance is 1-Lipschitz), so the others are skipped.
 """
 
 from __future__ import annotations
@@ -69,22 +81,136 @@ def _random_inside(shape, n, radius, rng):
     return np.concatenate(out)[:n]
 
 
-def _project_inside(shape, pos, radius, max_rounds=20):
+def _project_inside(shape, pos, radius, depth=None, max_rounds=20):
     """Move every centre with signed distance > -radius to radius inside its closest surface
     point; repeated because near edges and corners one projection can leave it too close to
-    another face."""
+    another face. ``depth`` (N,), if given, holds a lower bound of each centre's depth below
+    the surface: centres deeper than radius are not tested, and it is updated."""
     moved = 0
-    idx = np.arange(len(pos))
+    idx = np.arange(len(pos)) if depth is None else np.nonzero(depth <= radius * (1 + 1e-9))[0]
     for _ in range(max_rounds):
-        sd = shape.signed_distance(pos[idx])
+        if len(idx) == 0:
+            break
+        sd, cp, nrm = shape.surface_query(pos[idx])
+        if depth is not None:
+            depth[idx] = -sd
         bad = sd > -radius * (1 - 1e-12)
         if not np.any(bad):
             break
         idx = idx[bad]
-        cp, nrm = shape.closest_point_and_normal(pos[idx])
-        pos[idx] = cp - nrm * radius
+        pos[idx] = cp[bad] - nrm[bad] * radius
+        if depth is not None:
+            depth[idx] = -np.inf      # unknown until tested again in the next round
         moved += len(idx)
     return moved
+
+
+DEFAULT_FRACTION = 0.55   # sphere volume / object volume: the paper-figure scenes have 0.53
+# Sphere volume / volume deeper than r/2 below the surface that still relaxes to overlaps of
+# ~0.15 r (measured: a cube 7.6 diameters wide at total fraction 0.62, a wall 2.4 diameters
+# thick at 0.58); the layer next to the surface holds fewer centres, so a thin object holds less.
+MAX_DEEP_FRACTION = 0.76
+MIN_FRACTION = 0.15       # sparser: <= 4 springs per element and unbonded elements (measured)
+MIN_SPRINGS_PER_ELEMENT = 4.0   # mean; a relaxed fill of a solid has 8-13
+
+
+def _sphere_volume(r):
+    return 4.0 / 3.0 * np.pi * r ** 3
+
+
+def _depth_samples(shape, samples=40000, seed=0):
+    """(bounding-box volume, signed distances of uniform samples in the box)."""
+    lo, hi = shape.bounds()
+    p = lo + (hi - lo) * np.random.default_rng(seed).random((samples, 3))
+    return float(np.prod(hi - lo)), shape.signed_distance(p)
+
+
+def _cap(box_volume, sd, radius):
+    deep = box_volume * np.mean(sd <= -0.5 * radius)
+    return int(MAX_DEEP_FRACTION * deep / _sphere_volume(radius))
+
+
+def deep_volume(shape, depth, samples=40000, seed=0):
+    """Monte Carlo volume (m^3) of the points more than ``depth`` below the surface."""
+    bv, sd = _depth_samples(shape, samples, seed)
+    return float(bv * np.mean(sd <= -depth))
+
+
+def max_elements(shape, radius):
+    """Elements of ``radius`` a relaxed packing of ``shape`` reaches: MAX_DEEP_FRACTION of
+    the volume deeper than radius/2 (Monte Carlo, fixed seed)."""
+    return _cap(*_depth_samples(shape), radius)
+
+
+def element_size(shape, elements=0, radius=0.0, fraction=None):
+    """(count, radius): the missing one of ``elements`` / ``radius`` (0 = missing) derived at
+    ``fraction`` of the shape's volume (default DEFAULT_FRACTION), lowered to what
+    ``max_elements`` allows for a thin shape; both given: checked against MIN_FRACTION and
+    ``max_elements``. Raises ValueError with the figures."""
+    vol = float(shape.volume)
+    phi = DEFAULT_FRACTION if fraction is None else float(fraction)
+    n, r = int(elements or 0), float(radius or 0.0)
+    if n <= 0 and r <= 0:
+        raise ValueError("give 'elements' or 'element_radius' (or both)")
+    bv, sd = _depth_samples(shape)
+    if r <= 0:
+        r = (phi * vol / (n * _sphere_volume(1.0))) ** (1.0 / 3.0)
+        if _cap(bv, sd, r) < n:
+            # a thin shape reaches less than phi: the largest r at which n fit (bisection)
+            lo, hi = 0.0, r
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if _cap(bv, sd, mid) >= n else (lo, mid)
+            r = lo if lo > 0 else r
+    elif n <= 0:
+        n = min(int(round(phi * vol / _sphere_volume(r))), _cap(bv, sd, r))
+        if n < 2:
+            raise ValueError(f"element_radius {r:g} m: only {n} element(s) fit in the volume {vol:.4g} m^3 "
+                             f"at packing fraction {phi:g}")
+    got = n * _sphere_volume(r) / vol
+    cap = _cap(bv, sd, r)
+    if n > cap:
+        r_ok = r * (cap / n) ** (1.0 / 3.0)          # the cap grows a little as r shrinks: conservative
+        raise ValueError(f"impossible fill: {n} elements of radius {r:g} m (fraction {got:.0%} of the volume "
+                         f"{vol:.4g} m^3) cannot be relaxed inside the shape: at most {cap} elements of this "
+                         f"radius, or element_radius <= {r_ok:.4g} m for {n}")
+    if got < MIN_FRACTION:
+        raise ValueError(f"too sparse for a bonded solid: {n} elements of radius {r:g} m fill {got:.1%} of the "
+                         f"volume {vol:.4g} m^3, less than {MIN_FRACTION:.0%}: use at least "
+                         f"{int(np.ceil(MIN_FRACTION * vol / _sphere_volume(r)))} elements, or element_radius "
+                         f"{(DEFAULT_FRACTION * vol / (n * _sphere_volume(1.0))) ** (1 / 3):.4g} m "
+                         f"(fraction {DEFAULT_FRACTION})")
+    return n, r
+
+
+def check_solid(pr):
+    """Raise ValueError unless the springs of PackResult ``pr`` bond one solid: mean springs
+    per element >= MIN_SPRINGS_PER_ELEMENT, no element without a spring, one connected part."""
+    st = pr.stats
+    n = len(pr.positions)
+    if n < 2:
+        return
+    if "bonded_parts" not in st:
+        st.update(_bond_stats(pr.springs, n))
+    spe = st["springs_per_element"]
+    if spe < MIN_SPRINGS_PER_ELEMENT or st["isolated_elements"] or st["bonded_parts"] > 1:
+        raise ValueError(f"not a bonded solid: {st['springs']} springs for {n} elements ({spe:.2f} per element, "
+                         f"a solid needs >= {MIN_SPRINGS_PER_ELEMENT:g}), {st['isolated_elements']} element(s) "
+                         f"without a spring, {st['bonded_parts']} bonded part(s) (largest "
+                         f"{st['largest_part']} elements); use more or larger elements")
+
+
+def _bond_stats(springs, n):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    deg = np.bincount(springs.ravel(), minlength=n) if len(springs) else np.zeros(n, int)
+    g = coo_matrix((np.ones(len(springs)), (springs[:, 0], springs[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    sizes = np.bincount(lab[deg > 0]) if np.any(deg > 0) else np.zeros(0, int)
+    sizes = sizes[sizes > 0]
+    return dict(isolated_elements=int((deg == 0).sum()), bonded_parts=int(len(sizes)),
+                largest_part=int(sizes.max()) if len(sizes) else 0)
 
 
 def delaunay_springs(pos, shape, radius, max_len_diam=1.6, samples=8):
@@ -131,6 +257,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         raise ValueError(f"radius must be a positive finite number, got {radius!r}")
     rng = np.random.default_rng(seed)
     pos = np.ascontiguousarray(_random_inside(shape, n, radius, rng))
+    depth = -shape.signed_distance(pos)
     rad = np.full(n, radius)
     disp = np.empty_like(pos)
     mo = np.empty(n)
@@ -145,7 +272,9 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         K.relax_displacements(pos, rad, lo, h, dims, cs, ce, disp, mo, relax)
         old = pos.copy()
         pos += disp
-        _project_inside(shape, pos, radius)
+        depth -= np.sqrt((disp ** 2).sum(axis=1))
+        # one projection round: a centre it leaves too near another face is caught next time
+        _project_inside(shape, pos, radius, depth, max_rounds=1)
         max_move = float(np.sqrt(((pos - old) ** 2).sum(axis=1)).max())
         max_ov = float(mo.max())
         if max_move < still_displacement * radius and max_ov < still_overlap * radius:
@@ -157,6 +286,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         elif it - best_it >= 200 and max_ov < 0.5 * radius:
             reason = "no_progress"
             break
+    _project_inside(shape, pos, radius, depth)
     # reorder by grid cell for memory locality (deterministic: stable sort of cell index)
     lo, h, dims, cs, ce, ec = _grid_arrays(pos, radius)
     order = np.argsort(ec, kind="stable")
@@ -185,5 +315,6 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
                    f"{still_overlap} r; or max overlap not improved 1% in 200 iterations; "
                    f"or {max_iterations} iterations"),
         packing_fraction=float(n * 4.0 / 3.0 * np.pi * radius ** 3 / shape.volume),
+        **_bond_stats(springs, n),
     )
     return PackResult(positions=pos, springs=springs, radius=radius, stats=stats)
