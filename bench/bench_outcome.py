@@ -16,7 +16,8 @@ at 5 %) and pass / FAIL. Exit status 1 when a variant fails a metric.
 
 Variants (``VARIANTS``): a name, a change of the scene config before the build and a
 change of the built EdemSim after it. ``half_dt`` (the reference at half the step, to show
-the reference has converged), ``threads1`` / ``threads2``, ``fused`` / ``unfused``
+the reference has converged), ``double_dt`` (2 dt, for the critical step of
+core.edem.critical_dt), ``threads1`` / ``threads2``, ``fused`` / ``unfused``
 (fuse_passes on / off; results bit-identical to the reference by design). A new loop
 (e.g. sleeping elements) is one more entry.
 """
@@ -65,8 +66,8 @@ def _with(**kw):
     return lambda cfg: dataclasses.replace(cfg, **kw)
 
 
-def _half_dt(cfg):
-    return dataclasses.replace(cfg, dt=cfg.dt / 2.0)
+def _with_dt(factor, **kw):
+    return lambda cfg: dataclasses.replace(cfg, dt=cfg.dt * factor, **kw)
 
 
 def _fuse(on):
@@ -77,7 +78,9 @@ def _fuse(on):
 
 VARIANTS = {
     "reference": Variant("reference", description="full integration at the scene's dt"),
-    "half_dt": Variant("half_dt", configure=_half_dt, description="the reference at dt / 2"),
+    "half_dt": Variant("half_dt", configure=_with_dt(0.5), description="the reference at dt / 2"),
+    "double_dt": Variant("double_dt", configure=_with_dt(2.0, stability_safety=1.0),
+                         description="the reference at 2 dt (EdemSim's stability_safety raised to 1 to allow it)"),
     "threads1": Variant("threads1", configure=_with(threads=1), description="EDEM on 1 thread"),
     "threads2": Variant("threads2", configure=_with(threads=2), description="EDEM on 2 threads"),
     "fused": Variant("fused", setup=_fuse(True), description="fuse_passes on"),
@@ -179,7 +182,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="wall_ball", help="built-in scene name or scene file")
     ap.add_argument("--runs", type=int, default=10, help="perturbed runs per ensemble (default 10)")
-    ap.add_argument("--variants", default="half_dt", help="comma list (default half_dt; known: %s)" % ", ".join(VARIANTS))
+    ap.add_argument("--variants", default="half_dt",
+                    help="comma list (default half_dt; known: %s)" % ", ".join(VARIANTS))
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default: the scene's)")
     ap.add_argument("--seed", type=int, default=0, help="perturbation seed")
     ap.add_argument("--dust-resolution", type=int, default=64, help="dust grid cells along the longest side")

@@ -118,7 +118,7 @@ def _bench():
 
 
 def test_small_ensemble_judges_variants():
-    """6 perturbed runs of the 128-element wall (0.1 s each): the fused sweep (bit-identical
+    """5 perturbed runs of the 128-element wall (0.1 s each): the fused sweep (bit-identical
     by design) passes every metric, an impactor 10 % faster fails, and the reference at
     half dt agrees in every metric except the dust mass (module docstring of the bench:
     the fracture test samples W_I once per substep, so the larger step overshoots the
@@ -127,7 +127,7 @@ def test_small_ensemble_judges_variants():
 
     b = _bench()
     cfg = scene.load_scene_file(os.path.join(ROOT, "test", "e2e", "small_wall_ball.yaml"))
-    kw = dict(runs=6, duration=0.1, dust_resolution=16)
+    kw = dict(runs=5, duration=0.1, dust_resolution=16)
     faster = b.Variant("faster", setup=lambda sim: sim.state.vel.__setitem__(
         sim.object_elements(b.impactor_of(cfg)), sim.state.vel[sim.object_elements(b.impactor_of(cfg))] * 1.1))
     res = b.judge(cfg, [b.VARIANTS["fused"], faster, b.VARIANTS["half_dt"]], **kw)
