@@ -132,12 +132,22 @@ def run_one(cfg, variant: Variant, index: int, seed: int = 0, duration: float | 
     apply_perturbation(sim, imp, shift, factor)
     e0 = sim.energy()["total"]
     frames = int(round((cfg.duration if duration is None else duration) * sim.frame_rate))
-    causes = []
+    sl = sim.object_elements(imp)
+    d = np.asarray(cfg.objects[imp].velocity, float)
+    d /= np.linalg.norm(d)
+
+    def axial():
+        el = np.arange(sl.start, sl.stop)
+        return float(outcome.mean_velocity(sim.state.vel, sim.state.mass, el[sim.state.active[el] > 0]) @ d)
+
+    v0 = axial()
+    causes, hist = [], []
     for _ in range(frames):
         ev = ip.step()
         causes.append(ev.spring_breaks.cause)
+        hist.append(axial())
     m = outcome.run_metrics(sim, np.concatenate(causes) if causes else [], ip.debris, ip.dust, energy0=e0,
-                            impactor=imp, direction=cfg.objects[imp].velocity)
+                            impactor=imp, direction=d, impactor_history=hist, impactor_v0=v0)
     m.update(wall_s=time.perf_counter() - t0, dt=sim.dt, index=index, shift=[float(x) for x in shift],
              speed_factor=float(factor))
     return m
@@ -151,8 +161,8 @@ def ensemble(cfg, variant: Variant, runs: int, seed: int = 0, duration: float | 
         m = run_one(cfg, variant, i, seed, duration, dust_resolution)
         if log:
             log(f"  {variant.name} run {i}: springs broken {m['springs_broken']:.0f}, fractured "
-                f"{m['elements_fractured']:.0f}, hole {m['hole_area'] * 1e4:.1f} cm^2, impactor "
-                f"{m['impactor_axial_velocity']:.3f} m/s, {m['wall_s']:.1f} s")
+                f"{m['elements_fractured']:.0f}, hole {m['hole_area'] * 1e4:.1f} cm^2, impactor exit "
+                f"{m['impactor_exit_velocity']:.3f} m/s, {m['wall_s']:.1f} s")
         out.append(m)
     return out
 

@@ -15,6 +15,8 @@ Pure functions of arrays (no simulation is run here):
   initial element) no longer within ``radius`` of an element still attached to the main
   body. Returns (area m^2, equivalent diameter sqrt(4 A / pi) m);
 - ``mean_velocity(vel, mass, members)``: the mass-weighted velocity of a body's elements;
+- ``exit_velocity(history, v0)``: the impactor's velocity along its flight once its first
+  contact is over (from its per-frame velocities along the flight direction);
 - ``run_metrics(sim, breaks, debris, dust, energy0, ...)``: all of the above for a
   finished run (an ``EdemSim``, its accumulated spring-break causes, the in-process
   debris and dust simulations of ``pipeline.InProcess``), as one flat dict of floats plus
@@ -35,7 +37,7 @@ import numpy as np
 SCALAR_METRICS = (
     "springs_broken", "springs_broken_stretch", "springs_broken_rotation", "springs_broken_fracture",
     "elements_fractured", "debris_count", "debris_mass", "dust_mass", "hole_area", "hole_diameter",
-    "fragment_count", "largest_fragment_mass", "impactor_speed", "impactor_axial_velocity",
+    "fragment_count", "largest_fragment_mass", "impactor_exit_velocity",
     "energy_kinetic", "energy_spring", "energy_total", "energy_lost")
 DISTRIBUTION_METRICS = ("fragment_masses",)
 
@@ -148,6 +150,25 @@ def mean_velocity(vel, mass, members):
     return (np.asarray(vel, dtype=np.float64)[members] * m[:, None]).sum(0) / m.sum()
 
 
+def exit_velocity(history, v0, tol=1e-3):
+    """The impactor's exit velocity (m/s) from ``history``, its velocity along the flight
+    direction at the end of each frame, and ``v0``, the same at the start: the first value
+    after it has fallen by more than tol |v0| (a contact began) that differs from the one
+    before by less than tol |v0| (the contact is over). No contact: the last value; the
+    contact not over by the end: nan."""
+    h = np.asarray(history, dtype=np.float64).reshape(-1)
+    if len(h) == 0:
+        raise ValueError("exit_velocity: empty history")
+    eps = tol * abs(float(v0))
+    began = np.nonzero(h < v0 - eps)[0]
+    if len(began) == 0:
+        return float(h[-1])
+    for f in range(max(int(began[0]), 1), len(h)):
+        if abs(h[f] - h[f - 1]) < eps:
+            return float(h[f])
+    return float("nan")
+
+
 def _main_bodies(sim, target):
     """Elements of object ``target`` still bonded to its largest component."""
     sl = sim.object_elements(target)
@@ -178,13 +199,15 @@ def default_target_impactor(sim):
 
 
 def run_metrics(sim, causes, debris=None, dust=None, energy0=None, target=None, impactor=None, direction=None,
-                hole_radius=None, hole_cell=None) -> dict:
+                hole_radius=None, hole_cell=None, impactor_history=None, impactor_v0=None) -> dict:
     """The outcome metrics of a finished run (module docstring). causes: the causes of every
     spring break of the run; debris, dust: the run's DebrisSim and DustSim (None: 0);
     energy0: sim.energy()['total'] at the start (energy_lost = energy0 - total now);
     target, impactor: object ids (default ``default_target_impactor``); direction: the
-    impactor's initial direction of flight (for its axial velocity); hole_radius: the
-    coverage radius of hole_area (default 0.75 x the target's mean rest spring length)."""
+    impactor's initial direction of flight; impactor_history, impactor_v0: its per-frame
+    velocity along it and the start value (``exit_velocity``; None: the value now);
+    hole_radius: the coverage radius of hole_area (default 0.75 x the target's mean rest
+    spring length)."""
     s = sim.state
     dt_, di = default_target_impactor(sim) if target is None or impactor is None else (None, None)
     target = dt_ if target is None else target
@@ -213,8 +236,10 @@ def run_metrics(sim, causes, debris=None, dust=None, energy0=None, target=None, 
         cfg = getattr(sim, "scene", None)
         direction = np.asarray(cfg.objects[impactor].velocity, float) if cfg is not None else v
     nd = np.linalg.norm(direction)
-    out["impactor_speed"] = float(np.linalg.norm(v))
-    out["impactor_axial_velocity"] = float(v @ direction / nd) if nd > 0 else 0.0
+    now = float(v @ direction / nd) if nd > 0 else 0.0
+    out["impactor_exit_velocity"] = (now if impactor_history is None
+                                     else exit_velocity(impactor_history, impactor_v0 if impactor_v0 is not None
+                                                        else impactor_history[0]))
     e = sim.energy()
     out["energy_kinetic"], out["energy_spring"], out["energy_total"] = e["kinetic"], e["spring"], e["total"]
     out["energy_lost"] = float(energy0 - e["total"]) if energy0 is not None else 0.0

@@ -84,6 +84,15 @@ def test_mean_velocity_is_mass_weighted():
     assert outcome.mean_velocity(vel, [1.0, 1.0, 1.0], []).tolist() == [0.0, 0.0, 0.0]
 
 
+def test_exit_velocity_is_taken_once_the_contact_is_over():
+    assert outcome.exit_velocity([20.0, 20.0, 15.0, 12.0, 11.995, 11.0, 5.0], 20.0) == 11.995
+    assert outcome.exit_velocity([20.0, 20.0, 20.0], 20.0) == 20.0          # no contact
+    assert np.isnan(outcome.exit_velocity([20.0, 15.0, 10.0], 20.0))        # not over yet
+    assert outcome.exit_velocity([20.0, -3.0, -3.001], 20.0) == -3.001      # bounced back
+    with pytest.raises(ValueError, match="empty history"):
+        outcome.exit_velocity([], 1.0)
+
+
 def test_acceptance_passes_the_same_distribution_and_fails_a_shift():
     rng = np.random.default_rng(4)
     ref = rng.normal(100.0, 10.0, 10)
@@ -102,11 +111,11 @@ def test_acceptance_passes_the_same_distribution_and_fails_a_shift():
     assert outcome.distribution_row("m", same, again).passed
     assert not outcome.distribution_row("m", same, bigger).passed
     assert outcome.distribution_row("m", [[]], [[]]).passed and not outcome.distribution_row("m", [[1.0]], [[]]).passed
-    runs = [dict({k: float(v) for k, v in zip(outcome.SCALAR_METRICS, rng.normal(50, 1, 18))},
+    runs = [dict({k: float(v) for k, v in zip(outcome.SCALAR_METRICS, rng.normal(50, 1, len(outcome.SCALAR_METRICS)))},
                  fragment_masses=list(rng.lognormal(0, 1, 20))) for _ in range(5)]
     rows = outcome.compare(runs, runs)
     assert len(rows) == len(outcome.SCALAR_METRICS) + 1 and all(r.passed for r in rows)
-    assert "19/19 pass" in outcome.format_table(rows)
+    assert f"{len(rows)}/{len(rows)} pass" in outcome.format_table(rows)
 
 
 def _bench():
@@ -132,13 +141,13 @@ def test_small_ensemble_judges_variants():
         sim.object_elements(b.impactor_of(cfg)), sim.state.vel[sim.object_elements(b.impactor_of(cfg))] * 1.1))
     res = b.judge(cfg, [b.VARIANTS["fused"], faster, b.VARIANTS["half_dt"]], **kw)
     ref = res["reference"]
-    assert np.ptp([r["impactor_axial_velocity"] for r in ref]) > 0   # the runs are perturbed
+    assert np.ptp([r["impactor_exit_velocity"] for r in ref]) > 0   # the runs are perturbed
     assert min(r["springs_broken"] for r in ref) > 20 and min(r["hole_area"] for r in ref) > 0
     v = res["variants"]
     assert v["fused"]["passed"]
     assert [r["springs_broken"] for r in v["fused"]["runs"]] == [r["springs_broken"] for r in ref]
     failed = {r.metric for r in v["faster"]["rows"] if not r.passed}
-    assert "impactor_axial_velocity" in failed and not v["faster"]["passed"]
+    assert "impactor_exit_velocity" in failed and not v["faster"]["passed"]
     half = {r.metric: r for r in v["half_dt"]["rows"]}
     assert all(r.passed for k, r in half.items() if k != "dust_mass"), \
         [dataclasses.asdict(r) for r in half.values() if not r.passed]
