@@ -9,11 +9,14 @@ Pure functions of arrays (no simulation is run here):
 - ``fragments(n, pairs, intact, active, mass, members)``: connected components of the
   intact springs over the active elements in ``members`` -> (labels (n,) with -1 outside,
   component masses (F,), sizes (F,));
-- ``hole_area(initial, current, attached, radius, ...)``: the hole of a wall-like object:
+- ``hole_area(initial, current, covering, radius, ...)``: the hole of a wall-like object:
   its elements projected onto the object's mid-plane (normal: the axis along which its
   initial positions spread least); raster cells of the outline (within ``radius`` of an
-  initial element) no longer within ``radius`` of an element still attached to the main
-  body. Returns (area m^2, equivalent diameter sqrt(4 A / pi) m);
+  initial element) no longer within ``radius`` of a covering element. run_metrics takes
+  as covering the elements of the large pieces (``in_large_pieces``: at least 2 % of the
+  object's elements), wherever they are now: a wall cracked in two standing halves has no
+  hole, a slab knocked out of it leaves one, and debris does not fill one. Returns
+  (area m^2, equivalent diameter sqrt(4 A / pi) m);
 - ``mean_velocity(vel, mass, members)``: the mass-weighted velocity of a body's elements;
 - ``exit_velocity(history, v0)``: the impactor's velocity along its flight once its first
   contact is over (from its per-frame velocities along the flight direction);
@@ -100,8 +103,8 @@ def _plane_axes(points):
 
 def hole_area(initial, current, attached, radius, cell=None):
     """Hole of a wall-like object (module docstring). initial, current (N, 3) m: its
-    elements' positions at the start and now; attached (N,) bool: still part of the main
-    body; radius (m): coverage radius of one projected element (> half the element spacing
+    elements' positions at the start and now; attached (N,) bool: the elements that cover
+    (run_metrics: those of the large pieces); radius (m): coverage radius of one projected element (> half the element spacing
     times sqrt(2) so that the intact wall has no gaps); cell (m): raster cell (default
     radius / 8). Returns (area m^2, equivalent diameter m)."""
     p0 = np.asarray(initial, dtype=np.float64).reshape(-1, 3)
@@ -169,14 +172,23 @@ def exit_velocity(history, v0, tol=1e-3):
     return float("nan")
 
 
-def _main_bodies(sim, target):
-    """Elements of object ``target`` still bonded to its largest component."""
+def in_large_pieces(labels, sizes, min_size):
+    """(N,) bool: the element is in a component (``fragments``) of at least ``min_size``
+    elements (labels -1: not)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    big = np.asarray(sizes) >= min_size
+    out = np.zeros(len(labels), bool)
+    ok = labels >= 0
+    out[ok] = big[labels[ok]]
+    return out
+
+
+def _covering(sim, target, min_fraction):
+    """Elements of object ``target`` in pieces of at least min_fraction of its elements."""
     sl = sim.object_elements(target)
     s = sim.state
-    lab, masses, _ = fragments(s.n_elements, s.pairs, s.intact, s.active, s.mass, np.arange(sl.start, sl.stop))
-    if len(masses) == 0:
-        return np.zeros(sl.stop - sl.start, bool)
-    return lab[sl] == int(np.argmax(masses))
+    lab, _, sizes = fragments(s.n_elements, s.pairs, s.intact, s.active, s.mass, np.arange(sl.start, sl.stop))
+    return in_large_pieces(lab[sl], sizes, max(1.0, min_fraction * (sl.stop - sl.start)))
 
 
 def default_target_impactor(sim):
@@ -199,7 +211,8 @@ def default_target_impactor(sim):
 
 
 def run_metrics(sim, causes, debris=None, dust=None, energy0=None, target=None, impactor=None, direction=None,
-                hole_radius=None, hole_cell=None, impactor_history=None, impactor_v0=None) -> dict:
+                hole_radius=None, hole_cell=None, impactor_history=None, impactor_v0=None,
+                hole_min_fraction=0.02) -> dict:
     """The outcome metrics of a finished run (module docstring). causes: the causes of every
     spring break of the run; debris, dust: the run's DebrisSim and DustSim (None: 0);
     energy0: sim.energy()['total'] at the start (energy_lost = energy0 - total now);
@@ -207,7 +220,8 @@ def run_metrics(sim, causes, debris=None, dust=None, energy0=None, target=None, 
     impactor's initial direction of flight; impactor_history, impactor_v0: its per-frame
     velocity along it and the start value (``exit_velocity``; None: the value now);
     hole_radius: the coverage radius of hole_area (default 0.75 x the target's mean rest
-    spring length)."""
+    spring length); hole_min_fraction: the smallest covering piece, as a fraction of the
+    target's elements."""
     s = sim.state
     dt_, di = default_target_impactor(sim) if target is None or impactor is None else (None, None)
     target = dt_ if target is None else target
@@ -222,7 +236,8 @@ def run_metrics(sim, causes, debris=None, dust=None, energy0=None, target=None, 
     if hole_radius is None:
         own = (s.pairs[:, 0] >= sl.start) & (s.pairs[:, 0] < sl.stop)
         hole_radius = 0.75 * float(s.rest_len[own].mean()) if own.any() else 2.0 * float(s.radius[sl].max())
-    area, diam = hole_area(sim.initial_positions[sl], s.pos[sl], _main_bodies(sim, target), hole_radius, hole_cell)
+    area, diam = hole_area(sim.initial_positions[sl], s.pos[sl], _covering(sim, target, hole_min_fraction),
+                           hole_radius, hole_cell)
     out["hole_area"], out["hole_diameter"] = area, diam
     small = np.nonzero(s.small.astype(bool))[0]
     _, masses, _ = fragments(s.n_elements, s.pairs, s.intact, s.active, s.mass, small)

@@ -34,6 +34,8 @@ def test_fragments_are_the_components_of_intact_springs():
     assert masses.tolist() == [3.0, 152.0, 32.0, 64.0] and sizes.tolist() == [2, 3, 1, 1]
     lab, masses, _ = outcome.fragments(8, pairs, intact, active, mass, members=[3, 4, 5])
     assert lab.tolist() == [-1, -1, -1, 0, 0, 1, -1, -1] and masses.tolist() == [24.0, 32.0]
+    lab, _, sizes = outcome.fragments(8, pairs, intact, active, mass)
+    assert outcome.in_large_pieces(lab, sizes, 2).tolist() == [True, True, False, True, True, False, False, True]
     with pytest.raises(ValueError, match="one entry per spring"):
         outcome.fragments(8, pairs, intact[:3], active, mass)
     with pytest.raises(ValueError, match="spring ends must be element ids"):

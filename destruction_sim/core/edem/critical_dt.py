@@ -297,6 +297,7 @@ def linearise(sim) -> LinearOperator:
 
 
 def _top_eigs(op, k):
+    """The k largest eigenpairs of the symmetric op, largest first (dense below 600 DOFs)."""
     n = op.shape[0]
     if n == 0 or op.nnz == 0:
         return np.zeros(1), np.zeros((n, 1))
