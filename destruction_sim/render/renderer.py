@@ -87,7 +87,7 @@ class RenderParams:
     dust_light_steps: int = 256         # cap on light-march steps per light cell
     dust_light_downsample: int = 2      # density cells per light-transmittance cell (1 or 2)
     dust_resolution_scale: int = 0      # screen pixels per dust ray along x and y (1, 2 or 4; 0: by
-                                        # the width, 2 up to 1279 px, 4 from 1280: ~320 x 180 rays);
+                                        # the width, 2 up to 639 px, 4 from 640);
                                         # the ray stops at the nearest opaque depth of its footprint
     dust_upsample: str = "depth"        # low-res dust to the screen: "depth" (bilinear, nearest
                                         # depth across edges) or "nearest"
@@ -125,7 +125,7 @@ class RenderParams:
         """Screen pixels per dust ray (``dust_resolution_scale``, or by the width when 0)."""
         s = int(self.dust_resolution_scale)
         if s == 0:
-            s = 4 if width >= 1280 else 2
+            s = 4 if width >= 640 else 2
         if s not in (1, 2, 4):
             raise ValueError(f"dust_resolution_scale {s}: must be 0 (auto), 1, 2 or 4")
         return s
