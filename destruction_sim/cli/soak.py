@@ -52,7 +52,7 @@ def _median(xs):
 def analyze(out: Path) -> dict:
     # deferred: rclpy and the message types take ~1 s to import; check() and the CLI start without them
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image  # deferred: as above
+    from sensor_msgs.msg import CompressedImage  # deferred: as above
     from destruction_sim_msgs.msg import ElementStates  # deferred: as above
     out = Path(out)
     s = json.loads((out / "summary.json").read_text())
@@ -71,12 +71,12 @@ def analyze(out: Path) -> dict:
     rec = s.get("messages_recorded", {})
     events = {t: {"published": published.get(t, 0), "recorded": rec.get(t, 0)} for t in EVENT_TOPICS}
     states, images = {}, {}
-    for m in BagReader(out / "bag").messages(topics=["/edem/element_states", "/render/image"]):
+    for m in BagReader(out / "bag").messages(topics=["/edem/element_states", "/render/image/compressed"]):
         if m.topic == "/edem/element_states":
             h = deserialize_message(m.data, ElementStates).header
             states[(h.stamp.sec, h.stamp.nanosec)] = m.log_time
         else:
-            h = deserialize_message(m.data, Image).header
+            h = deserialize_message(m.data, CompressedImage).header
             images[(h.stamp.sec, h.stamp.nanosec)] = m.log_time
     lat = sorted((k, (images[k] - states[k]) / 1e6) for k in images if k in states)
     chunks = 0

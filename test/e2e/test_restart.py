@@ -40,13 +40,14 @@ def _run(out, domain, kill=None, kill_at=20):
 
 def _images(bag):
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import CompressedImage
     from destruction_sim.bag.reader import BagReader
+    from destruction_sim.render.compressed import image_of
     out = {}
-    for m in BagReader(bag).messages(topics=["/render/image"]):
-        im = deserialize_message(m.data, Image)
+    for m in BagReader(bag).messages(topics=["/render/image/compressed"]):
+        im = deserialize_message(m.data, CompressedImage)
         t = im.header.stamp.sec * 10**9 + im.header.stamp.nanosec
-        out[t] = np.frombuffer(bytes(im.data), np.uint8).reshape(im.height, im.width, 3)
+        out[t] = image_of(im)
     return out
 
 
@@ -77,7 +78,7 @@ def test_killed_node_restarts_and_the_run_completes(node, baseline, ros_domain, 
     # edem's own topics are complete: the lockstep waited for the newcomer instead of dropping
     assert counts["/edem/element_states"] == base["messages_recorded"]["/edem/element_states"] == FRAMES + 1
     assert counts["/edem/broken_springs"] == 1
-    own = {"debris_node": "/debris/states", "dust_node": "/dust/grid", "render_node": "/render/image"}[node]
+    own = {"debris_node": "/debris/states", "dust_node": "/dust/grid", "render_node": "/render/image/compressed"}[node]
     missed = gap[0]["frames_missed"]
     # short by the gap, give or take the frame in flight at the kill (published, not yet acked)
     assert base["messages_recorded"][own] - missed - 1 <= counts[own] <= base["messages_recorded"][own] - missed + 1

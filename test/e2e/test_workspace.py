@@ -64,7 +64,7 @@ def check_graph(res, out: Path) -> None:
     assert render["frames_drawn"] == FRAMES + 1, render
     from destruction_sim.bag.reader import BagReader
     counts = {t.name: t.message_count for t in BagReader(out / "bag").info().topics}
-    assert counts["/edem/element_states"] == FRAMES + 1 and counts["/render/image"] == FRAMES + 1, counts
+    assert counts["/edem/element_states"] == FRAMES + 1 and counts["/render/image/compressed"] == FRAMES + 1, counts
     assert counts["/debris/states"] == FRAMES + 1 and counts["/dust/grid"] == FRAMES + 1, counts
     viz = json.loads((out / "viz.json").read_text())
     assert viz["published"].get("/viz/elements", 0) >= 1, viz
