@@ -152,7 +152,7 @@ class DustNode(Node):
         m.total_mass = float(self.sim.total_mass())
         m.max_divergence = float(self.sim.max_divergence)
         if self.publish_detail and self.params.detail:
-            cv.put(m, "detail", self.sim.encode_detail())
+            cv.put(m, "detail", self.sim.encode_detail(self.encoding))
         return m
 
     def report(self) -> dict:

@@ -326,3 +326,25 @@ def test_fit_to_scene():
     assert g.origin[2] == 0.0
     g2 = Grid.fit_to_scene((0, 0, 0), (2.0, 1.0, 0.5), resolution=32, margin=0.0, cubic=False)
     assert g2.dims == (32, 16, 8) and g2.cell_size == pytest.approx(2.0 / 32)
+
+
+@pytest.mark.parametrize("encoding", ["float16", "uint8"])
+def test_detail_is_zeroed_only_where_no_trilinear_sample_sees_dust(encoding):
+    """encode_detail(encoding) keeps the coordinates of every cell within one cell (26
+    neighbours) of a cell whose *encoded* density is > 0, and zeroes the rest."""
+    from scipy.ndimage import binary_dilation
+    sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, vorticity=0.0, detail=True))
+    rho = sim._fields[0]
+    rho[:] = 0.0
+    rho[5:9, 10:12, 3:15] = 2e-3
+    rho[20, 2, 7] = 1e-9              # below float16's smallest subnormal and uint8's step: not seen
+    sim.u[:] = 0.3
+    sim.step(1 / 60)                  # advected coordinates, not the identity
+    full = np.frombuffer(sim.encode_detail().tobytes(), "<f2").reshape(N, N, N, 3)
+    kept = np.frombuffer(sim.encode_detail(encoding).tobytes(), "<f2").reshape(N, N, N, 3)
+    enc, scale, data = sim.encode(encoding)
+    seen = decode(enc, scale, data, (N, N, N)).T > 0
+    near = binary_dilation(seen, structure=np.ones((3, 3, 3), bool))
+    assert 0 < near.mean() < 0.5
+    np.testing.assert_array_equal(kept[near], full[near])
+    assert not kept[~near].any() and full[~near].any()

@@ -409,3 +409,20 @@ def test_default_camera_frames_the_scene(ctx, scene):
     assert m.sum() > 0.05 * m.size
     assert xs.min() > 0 and xs.max() < 159 and ys.min() > 0 and ys.max() < 89   # whole wall in view
     r.release_geometry()
+
+
+def test_detail_zeroed_away_from_dust_leaves_the_image_unchanged(flat, scene):
+    """The dust march reads the detail only where the trilinear density is > 0, so detail
+    zeroed in cells more than one cell from any dust (DustSim.encode_detail with an
+    encoding, as dust_node sends it) draws the same image bit for bit."""
+    from destruction_sim.core.dust.sim import dilate26
+    g, _ = scene
+    p, q = rest(g)
+    d = dust_block((0.0, -0.3, 0.0), (0.3, -0.05, 0.3))
+    n = d.density.shape[0]
+    d.detail = np.indices((n, n, n)).astype(np.float32) * 1.3 + 0.4
+    full = flat.render(p, q, dust=d)
+    near = dilate26(d.density > 0)
+    assert 0 < near.mean() < 0.6
+    d.detail = np.where(near[None], d.detail, 0.0).astype(np.float32)
+    assert np.array_equal(flat.render(p, q, dust=d), full)
