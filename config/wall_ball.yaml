@@ -17,7 +17,7 @@ edem_node:
       elements: 2048
       element_radius: 0.017        # m
       material_overrides:
-        # Scaled for effect (NOTES.md): with the physical C_B = 39.7 * 12 J kg^-1 m^0.5 an
+        # Scaled for effect: with the physical C_B = 39.7 * 12 J kg^-1 m^0.5 an
         # r = 0.017 m element shatters only above ~3.7 kJ/kg, which the softened pore springs
         # (~0.2 J each at break) never store; 0.004 puts the threshold at ~15 J/kg, reached
         # only by elements next to the impact.
