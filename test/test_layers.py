@@ -39,13 +39,9 @@ LAYERS = {
 # everywhere). Each entry is owned by other work in progress; shrink this list as it lands.
 NOT_YET_CLEANED = {
     "destruction_sim/core/edem/": "EDEM split by concept (issue 23 items 1-4)",
-    "destruction_sim/nodes/common.py": "split by job (issue 23 item 6)",
-    "destruction_sim/nodes/edem_node.py": "repeated impacts moved out (issue 23 item 6)",
 }
 # Single function-level imports left as they are for the same reason: (file, imported module).
 NOT_YET_CLEANED_IMPORTS = {
-    ("destruction_sim/nodes/bag_player.py", "destruction_sim.nodes.common"): "nodes/common.py split",
-    ("destruction_sim/nodes/bag_recorder.py", "destruction_sim.nodes.common"): "nodes/common.py split",
 }
 
 DEFERRED = re.compile(r"#\s*deferred:\s*\S.{8,}")

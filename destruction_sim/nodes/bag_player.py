@@ -66,7 +66,7 @@ from rosgraph_msgs.msg import Clock
 from destruction_sim.bag.reader import BagReader
 from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
 from destruction_sim.nodes.bag_recorder import _strings, import_type
-from destruction_sim.nodes.common import ParameterError, declare, teardown_watchdog
+from destruction_sim.nodes.common import Lockstep, ParameterError, declare, teardown_watchdog
 from destruction_sim.nodes.qos import MAX_LOCKSTEP_WINDOW
 
 __all__ = ["BagPlayer", "main", "playback_qos"]
@@ -171,7 +171,6 @@ class BagPlayer(Node):
             raise ParameterError("parameter 'bag' is required (the bag directory to play)")
         self.lockstep = None
         if self.lockstep_consumers:
-            from destruction_sim.nodes.common import Lockstep
             # acks arrive through main()'s spinner thread, which spins this node
             self.lockstep = Lockstep(self, self.lockstep_consumers, self.lockstep_window)
         self.remap = {}

@@ -50,7 +50,7 @@ from rclpy.signals import SignalHandlerOptions
 from destruction_sim.bag import rosbag2 as r2
 from destruction_sim.bag.rosbag2 import BagError, BagWriteError
 from destruction_sim.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
-from destruction_sim.nodes.common import ParameterError, declare, steady_clock, teardown_watchdog
+from destruction_sim.nodes.common import FrameAcker, ParameterError, declare, steady_clock, teardown_watchdog
 
 SCENE_METADATA = "destruction_sim"   # MCAP metadata record: scene_file, scene_yaml
 
@@ -232,7 +232,6 @@ class BagRecorder(Node):
         return all(n in self.subs and self.subs[n].get_publisher_count() > 0 for n in need)
 
     def _start_acks(self) -> None:
-        from destruction_sim.nodes.common import FrameAcker
         self.acker = FrameAcker(self)
         self.get_logger().info("subscribed to every recorded topic: sending READY acks")
 

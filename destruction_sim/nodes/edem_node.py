@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import yaml
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -45,6 +47,12 @@ from destruction_sim_msgs.msg import (ElementFractures, ElementGeometry, Element
                                       SpringBreaks)
 from destruction_sim_msgs.srv import SpawnImpactor
 
+from destruction_sim.core import scene as scene_mod
+from destruction_sim.core.cells import merge_cell_geometries
+from destruction_sim.core.edem.sim import SpringBreaks as CoreBreaks
+from destruction_sim.core.geometry import object_geometry
+from destruction_sim.core.params import ConfigError, flatten
+from destruction_sim.core.scene_files import resolve_scene
 from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
 from .lockstep import Lockstep
@@ -63,7 +71,6 @@ SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's 
 
 
 def stamp_of(t: float):
-    from builtin_interfaces.msg import Time
     sec = int(math.floor(t))
     return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 
@@ -109,12 +116,9 @@ class EdemNode(Node):
         scene_ref = declare(self, "scene", "", "built-in scene name or params file; empty: this node's "
                             "own scene parameters", unit="name or path")
 
-        from destruction_sim.core import scene as scene_mod
         flat = overrides(self, exclude=NODE_PARAMS)
         if scene_ref:
             # the named scene's parameters, amended by this node's own overrides (-p wall.elements:=512)
-            import yaml
-            from destruction_sim.core.params import flatten
             path = _resolve_scene(scene_ref)
             doc = yaml.safe_load(path.read_text()) or {}
             base = {k: v for k, v in flatten(((doc.get("edem_node") or {}).get("ros__parameters")) or {}).items()
@@ -181,8 +185,6 @@ class EdemNode(Node):
 
     def _publish_geometry(self) -> None:
         """(Re)publish the latched geometry; cells are computed once per object."""
-        from destruction_sim.core.cells import merge_cell_geometries
-        from destruction_sim.core.geometry import object_geometry
         t0 = time.monotonic()
         cache = self.__dict__.setdefault("_object_cells", [])
         while len(cache) < len(self.sim.objects):
@@ -382,7 +384,6 @@ class EdemNode(Node):
         """Latched: every spring broken up to the last published frame, one SpringBreaks
         (frame = that frame). Published when a consumer rejoins; a renderer that starts late
         applies it before the next frame's breaks."""
-        from destruction_sim.core.edem.sim import SpringBreaks as CoreBreaks
         log = self._break_log
         cat = CoreBreaks(*[np.concatenate([getattr(b, f) for b in log]) if log else
                            np.zeros((0, 3) if f == "position" else 0, np.uint8 if f == "cause" else
@@ -570,8 +571,6 @@ def _unit_quat(q) -> tuple:
 
 
 def _resolve_scene(ref: str) -> Path:
-    from destruction_sim.core.scene_files import resolve_scene
-    from destruction_sim.core.params import ConfigError
     try:
         return Path(resolve_scene(ref))
     except ConfigError as e:
