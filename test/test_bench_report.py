@@ -68,7 +68,10 @@ def test_page_says_where_when_and_how(res):
     assert page.startswith("# Benchmarks\n")
     for s in ("Test CPU 9000, 2 cores", "2026-12-18 12:00:00 UTC", "`dsim bench`", "numba 0.68.1"):
         assert s in page, s
-    assert "Quick-mode" not in page
+    assert "Quick-mode" not in page and "busy" not in page
+    busy = copy.deepcopy(res)
+    busy["machine"]["load_1min_at_start"] = 7.8
+    assert "busy with other work (load 7.8 on 2 cores" in report.benchmarks_page(busy)
 
 
 def test_headline_figures_come_from_the_json(res):

@@ -201,8 +201,11 @@ def benchmarks_page(res: dict) -> str:
           f"* Machine: {m['cpu']}, {m['cores']} cores, load {m['load_1min_at_start']:.2f} at start; "
           f"{m.get('platform', '?')}",
           f"* Software: Python {m.get('python', '?')}, numpy {m['numpy']}, numba {m['numba']} "
-          f"({m.get('numba_threads', '?')} threads)", "",
-          "A frame is 1/60 s simulated (500 EDEM substeps for wall_ball). The node graph and the benchmarks' "
+          f"({m.get('numba_threads', '?')} threads)", ""]
+    if m["load_1min_at_start"] > 0.5 * m["cores"]:
+        L += [f"The machine was busy with other work (load {m['load_1min_at_start']:.1f} on {m['cores']} cores at "
+              "the start): these figures are slower, and noisier, than an idle machine's.", ""]
+    L += ["A frame is 1/60 s simulated (500 EDEM substeps for wall_ball). The node graph and the benchmarks' "
           "in-process loop run the same coupling (`core.coupling`).", "",
           "## Headline figures", "", "| what | figure | target |", "|---|---|---|"]
     L += [f"| {a} | {b} | {c} |" for a, b, c in headline(res)]
