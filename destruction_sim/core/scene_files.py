@@ -1,8 +1,9 @@
 """Where scene files are: the built-in scenes (``config/*.yaml``) by name, or a path.
 
-``config_dirs()`` lists the folders of the built-in scenes: the installed package's share dir
-(``share/destruction_sim/config``, found through the ament index as ``ros2 run`` finds
-packages), then the checkout's ``config/``. ``scene_path(name)`` is a built-in scene's file,
+``config_dirs()`` lists the folders of the built-in scenes: the ``config/`` beside the
+package when it runs from a checkout (the source of truth, with any files the scenes refer
+to), then the installed package's share dir (``share/destruction_sim/config``, found through
+the ament index as ``ros2 run`` finds packages), which is all an installed package has. ``scene_path(name)`` is a built-in scene's file,
 ``resolve_scene(ref)`` a name or a path to a params YAML; an unknown one is refused with
 ``ConfigError("scene", ...)`` listing the known names. Cheap to import (no numba).
 """
@@ -17,18 +18,17 @@ from .params import ConfigError
 
 __all__ = ["CONFIG_DIR", "config_dirs", "scene_names", "scene_path", "resolve_scene"]
 
-# the checkout's scenes (an installed package also has them in its share dir)
+# the checkout's scenes (an installed package has them in its share dir only)
 CONFIG_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "config"))
 
 
 def config_dirs() -> list[str]:
-    """Folders of the built-in scenes, the installed share dir first."""
-    dirs = []
+    """Folders of the built-in scenes, the checkout's first."""
+    dirs = [CONFIG_DIR]
     try:
         dirs.append(os.path.join(get_package_share_directory("destruction_sim"), "config"))
     except (PackageNotFoundError, OSError):   # not installed, or no AMENT_PREFIX_PATH
         pass
-    dirs.append(CONFIG_DIR)
     return [d for d in dirs if os.path.isdir(d)]
 
 
