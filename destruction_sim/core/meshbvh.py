@@ -299,7 +299,9 @@ def pseudo_normals(v, t):
     vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
     nt = len(t)
     e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    _, inv = np.unique(e, axis=0, return_inverse=True)
+    from .meshio import row_keys
+
+    _, inv = np.unique(row_keys(e), return_inverse=True)
     inv = inv.reshape(-1)
     acc = np.zeros((inv.max() + 1, 3))
     np.add.at(acc, inv, np.tile(fn, (3, 1)))
@@ -322,11 +324,16 @@ class MeshBVH:
         self._tv = np.ascontiguousarray(tv[self._tree[0]].reshape(-1, 9))   # corners in leaf order
         self._leaf_pos = np.empty(len(self.triangles), np.int64)
         self._leaf_pos[self._tree[0]] = np.arange(len(self.triangles))
-        self._fn, self._en, self._vn = pseudo_normals(self.vertices, self.triangles)
+        self._normals = None        # pseudo-normals: computed on the first query
+
+    def _pseudo(self):
+        if self._normals is None:
+            self._normals = pseudo_normals(self.vertices, self.triangles)
+        return self._normals
 
     @property
     def face_normals(self):
-        return self._fn
+        return self._pseudo()[0]
 
     def query(self, points, hints=None):
         """See the module docstring; ``hints`` (N,) int64: a triangle likely near each point
@@ -337,7 +344,7 @@ class MeshBVH:
         else:
             h = self._leaf_pos[np.asarray(hints, dtype=np.int64)]
             h[np.asarray(hints) < 0] = -1
-        return _query(p, h, self._tv, self.triangles, *self._tree, self._fn, self._en, self._vn)
+        return _query(p, h, self._tv, self.triangles, *self._tree, *self._pseudo())
 
     def self_intersections(self):
         return int(_self_intersections(self.vertices, self.triangles, *self._tree, self._tlo, self._thi, 1e-9))

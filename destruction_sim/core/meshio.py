@@ -104,6 +104,19 @@ def _edges(t):
     return np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
 
 
+def row_keys(rows):
+    """One int64 per row of a small non-negative int array, equal iff the rows are: np.unique
+    on them is much faster than np.unique(axis=0). Falls back to void rows on overflow."""
+    rows = np.asarray(rows, dtype=np.int64)
+    base = int(rows.max()) + 1 if rows.size else 1
+    if base ** rows.shape[1] >= 2 ** 63:
+        return np.ascontiguousarray(rows).view(np.dtype((np.void, 8 * rows.shape[1]))).ravel()
+    k = np.zeros(len(rows), np.int64)
+    for j in range(rows.shape[1]):
+        k = k * base + rows[:, j]
+    return k
+
+
 def _components(v, t):
     """Label per triangle of its edge-connected component."""
     from scipy.sparse import coo_matrix
@@ -111,7 +124,7 @@ def _components(v, t):
 
     nt = len(t)
     e = np.sort(_edges(t), axis=1)
-    _, inv = np.unique(e, axis=0, return_inverse=True)
+    _, inv = np.unique(row_keys(e), return_inverse=True)
     inv = inv.reshape(-1)
     tri = np.tile(np.arange(nt), 3)
     # triangle - edge incidence graph: triangles sharing an edge are connected
@@ -130,7 +143,7 @@ def defects(v, t, check_self_intersection=True):
     """[(defect text, count)] of (v, t), in the order of the module docstring."""
     out = []
     st = np.sort(t, axis=1)
-    _, cnt = np.unique(st, axis=0, return_counts=True)
+    _, cnt = np.unique(row_keys(st), return_counts=True)
     if np.any(cnt > 1):
         out.append(("duplicate faces", int((cnt - 1).sum())))
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
@@ -139,12 +152,12 @@ def defects(v, t, check_self_intersection=True):
     if np.any(area2 <= (1e-12 * diag) ** 2):
         out.append(("zero-area faces", int((area2 <= (1e-12 * diag) ** 2).sum())))
     e = _edges(t)
-    _, ecnt = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+    _, ecnt = np.unique(row_keys(np.sort(e, axis=1)), return_counts=True)
     if np.any(ecnt > 2):
         out.append(("non-manifold: edges shared by more than two triangles", int((ecnt > 2).sum())))
     if np.any(ecnt == 1):
         out.append(("not closed: boundary edges used by one triangle only", int((ecnt == 1).sum())))
-    _, dcnt = np.unique(e, axis=0, return_counts=True)
+    _, dcnt = np.unique(row_keys(e), return_counts=True)
     if np.any(dcnt > 1):
         out.append(("inconsistently oriented: directed edges used twice (flipped faces)", int((dcnt > 1).sum())))
     if out:
@@ -202,7 +215,7 @@ def _repair(v, t):
 
 
 def _open_edges(t):
-    _, c = np.unique(np.sort(_edges(np.asarray(t)), axis=1), axis=0, return_counts=True)
+    _, c = np.unique(row_keys(np.sort(_edges(np.asarray(t)), axis=1)), return_counts=True)
     return int((c == 1).sum())
 
 

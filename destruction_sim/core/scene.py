@@ -94,6 +94,10 @@ def make_shape(o, base_dir: str = "."):
     v = place_mesh(m.vertices, o.scale, o.orientation, o.fit_size, c)
     placed = TriangleMesh(v, m.triangles, name=p)
     placed.changes = m.changes
+    if m.changes:
+        import warnings
+
+        warnings.warn(f"{o.name}: {p}: {'; '.join(m.changes)}", stacklevel=2)
     return placed
 
 
@@ -148,7 +152,8 @@ def build(cfg: SceneConfig) -> EdemSim:
                 ck = cache.key(type(shape).__name__, _shape_state(shape), n_el, r_el,
                                int(seed), kw, cache.source_hash(packing, K, meshbvh))
                 pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, n_el, r_el, seed, **kw))
-                packing.check_solid(pr)
+                if not o.kinematic:      # a kinematic object is moved rigidly: its springs never act
+                    packing.check_solid(pr)
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
             sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity, kinematic=o.kinematic)

@@ -34,7 +34,7 @@ import os
 import numpy as np
 from numba import njit, prange
 
-from .meshio import MeshError  # noqa: F401  (re-exported: part of this module's interface)
+from .meshio import MeshError, row_keys  # MeshError re-exported: part of this module's interface
 
 
 def _as_points(points) -> np.ndarray:
@@ -434,12 +434,12 @@ def validate_mesh(v: np.ndarray, t: np.ndarray, name: str = "<mesh>") -> None:
         raise MeshError(f"{name}: degenerate triangles (repeated vertex index): {int(rep.sum())}")
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     und = np.sort(e, axis=1)
-    _, cnt = np.unique(und, axis=0, return_counts=True)
+    _, cnt = np.unique(row_keys(und), return_counts=True)
     if np.any(cnt == 1):
         raise MeshError(f"{name}: not closed: {int(np.sum(cnt == 1))} boundary edge(s) used by one triangle only")
     if np.any(cnt > 2):
         raise MeshError(f"{name}: non-manifold: {int(np.sum(cnt > 2))} edge(s) shared by more than two triangles")
-    _, dcnt = np.unique(e, axis=0, return_counts=True)
+    _, dcnt = np.unique(row_keys(e), return_counts=True)
     if np.any(dcnt > 1):
         raise MeshError(f"{name}: inconsistently oriented triangles ({int(np.sum(dcnt > 1))} directed edge(s) "
                         "appear twice): non-orientable or flipped faces")

@@ -141,6 +141,18 @@ def test_repair_fixes_holes_winding_duplicates_inversion_and_reports(tmp_path):
         assert any(c.startswith(change) for c in m.changes), (name, m.changes)
 
 
+def test_a_scene_reports_the_repair(tmp_path):
+    v, t = Box([0, 0, 0.5], [0.5, 0.5, 0.5]).triangle_mesh()
+    _write_obj(tmp_path / "part.obj", v, t[:-1])
+    cfg = parse_scene_dict(_scene({"repair": True}), base_dir=str(tmp_path))
+    with pytest.warns(UserWarning, match=r"part: .*part.obj: filled holes: 1 face\(s\) added"):
+        s = scene.make_shape(cfg.objects[0], str(tmp_path))
+    assert s.volume == pytest.approx(1.0)
+    cfg = parse_scene_dict(_scene({}), base_dir=str(tmp_path))
+    with pytest.raises(MeshError, match="part.obj: not closed: boundary edges used by one triangle only: 3"):
+        scene.make_shape(cfg.objects[0], str(tmp_path))
+
+
 def test_repair_refuses_what_it_cannot_fix(tmp_path):
     v, t, _ = _defect_cases()["selfcross"]
     p = _write_obj(tmp_path / "selfcross.obj", v, t)
