@@ -22,8 +22,9 @@ Sizing and checks: ``element_size`` derives the element count from the radius or
 radius from the count at a packing fraction (sphere volume / object volume, default
 ``DEFAULT_FRACTION``) and refuses, before any packing, a fill of more elements than
 ``max_elements`` (the volume deeper than r/2 at ``MAX_DEEP_FRACTION``; the message states
-the achievable count) or sparser than ``MIN_FRACTION`` (no bonded solid). ``check_solid`` refuses a packed result whose springs do not make one
-solid (too few springs per element, isolated elements or disconnected bonded parts).
+the achievable count) or sparser than ``MIN_FRACTION`` (no bonded solid). ``check_solid`` refuses a packed result whose springs do not make a
+solid (too few springs per element, or the largest bonded part under 90 % of the
+elements) and warns about elements outside the largest part.
 Only elements that may be within r of the surface are tested against it in each
 relaxation step: an element's depth below the surface can shrink by at most the
 distance it moved (signed distance is 1-Lipschitz), so the others are skipped.
@@ -183,9 +184,14 @@ def element_size(shape, elements=0, radius=0.0, fraction=None):
     return n, r
 
 
-def check_solid(pr):
-    """Raise ValueError unless the springs of PackResult ``pr`` bond one solid: mean springs
-    per element >= MIN_SPRINGS_PER_ELEMENT, no element without a spring, one connected part."""
+MIN_LARGEST_PART = 0.9    # of the elements: below, the object falls apart at once
+
+
+def check_solid(pr, name="object"):
+    """Raise ValueError unless the springs of PackResult ``pr`` bond a solid: mean springs per
+    element >= MIN_SPRINGS_PER_ELEMENT and the largest bonded part >= MIN_LARGEST_PART of the
+    elements; warn (UserWarning, with the figures) about the elements outside it (in a thin
+    feature of the shape: an ear, a spike), which fall off loose."""
     st = pr.stats
     n = len(pr.positions)
     if n < 2:
@@ -193,11 +199,16 @@ def check_solid(pr):
     if "bonded_parts" not in st:
         st.update(_bond_stats(pr.springs, n))
     spe = st["springs_per_element"]
-    if spe < MIN_SPRINGS_PER_ELEMENT or st["isolated_elements"] or st["bonded_parts"] > 1:
-        raise ValueError(f"not a bonded solid: {st['springs']} springs for {n} elements ({spe:.2f} per element, "
-                         f"a solid needs >= {MIN_SPRINGS_PER_ELEMENT:g}), {st['isolated_elements']} element(s) "
-                         f"without a spring, {st['bonded_parts']} bonded part(s) (largest "
-                         f"{st['largest_part']} elements); use more or larger elements")
+    figures = (f"{st['springs']} springs for {n} elements ({spe:.2f} per element, a solid needs >= "
+               f"{MIN_SPRINGS_PER_ELEMENT:g}), {st['isolated_elements']} element(s) without a spring, "
+               f"{st['bonded_parts']} bonded part(s) (largest {st['largest_part']} elements)")
+    if spe < MIN_SPRINGS_PER_ELEMENT or st["largest_part"] < MIN_LARGEST_PART * n:
+        raise ValueError(f"not a bonded solid: {figures}; use more or larger elements")
+    if st["largest_part"] < n:
+        import warnings
+
+        warnings.warn(f"{name}: {n - st['largest_part']} element(s) not bonded to the main part: {figures}",
+                      stacklevel=2)
 
 
 def _bond_stats(springs, n):

@@ -153,7 +153,7 @@ def build(cfg: SceneConfig) -> EdemSim:
                                int(seed), kw, cache.source_hash(packing, K, meshbvh))
                 pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, n_el, r_el, seed, **kw))
                 if not o.kinematic:      # a kinematic object is moved rigidly: its springs never act
-                    packing.check_solid(pr)
+                    packing.check_solid(pr, o.name)
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
             sim.add_edem_object(o.name, shape, pr, mat, velocity=o.velocity, kinematic=o.kinematic)

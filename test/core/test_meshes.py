@@ -296,6 +296,20 @@ def test_too_sparse_fill_refused_and_a_loose_pack_is_not_a_solid():
     assert dense.stats["bonded_parts"] == 1 and dense.stats["isolated_elements"] == 0
 
 
+def test_loose_elements_warned_split_solid_refused():
+    pos = np.zeros((10, 3))
+    chain = np.array([(i, j) for i in range(9) for j in range(i + 1, 9)])       # 9 bonded, 1 loose
+    pr = packing.PackResult(pos, chain, 0.01, {"springs": len(chain), "springs_per_element": 2 * len(chain) / 10})
+    with pytest.warns(UserWarning, match=r"wall: 1 element\(s\) not bonded to the main part: 36 springs for 10 "
+                                         r"elements \(7.20 per element.*1 element\(s\) without a spring, 1 bonded"):
+        packing.check_solid(pr, "wall")
+    halves = np.array([(i, j) for i in range(5) for j in range(i + 1, 5)] +
+                      [(i, j) for i in range(5, 10) for j in range(i + 1, 10)])
+    pr = packing.PackResult(pos, halves, 0.01, {"springs": len(halves), "springs_per_element": 4.0})
+    with pytest.raises(ValueError, match=r"not a bonded solid: .* 2 bonded part\(s\) \(largest 5 elements\)"):
+        packing.check_solid(pr)
+
+
 # ------------------------------------------------------------------ BVH against brute force
 
 @pytest.mark.parametrize("which", ["icosphere", "union"])
