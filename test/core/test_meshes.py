@@ -141,6 +141,18 @@ def test_repair_fixes_holes_winding_duplicates_inversion_and_reports(tmp_path):
         assert any(c.startswith(change) for c in m.changes), (name, m.changes)
 
 
+def test_a_scene_reports_the_repair(tmp_path):
+    v, t = Box([0, 0, 0.5], [0.5, 0.5, 0.5]).triangle_mesh()
+    _write_obj(tmp_path / "part.obj", v, t[:-1])
+    cfg = parse_scene_dict(_scene({"repair": True}), base_dir=str(tmp_path))
+    with pytest.warns(UserWarning, match=r"part: .*part.obj: filled holes: 1 face\(s\) added"):
+        s = scene.make_shape(cfg.objects[0], str(tmp_path))
+    assert s.volume == pytest.approx(1.0)
+    cfg = parse_scene_dict(_scene({}), base_dir=str(tmp_path))
+    with pytest.raises(MeshError, match="part.obj: not closed: boundary edges used by one triangle only: 3"):
+        scene.make_shape(cfg.objects[0], str(tmp_path))
+
+
 def test_repair_refuses_what_it_cannot_fix(tmp_path):
     v, t, _ = _defect_cases()["selfcross"]
     p = _write_obj(tmp_path / "selfcross.obj", v, t)
@@ -282,6 +294,20 @@ def test_too_sparse_fill_refused_and_a_loose_pack_is_not_a_solid():
     dense = packing.fill(Box([0, 0, 0], [0.1, 0.1, 0.1]), 250, 0.017, seed=0)
     packing.check_solid(dense)
     assert dense.stats["bonded_parts"] == 1 and dense.stats["isolated_elements"] == 0
+
+
+def test_loose_elements_warned_split_solid_refused():
+    pos = np.zeros((10, 3))
+    chain = np.array([(i, j) for i in range(9) for j in range(i + 1, 9)])       # 9 bonded, 1 loose
+    pr = packing.PackResult(pos, chain, 0.01, {"springs": len(chain), "springs_per_element": 2 * len(chain) / 10})
+    with pytest.warns(UserWarning, match=r"wall: 1 element\(s\) not bonded to the main part: 36 springs for 10 "
+                                         r"elements \(7.20 per element.*1 element\(s\) without a spring, 1 bonded"):
+        packing.check_solid(pr, "wall")
+    halves = np.array([(i, j) for i in range(5) for j in range(i + 1, 5)] +
+                      [(i, j) for i in range(5, 10) for j in range(i + 1, 10)])
+    pr = packing.PackResult(pos, halves, 0.01, {"springs": len(halves), "springs_per_element": 4.0})
+    with pytest.raises(ValueError, match=r"not a bonded solid: .* 2 bonded part\(s\) \(largest 5 elements\)"):
+        packing.check_solid(pr)
 
 
 # ------------------------------------------------------------------ BVH against brute force
