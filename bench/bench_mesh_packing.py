@@ -3,8 +3,8 @@ weld, checks (incl. self-intersection), pack, relax, springs; per phase.
 
 Usage: NUMBA_NUM_THREADS=1 python bench/bench_mesh_packing.py [--elements 2048] [--repeats 3]
 Models (generated, written as binary STL triangle soup so that welding has work to do):
-a torus of ~5.7k and ~102k triangles, and a non-convex union (sphere + box + cylinder,
-manifold3d) of ~100k triangles. Numba compilation is excluded by a warm-up on a small
+a torus of 5.7k and 102k triangles, and a non-convex union (sphere + box + cylinder,
+manifold3d) of 87.5k triangles. Numba compilation is excluded by a warm-up on a small
 model; the load average is printed next to the figures (they are only as good as the
 machine is idle; with one thread the CPU time is close to what an idle core takes).
 """
@@ -72,7 +72,7 @@ def main():
     ap.add_argument("--elements", type=int, default=2048)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
-    models = {"torus-5.7k": torus(75, 38), "torus-102k": torus(320, 160), "union-100k": union(470)}
+    models = {"torus-5.7k": torus(75, 38), "torus-102k": torus(320, 160), "union-88k": union(470)}
     with tempfile.TemporaryDirectory() as d:
         warm = os.path.join(d, "warm.stl")
         write_stl(warm, *torus(24, 12))
