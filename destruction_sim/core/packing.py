@@ -284,8 +284,7 @@ def fill(shape, n_elements: int, radius: float, seed: int, max_iterations: int =
         old = pos.copy()
         pos += disp
         depth -= np.sqrt((disp ** 2).sum(axis=1))
-        # one projection round: a centre it leaves too near another face is caught next time
-        _project_inside(shape, pos, radius, depth, max_rounds=1)
+        _project_inside(shape, pos, radius, depth, max_rounds=shape.projection_rounds)
         max_move = float(np.sqrt(((pos - old) ** 2).sum(axis=1)).max())
         max_ov = float(mo.max())
         if max_move < still_displacement * radius and max_ov < still_overlap * radius:

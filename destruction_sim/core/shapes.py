@@ -83,6 +83,9 @@ class Shape:
     """Base class; subclasses implement the interface described in the module docstring."""
 
     is_convex: bool = True
+    # surface projection rounds per relaxation step of packing.fill: the analytic shapes'
+    # queries are cheap, so every step projects until all spheres are inside
+    projection_rounds: int = 20
 
     def contains(self, points) -> np.ndarray:
         return self.signed_distance(points) <= 0.0
@@ -459,6 +462,11 @@ class TriangleMesh(Shape):
     closest feature (exact for a closed, outward 2-manifold). ``changes`` lists what
     ``from_file`` repaired.
     """
+
+    # a BVH query per centre and round is the cost of packing a mesh: one round per
+    # relaxation step (a centre left too near another face is caught in the next one),
+    # and rounds until every sphere is inside only after the last step
+    projection_rounds = 1
 
     def __init__(self, vertices, triangles, name: str = "<mesh>"):
         v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
