@@ -17,6 +17,7 @@ import sys
 import tempfile
 import time
 
+import manifold3d as m3
 import numpy as np
 
 from destruction_sim.core import packing
@@ -29,14 +30,12 @@ def _np(man):
 
 
 def torus(u, v, big=0.4, small=0.15):
-    import manifold3d as m3
 
     cs = m3.CrossSection.circle(small, v).translate((big, 0.0))
     return _np(m3.Manifold.revolve(cs, u))
 
 
 def union(seg):
-    import manifold3d as m3
 
     s = m3.Manifold.sphere(0.35, seg)
     b = m3.Manifold.cube([0.5, 0.5, 0.5], True).translate([0.3, 0.0, 0.0])

@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .meshbvh import MeshBVH
+
 
 def _spatial():
     """scipy.spatial, imported on first use: a node that finds the cells in the scene cache
@@ -481,7 +483,6 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
         if surf_manifold.status() != m3.Error.NoError:
             raise ValueError(f"surface mesh is not a closed manifold: {surf_manifold.status()}")
         if skip_inside:
-            from .meshbvh import MeshBVH
 
             depth = -MeshBVH(sv, st).query(c)[2]
 

@@ -24,6 +24,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+
+def row_keys(rows):
+    """One int64 per row of a small non-negative int array, equal iff the rows are: np.unique
+    on them is much faster than np.unique(axis=0). Falls back to void rows on overflow."""
+    rows = np.asarray(rows, dtype=np.int64)
+    base = int(rows.max()) + 1 if rows.size else 1
+    if base ** rows.shape[1] >= 2 ** 63:
+        return np.ascontiguousarray(rows).view(np.dtype((np.void, 8 * rows.shape[1]))).ravel()
+    k = np.zeros(len(rows), np.int64)
+    for j in range(rows.shape[1]):
+        k = k * base + rows[:, j]
+    return k
+
 LEAF_SIZE = 4
 _STACK = 128
 
@@ -299,8 +312,6 @@ def pseudo_normals(v, t):
     vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
     nt = len(t)
     e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    from .meshio import row_keys
-
     _, inv = np.unique(row_keys(e), return_inverse=True)
     inv = inv.reshape(-1)
     acc = np.zeros((inv.max() + 1, 3))

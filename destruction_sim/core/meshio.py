@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .meshbvh import MeshBVH, row_keys
+
 FORMATS = (".stl", ".obj", ".ply", ".off", ".gltf", ".glb", ".3mf")
 WELD_TOLERANCE = 1e-6      # x bounding-box diagonal
 
@@ -53,7 +55,7 @@ class MeshLoad:
 
 def read_raw(path: str):
     """(vertices, triangles) of every mesh in the file, as stored (no welding)."""
-    import trimesh
+    import trimesh  # deferred: ~1 s to import; only scenes with mesh files need it
 
     if not os.path.isfile(path):
         raise MeshError(f"{path}: no such file")
@@ -83,9 +85,9 @@ def read_raw(path: str):
 def weld(v, t, tolerance):
     """Merge vertices closer than ``tolerance`` (m, absolute); drop triangles left with a
     repeated vertex and unused vertices. Returns (v, t, vertices merged, triangles dropped)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
+    from scipy.sparse import coo_matrix  # deferred: ~0.6 s to import; a cached scene never needs scipy
+    from scipy.sparse.csgraph import connected_components  # deferred: as above
+    from scipy.spatial import cKDTree  # deferred: as above
 
     pairs = cKDTree(v).query_pairs(tolerance, output_type="ndarray") if tolerance > 0 else np.zeros((0, 2), int)
     n = len(v)
@@ -104,23 +106,10 @@ def _edges(t):
     return np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
 
 
-def row_keys(rows):
-    """One int64 per row of a small non-negative int array, equal iff the rows are: np.unique
-    on them is much faster than np.unique(axis=0). Falls back to void rows on overflow."""
-    rows = np.asarray(rows, dtype=np.int64)
-    base = int(rows.max()) + 1 if rows.size else 1
-    if base ** rows.shape[1] >= 2 ** 63:
-        return np.ascontiguousarray(rows).view(np.dtype((np.void, 8 * rows.shape[1]))).ravel()
-    k = np.zeros(len(rows), np.int64)
-    for j in range(rows.shape[1]):
-        k = k * base + rows[:, j]
-    return k
-
-
 def _components(v, t):
     """Label per triangle of its edge-connected component."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse import coo_matrix  # deferred: ~0.6 s to import; a cached scene never needs scipy
+    from scipy.sparse.csgraph import connected_components  # deferred: as above
 
     nt = len(t)
     e = np.sort(_edges(t), axis=1)
@@ -167,7 +156,6 @@ def defects(v, t, check_self_intersection=True):
     if vols.sum() <= 0:
         out.append(("inverted: inward-facing normals, signed volume <= 0", int((vols <= 0).sum())))
     elif check_self_intersection:
-        from .meshbvh import MeshBVH
 
         k = MeshBVH(v, t).self_intersections()
         if k:
@@ -180,7 +168,7 @@ _FIXABLE = ("duplicate", "zero-area", "not closed", "inconsistently", "inverted"
 
 def _repair(v, t):
     """Fix what trimesh can; returns (v, t, [changes])."""
-    import trimesh
+    import trimesh  # deferred: ~1 s to import; only scenes with mesh files need it
 
     m = trimesh.Trimesh(v, t, process=False)
     changes = []
@@ -238,7 +226,6 @@ def select_body(v, t, body, name):
     keep = lab == bodies[k]
     cav = np.nonzero(vols <= 0)[0]
     if len(cav):
-        from .meshbvh import MeshBVH
 
         bv = MeshBVH(v, t[keep])
         for c in cav:

@@ -36,6 +36,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from scipy.stats import ks_2samp
 
 SCALAR_METRICS = (
     "springs_broken", "springs_broken_stretch", "springs_broken_rotation", "springs_broken_fracture",
@@ -59,8 +63,6 @@ def fragments(n, pairs, intact, active, mass, members=None):
     """Connected components of the intact springs whose both ends are active members.
     Returns (labels (n,) int64, -1 for elements that are not active members; masses (F,) kg,
     sizes (F,) elements), components numbered by their smallest element."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     n = int(n)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -121,7 +123,6 @@ def hole_area(initial, current, attached, radius, cell=None):
         raise ValueError(f"hole_area: cell must be > 0, got {cell!r}")
     if len(p0) < 3:
         return 0.0, 0.0
-    from scipy.spatial import cKDTree
 
     c, u, v, _ = _plane_axes(p0)
     q0 = np.stack([(p0 - c) @ u, (p0 - c) @ v], 1)
@@ -295,7 +296,6 @@ def scalar_row(name, ref, var, rel=0.05) -> Row:
 
 def distribution_row(name, ref_samples, var_samples, alpha=0.05) -> Row:
     """Two-sample KS test of the pooled samples (both empty: passes; one empty: fails)."""
-    from scipy.stats import ks_2samp
 
     r = np.concatenate([np.asarray(x, float).reshape(-1) for x in ref_samples]) if len(ref_samples) else np.zeros(0)
     v = np.concatenate([np.asarray(x, float).reshape(-1) for x in var_samples]) if len(var_samples) else np.zeros(0)

@@ -32,6 +32,7 @@ distance it moved (signed distance is 1-Lipschitz), so the others are skipped.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -205,15 +206,13 @@ def check_solid(pr, name="object"):
     if spe < MIN_SPRINGS_PER_ELEMENT or st["largest_part"] < MIN_LARGEST_PART * n:
         raise ValueError(f"not a bonded solid: {figures}; use more or larger elements")
     if st["largest_part"] < n:
-        import warnings
-
         warnings.warn(f"{name}: {n - st['largest_part']} element(s) not bonded to the main part: {figures}",
                       stacklevel=2)
 
 
 def _bond_stats(springs, n):
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse import coo_matrix  # deferred: ~0.6 s to import; a cached scene never needs scipy
+    from scipy.sparse.csgraph import connected_components  # deferred: as above
 
     deg = np.bincount(springs.ravel(), minlength=n) if len(springs) else np.zeros(n, int)
     g = coo_matrix((np.ones(len(springs)), (springs[:, 0], springs[:, 1])), shape=(n, n))

@@ -9,6 +9,7 @@ the EDEM simulation, list the built-in scenes of ``config/``.
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 import yaml
@@ -82,7 +83,6 @@ def make_shape(o, base_dir: str = "."):
     placed = TriangleMesh(v, m.triangles, name=p)
     placed.changes = m.changes
     if m.changes:
-        import warnings
 
         warnings.warn(f"{o.name}: {p}: {'; '.join(m.changes)}", stacklevel=2)
     return placed

@@ -34,7 +34,9 @@ import os
 import numpy as np
 from numba import njit, prange
 
-from .meshio import MeshError, row_keys  # MeshError re-exported: part of this module's interface
+from .meshbvh import MeshBVH, row_keys
+from . import meshio
+from .meshio import MeshError  # re-exported: part of this module's interface
 
 
 def _as_points(points) -> np.ndarray:
@@ -486,15 +488,13 @@ class TriangleMesh(Shape):
         self._fn = fn / ln[:, None]
         self._volume = _mesh_volume(v, t)
         self._bvh = None
-        from scipy.spatial import ConvexHull
+        from scipy.spatial import ConvexHull  # deferred: ~0.6 s to import; a cached scene never needs scipy
 
         self.is_convex = bool(ConvexHull(v).volume <= self._volume * (1 + 1e-9))
 
     @classmethod
     def from_file(cls, path, weld_tolerance=None, repair: bool = False, body=None) -> "TriangleMesh":
         """Read a model file (formats, welding, checks: ``meshio.load_mesh``), file units."""
-        from . import meshio
-
         path = os.fspath(path)
         wt = meshio.WELD_TOLERANCE if weld_tolerance is None else weld_tolerance
         r = meshio.load_mesh(path, weld_tolerance=wt, repair=repair, body=body)
@@ -514,7 +514,6 @@ class TriangleMesh(Shape):
 
     def _query(self, points):
         if self._bvh is None:
-            from .meshbvh import MeshBVH
 
             self._bvh = MeshBVH(self.vertices, self.triangles)
         return self._bvh.query(_as_points(points))
