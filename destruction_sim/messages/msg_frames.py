@@ -36,6 +36,7 @@ RENDER_DEFAULTS = {
     "image_format": "jpeg",              # /render/image/compressed: jpeg or png (lossless)
     "jpeg_quality": 90,                  # 1..95, with image_format jpeg
     "publish_raw": False,                # also publish the uncompressed /render/image (rgb8)
+    "vertex_tolerance_px": 0.25,         # cell vertices kept while their element moved less (0: none kept)
 }
 
 
@@ -77,6 +78,10 @@ class Drawer:
                    Camera.frame_bounds(lo, hi, w / h, float(st["camera_azimuth_deg"]),
                                        float(st["camera_elevation_deg"]), float(st["fov_y_deg"])))
             self.renderer = Renderer(w, h, cam)
+            # kept vertices make a frame depend on the frames before it; 0 draws each from its message alone
+            tol = float(st["vertex_tolerance_px"])
+            self.renderer.params.cache_vertices = tol > 0
+            self.renderer.params.vertex_tolerance_px = tol
         old = self.intact
         self.springs = springs
         self.intact = np.ones(len(springs), bool)

@@ -63,6 +63,9 @@ class RenderNode(Node):
                                     "/render/image/compressed: jpeg or png (lossless)", choices=("jpeg", "png"))
         self.jpeg_quality = declare(self, "jpeg_quality", D["jpeg_quality"], "JPEG quality (image_format jpeg)", 1, 95)
         self.publish_raw = declare(self, "publish_raw", D["publish_raw"], "also publish /render/image (rgb8, raw)")
+        self.vertex_tolerance_px = declare(self, "vertex_tolerance_px", D["vertex_tolerance_px"],
+                                           "pixels, cell vertices of an element that moved less are kept from the "
+                                           "frame before (0: every frame drawn from its own message alone)", 0.0, 100.0)
         self.video = declare(self, "video", "", "write an MP4 here (empty: none)")
         self.frame_rate = declare(self, "frame_rate", 60.0, "simulated frames per second (the scene's)", 1.0, 10_000.0)
         self.slow_motion = declare(self, "slow_motion", 1.0, "MP4 slow-motion factor: 1 s simulated plays "
@@ -78,7 +81,8 @@ class RenderNode(Node):
             ("width", "width"), ("height", "height"), ("fov_y_deg", "fov"), ("camera_azimuth_deg", "azimuth"),
             ("camera_elevation_deg", "elevation"), ("camera_eye", "eye"), ("camera_target", "target"),
             ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"),
-            ("image_format", "image_format"), ("jpeg_quality", "jpeg_quality"), ("publish_raw", "publish_raw"))})
+            ("image_format", "image_format"), ("jpeg_quality", "jpeg_quality"), ("publish_raw", "publish_raw"),
+            ("vertex_tolerance_px", "vertex_tolerance_px"))})
         self.frames_drawn = 0
         self.frames_seen = 0
         self.frames_skipped = 0         # older than the geometry (see _draw)

@@ -29,3 +29,5 @@ render_node:
   ros__parameters:
     width: 160
     height: 90
+    # every frame from its own message: a restarted renderer draws what the first one did
+    vertex_tolerance_px: 0.0
