@@ -155,3 +155,20 @@ def test_startup(bench):
 
 def test_everything_finite(bench):
     all_finite(bench[0])
+
+
+def test_outcome_section(tmp_path):
+    """`dsim bench --quick --only outcome`: the reference and half-dt ensembles of wall_ball
+    judged metric by metric, in bench.json and as a table in bench.md."""
+    res = run_in_netns(f"'{sys.executable}' -m destruction_sim.cli.bench --quick --only outcome --out '{tmp_path}'",
+                       timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    d = json.loads((tmp_path / "bench.json").read_text())
+    o = d["sections"]["outcome"]
+    rows = o["variants"]["half_dt"]["rows"]
+    metrics = {r["metric"] for r in rows}
+    assert {"springs_broken", "elements_fractured", "hole_area", "fragment_masses"} <= metrics, metrics
+    assert all(r["ref_std"] >= 0 and math.isfinite(r["ref_mean"]) for r in rows)
+    assert "reference vs half_dt" in res.stdout
+    md = (tmp_path / "bench.md").read_text()
+    assert "## Destruction outcome (wall_ball, 2 perturbed runs" in md and "| springs_broken |" in md

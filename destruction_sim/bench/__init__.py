@@ -10,6 +10,8 @@ This module holds only the command-line options, so that ``dsim`` can offer them
 loading the kernels.
 """
 SECTIONS = ("table1", "yade", "scaling", "graph", "startup")
+# run only when named in --only: ensembles of whole runs take ~10 minutes (quick: ~1 minute)
+OPTIONAL_SECTIONS = ("outcome",)
 
 
 def add_arguments(parser):
@@ -17,5 +19,5 @@ def add_arguments(parser):
     parser.add_argument("--quick", action="store_true", help="every section at its smallest size (harness check)")
     parser.add_argument("--out", default="bench_out", help="output folder for bench.json and bench.md")
     parser.add_argument("--only", default=",".join(SECTIONS),
-                        help=f"comma list of sections to run (default all: {','.join(SECTIONS)})")
+                        help=f"comma list of sections to run (default all: {','.join(SECTIONS)}; also {','.join(OPTIONAL_SECTIONS)}: the destruction outcome of perturbed runs, reference vs variants)")
     return parser

@@ -136,6 +136,19 @@ def markdown(res):
         L += [f"Graph: {s['graph']}.", "", "| numba cache | to first frame s | 1-frame run s |", "|---|---|---|",
               f"| cold (empty) | {s['cold']['first_frame_s']:.1f} | {s['cold']['run_1_frame_s']:.1f} |",
               f"| warm | {s['warm']['first_frame_s']:.1f} | {s['warm']['run_1_frame_s']:.1f} |", ""]
+    o = res["sections"].get("outcome", {})
+    if "error" in o:
+        L += ["## Destruction outcome", "", f"ERROR: {o['error'].splitlines()[-1]}", ""]
+    elif o:
+        L += [f"## Destruction outcome ({o['scene']}, {o['runs']} perturbed runs of {o['duration_s']:g} s)", ""]
+        for name, v in o["variants"].items():
+            L += [f"Reference vs {name}: {'pass' if v['passed'] else 'FAIL'}", "",
+                  "| metric | reference | variant | test | result |", "|---|---|---|---|---|"]
+            for r in v["rows"]:
+                test = f"|d| <= {r['tolerance']:.3g}" if r["kind"] == "scalar" else f"KS p = {r['statistic']:.3f}"
+                L.append(f"| {r['metric']} | {r['ref_mean']:.4g} +- {r['ref_std']:.3g} | "
+                         f"{r['var_mean']:.4g} +- {r['var_std']:.3g} | {test} | {'pass' if r['passed'] else 'FAIL'} |")
+            L.append("")
     if res["errors"]:
         L += ["## Errors", ""] + [f"- {k}: {v}" for k, v in res["errors"].items()] + [""]
     return "\n".join(L)

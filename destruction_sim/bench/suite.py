@@ -57,6 +57,7 @@ import ctypes
 import gc
 import json
 import math
+import dataclasses
 import os
 import pickle
 import platform
@@ -73,12 +74,12 @@ import numba
 import numpy as np
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
-from destruction_sim.core import scene
+from destruction_sim.core import outcome, scene
 from destruction_sim.core.packing import PackResult
 from destruction_sim.core.scene import make_shape
 from destruction_sim.pipeline import InProcess
 
-from . import SECTIONS, add_arguments, bench_debris_dust, bench_edem, bench_transport
+from . import OPTIONAL_SECTIONS, SECTIONS, add_arguments, bench_debris_dust, bench_edem, bench_outcome, bench_transport
 from .report import markdown
 
 YADE_SCRIPT = Path(__file__).with_name("yade_wall.py")   # run by yade, never imported
@@ -565,15 +566,30 @@ def bench_startup(quick, tmp):
     return res
 
 
+def bench_outcome_section(quick: bool) -> dict:
+    """Destruction outcome of perturbed wall_ball runs, the reference against the reference at
+    half dt (bench_outcome; a new EDEM loop is judged by adding it to its VARIANTS)."""
+    cfg = scene.load_scene_file(scene.scene_path("wall_ball"))
+    runs, dur = (2, 0.05) if quick else (10, 1.0)
+    res = bench_outcome.judge(cfg, [bench_outcome.VARIANTS["half_dt"]], runs, 0, dur,
+                              log=lambda s: print(s, flush=True))
+    out = {"scene": "wall_ball", "runs": runs, "duration_s": dur, "variants": {}}
+    for name, v in res["variants"].items():
+        print(outcome.format_table(v["rows"], f"outcome: wall_ball, reference vs {name}"), flush=True)
+        out["variants"][name] = {"passed": v["passed"], "rows": [dataclasses.asdict(r) for r in v["rows"]]}
+    return out
+
+
 # ----------------------------------------------------------------------------- entry points
 def run(args) -> int:
     t_start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     only = [s.strip() for s in args.only.split(",") if s.strip()]
-    bad = [s for s in only if s not in SECTIONS]
+    bad = [s for s in only if s not in SECTIONS + OPTIONAL_SECTIONS]
     if bad:
-        print(f"dsim bench: unknown section(s) {', '.join(bad)} (have {', '.join(SECTIONS)})", file=sys.stderr)
+        print(f"dsim bench: unknown section(s) {', '.join(bad)} (have {', '.join(SECTIONS + OPTIONAL_SECTIONS)})",
+              file=sys.stderr)
         return 2
     command = "dsim bench" + (" --quick" if args.quick else "") + \
         ("" if list(only) == list(SECTIONS) else " --only " + ",".join(only))
@@ -581,7 +597,7 @@ def run(args) -> int:
     tmp = tempfile.mkdtemp(prefix="dsim_bench_")
     jobs = {"table1": lambda: bench_table1(args.quick), "yade": lambda: bench_yade(args.quick),
             "scaling": lambda: bench_scaling(args.quick, tmp), "graph": lambda: bench_graph(args.quick, tmp),
-            "startup": lambda: bench_startup(args.quick, tmp)}
+            "startup": lambda: bench_startup(args.quick, tmp), "outcome": lambda: bench_outcome_section(args.quick)}
     try:
         for name in only:
             key = "edem_vs_yade" if name == "yade" else name
