@@ -4,7 +4,7 @@ that names the argument, or accepts them and keeps its invariants (mass bookkeep
 finite state). Never another exception, never a NaN inside."""
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from destruction_sim.core.cells import compute_cells
@@ -83,23 +83,36 @@ def test_dust_sources_refuse_or_add_exactly_their_mass(k, data):
     assert np.isfinite(sim.density).all() and np.isfinite(sim.u).all()
 
 
+huge = st.one_of(anything, st.floats(-1e308, 1e308), st.sampled_from([1.77e308, -1e300, 1e20, 1.0e4, 1.0e6]))
+
+
 @SETTINGS
-@given(center=st.lists(anything, min_size=3, max_size=3), radius=anything, velocity=st.lists(anything, min_size=3,
-                                                                                            max_size=3),
-       mass=st.one_of(st.none(), anything))
+@given(center=st.lists(huge, min_size=3, max_size=3), radius=anything,
+       velocity=st.lists(huge, min_size=3, max_size=3), omega=st.lists(huge, min_size=3, max_size=3),
+       mass=st.one_of(st.none(), huge))
+# the case Hypothesis found accepted, the state then overflowing in the first frame
+@example(center=[1.77e308, 0.0, 0.0], radius=1.0, velocity=[1.77e308, 0.0, 0.0], omega=[0.0, 0.0, 0.0], mass=None)
+@example(center=[1.0e6, 0.0, 0.0], radius=1.0e3, velocity=[1.0e4, 0.0, 0.0], omega=[1.0e3, 0.0, 0.0], mass=1.0e15)
 @pytest.mark.parametrize("kind", ["sphere", "box"])
-def test_rigid_spawn_refuses_or_is_finite(kind, center, radius, velocity, mass):
+def test_rigid_spawn_refuses_or_is_finite(kind, center, radius, velocity, omega, mass):
+    # refused with an error naming the field (non-finite, or beyond sim.MAX_RIGID_*), or
+    # accepted and finite after a frame; the largest accepted magnitudes (second example)
+    # are accepted
     sim = EdemSim(dt=1 / 30000)
     try:
         if kind == "sphere":
-            sim.spawn_rigid_sphere(center, radius, mass=mass, velocity=velocity)
+            sim.spawn_rigid_sphere(center, radius, mass=mass, velocity=velocity, angular_velocity=omega)
         else:
-            sim.spawn_rigid_box(center, [radius, 0.5 * radius, 0.1], mass=mass, velocity=velocity)
+            sim.spawn_rigid_box(center, [radius, 0.5 * radius, 0.1], mass=mass, velocity=velocity,
+                                angular_velocity=omega)
     except ValueError as e:
         assert any(w in str(e) for w in ("center", "radius", "half_extents", "velocity", "mass", "density")), str(e)
+        assert sim.state.n_elements == 0                   # nothing half-spawned
+        assert center != [1.0e6, 0.0, 0.0] or mass != 1.0e15, str(e)
         return
     s = sim.state
     assert np.isfinite(s.pos).all() and np.isfinite(s.vel).all() and (s.radius > 0).all() and (s.mass > 0).all()
     assert (s.inertia > 0).all() and np.isfinite(s.inertia).all() and (s.large_inertia > 0).all()
     sim.advance_frame()
-    assert np.isfinite(s.pos).all() and np.isfinite(s.vel).all()
+    assert np.isfinite(s.pos).all() and np.isfinite(s.vel).all() and np.isfinite(s.quat).all()
+    assert np.isfinite(s.omega).all()

@@ -113,11 +113,20 @@ class ObjectInfo:
     kin_row: int = -1        # kinematic EDEM object: its row of state.kin_pose
 
 
+# Bounds of what spawn_rigid_sphere / spawn_rigid_box accept (larger magnitudes are
+# refused with an error naming the field): generous for any scene, small enough that a
+# frame of motion and the products of mass, size and speed stay finite.
 MAX_RIGID_SIZE = 1.0e3   # m, largest rigid-body radius / half extent accepted (1 km; its mass must stay finite)
 MIN_RIGID_SIZE = 1.0e-6  # m, smallest (1 um; its volume and inertia must not underflow)
+MAX_RIGID_POSITION = 1.0e6       # m, largest |coordinate| of a spawned body's centre (1000 km)
+MAX_RIGID_SPEED = 1.0e4          # m/s, largest |velocity component| (10 km/s)
+MAX_RIGID_ANGULAR_SPEED = 1.0e3  # rad/s, largest |angular velocity component| (~10^4 rpm: the explicit
+                                 # gyroscopic step of a box stays bounded at dt |w| < 0.1)
+MAX_RIGID_MASS = 1.0e15          # kg, largest mass, given or from density x volume
+MAX_RIGID_DENSITY = 1.0e5        # kg/m^3, largest density (4x osmium)
 
 
-def _finite(x, name, n=None, positive=False, hi=None, lo=None):
+def _finite(x, name, n=None, positive=False, hi=None, lo=None, mag=None, unit=""):
     a = np.asarray(x, dtype=np.float64)
     if n is not None:
         a = a.reshape(-1)
@@ -130,7 +139,9 @@ def _finite(x, name, n=None, positive=False, hi=None, lo=None):
     if lo is not None and np.any(a < lo):
         raise ValueError(f"{name}: must be >= {lo:g}, got {x!r}")
     if hi is not None and np.any(a > hi):
-        raise ValueError(f"{name}: must be <= {hi:g}, got {x!r}")
+        raise ValueError(f"{name}: must be <= {hi:g}{unit}, got {x!r}")
+    if mag is not None and np.any(np.abs(a) > mag):
+        raise ValueError(f"{name}: each component must be within +-{mag:g}{unit}, got {x!r}")
     return a
 
 
@@ -305,9 +316,9 @@ class EdemSim:
 
     def _spawn_rigid(self, kind, name, center, radius, mass, density, velocity, angular_velocity, orientation,
                      material, kinematic, half, inertia_b, volume):
-        c = _finite(center, f"{name}: center", 3)
-        v = _finite(velocity, f"{name}: velocity", 3)
-        w = _finite(angular_velocity, f"{name}: angular_velocity", 3)
+        c = _finite(center, f"{name}: center", 3, mag=MAX_RIGID_POSITION, unit=" m")
+        v = _finite(velocity, f"{name}: velocity", 3, mag=MAX_RIGID_SPEED, unit=" m/s")
+        w = _finite(angular_velocity, f"{name}: angular_velocity", 3, mag=MAX_RIGID_ANGULAR_SPEED, unit=" rad/s")
         q = _finite(orientation, f"{name}: orientation", 4)
         nq = np.linalg.norm(q)
         if nq < 1e-12:
@@ -318,12 +329,16 @@ class EdemSim:
 
             material = make_material("steel")
         if mass is None:
-            dens = material.density if density is None else float(_finite(density, f"{name}: density", positive=True))
+            dens = material.density if density is None else float(_finite(
+                density, f"{name}: density", positive=True, hi=MAX_RIGID_DENSITY, unit=" kg/m^3"))
             mass = dens * volume
+            if not mass <= MAX_RIGID_MASS:
+                raise ValueError(f"{name}: mass {mass:g} kg (density {dens:g} kg/m^3 x volume {volume:g} m^3) "
+                                 f"exceeds {MAX_RIGID_MASS:g} kg")
         else:
             if density is not None:
                 raise ValueError(f"{name}: give mass or density, not both")
-            mass = float(_finite(mass, f"{name}: mass", positive=True))
+            mass = float(_finite(mass, f"{name}: mass", positive=True, hi=MAX_RIGID_MASS, unit=" kg"))
         inertia = 0.4 * mass * radius * radius
         ib = np.asarray(inertia_b) * mass
         if not (0.0 < mass < np.inf and 0.0 < inertia < np.inf and np.all((ib > 0) & np.isfinite(ib))):
@@ -345,7 +360,10 @@ class EdemSim:
     def spawn_rigid_sphere(self, center, radius, mass=None, density=None, velocity=(0.0, 0.0, 0.0),
                            angular_velocity=(0.0, 0.0, 0.0), material=None, name=None, kinematic=False) -> int:
         """A rigid ball = one large element (Sect. 3.1.2). mass (kg) or density (kg/m^3; default
-        the material's). material: params.MaterialParams (default steel). Returns object id."""
+        the material's). material: params.MaterialParams (default steel). Returns object id.
+        Refused (ValueError naming the field): non-finite numbers, and magnitudes beyond
+        MIN/MAX_RIGID_SIZE, MAX_RIGID_POSITION, MAX_RIGID_SPEED, MAX_RIGID_ANGULAR_SPEED,
+        MAX_RIGID_MASS, MAX_RIGID_DENSITY (module constants)."""
         name = name or f"rigid_sphere_{len(self.objects)}"
         r = float(_finite(radius, f"{name}: radius", positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE))
         return self._spawn_rigid(K.LARGE_SPHERE, name, center, r, mass, density, velocity, angular_velocity,
@@ -357,7 +375,7 @@ class EdemSim:
                         kinematic=False) -> int:
         """A rigid box (half extents in m). Contacts: elements, rigid spheres, polygons (by its
         corners), other boxes (corner in box: edge-on-edge contact is not detected).
-        Returns object id."""
+        Returns object id. Refused inputs as for spawn_rigid_sphere."""
         name = name or f"rigid_box_{len(self.objects)}"
         h = _finite(half_extents, f"{name}: half_extents", 3, positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE)
         ib = np.array([h[1] ** 2 + h[2] ** 2, h[0] ** 2 + h[2] ** 2, h[0] ** 2 + h[1] ** 2]) / 3.0
