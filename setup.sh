@@ -102,7 +102,7 @@ fi
 STEP="numba kernel cache"
 WARM_HASH="$(hash_of $(find destruction_sim -name '*.py' | LC_ALL=C sort) config/fragile_wall_ball.yaml)$REQ_HASH"
 if [ "$(cat install/.ds_warm 2>/dev/null)" != "$WARM_HASH" ] \
-    || ! ls destruction_sim/core/edem/__pycache__/kernels.run_substeps-*.nbi >/dev/null 2>&1; then
+    || ! ls destruction_sim/core/edem/__pycache__/driver.run_substeps-*.nbi >/dev/null 2>&1; then
   say "compiling the numba kernels into their cache (dsim warm; about 3 minutes the first time)"
   ( . tools/env.sh && exec python -m destruction_sim.cli.warm ) > log/warm.txt 2>&1 || { tail -20 log/warm.txt >&2; fail "dsim warm failed (full log: log/warm.txt)" "run python -m destruction_sim.cli.warm to see why"; }
   echo "$WARM_HASH" > install/.ds_warm

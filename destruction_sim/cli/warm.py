@@ -13,6 +13,9 @@ fractures, so that EDEM, fracture, debris spawning and stepping, and the dust st
 its default solver are all compiled. Other dust solvers and advection schemes compile on
 first use. Prints one line per stage with its time; exit status 2 if no element fractured
 within ``--max-frames`` (the debris kernels would then be left cold).
+The EDEM kernels' cache entries are stamped with the hash of all the EDEM kernel
+sources (core/edem/numba_setup.py), printed on the first line: an edit to any of them
+makes every EDEM entry stale, and the next warm compiles them again.
 """
 from __future__ import annotations
 
@@ -27,9 +30,11 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
     """Run ``scene`` in-process until its first fracture has been passed on to debris and
     dust. Returns the number of frames run; raises RuntimeError when none fractured."""
     from destruction_sim.core import scene as scene_mod
+    from destruction_sim.core.edem.numba_setup import EDEM_SOURCE_HASH
     from destruction_sim.pipeline import InProcess
 
     out = sys.stdout if out is None else out    # (at call time: sys.stdout may have been replaced)
+    print(f"warm: EDEM kernel sources {EDEM_SOURCE_HASH} (the stamp of their cache entries)", file=out, flush=True)
     t0 = time.perf_counter()
     cfg = scene_mod.load_scene_file(scene_mod.scene_path(scene))
     p = InProcess(cfg, dust_resolution=dust_resolution)

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["cache_dir", "key", "source_hash", "get_or_compute"]
+__all__ = ["cache_dir", "key", "source_hash", "source_tree_hash", "get_or_compute"]
 _MAGIC = "destruction_sim-cache-1"
 _warned = set()
 
@@ -74,6 +74,21 @@ def source_hash(*objs) -> str:
     h = hashlib.sha256()
     for o in objs:
         h.update(Path(inspect.getsourcefile(o)).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def source_tree_hash(directory, exclude=()) -> str:
+    """Digest of the names and contents of the ``*.py`` files directly in ``directory``
+    but those named in ``exclude`` (a package of modules that depend on one another, e.g.
+    the EDEM kernels: their numba cache entries are stamped with it, see
+    core/edem/numba_setup.py)."""
+    h = hashlib.sha256()
+    for p in sorted(Path(directory).glob("*.py")):
+        if p.name in exclude:
+            continue
+        h.update(p.name.encode() + b"\0")
+        h.update(p.read_bytes())
+        h.update(b"\0")
     return h.hexdigest()[:16]
 
 

@@ -126,7 +126,7 @@ def build(cfg: SceneConfig) -> EdemSim:
             try:
                 # deterministic for (shape, n, r, seed, packing parameters, code): cached on disk
                 ck = cache.key(type(shape).__name__, _shape_state(shape), int(o.elements), float(o.element_radius),
-                               int(seed), kw, cache.source_hash(packing, K))
+                               int(seed), kw, cache.source_hash(packing, K.neighbours))
                 pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, o.elements, o.element_radius,
                                                                              seed, **kw))
             except ValueError as e:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from destruction_sim.core import packing, params
+from destruction_sim.core.edem import bundles as B
 from destruction_sim.core.edem import kernels as K
 from destruction_sim.core.edem.sim import EdemSim
 from destruction_sim.core.edem.state import EdemState
@@ -123,7 +124,8 @@ def test_grid_search_equals_brute_force():
         bonded[pairs[intact == 1, 0], pairs[intact == 1, 1]] = True
         bonded |= bonded.T
         want = near & ~bonded
-        args = (pos, rad, use, skin, lo, h, dims, cs, ce, st.sp_ptr, st.sp_other, st.sp_idx, intact, counts)
+        args = (pos, rad, use, skin, B.Grid(lo, h, dims, cs, ce), B.Bonds(st.sp_ptr, st.sp_other, st.sp_idx, intact),
+                counts)
         # rows of fixed width (last slot scratch): too narrow a row reports the overflow
         wmax = int(want.sum(axis=1).max())
         assert wmax >= 2
@@ -165,8 +167,8 @@ def _refresh_setup(pos, ref, r, skin, stride=8):
     lo, h, dims, cs = grid(ref, 2 * r + skin)
     ce = np.empty(n, np.int64)
     K.grid_build(ref, use, lo, h, dims, cs, ce, np.empty(n, np.int64))
-    K.nbr_build(ref, rad, use, skin, lo, h, dims, cs, ce, st.sp_ptr, st.sp_other, st.sp_idx, intact, counts, stride,
-                idx, marks)
+    K.nbr_build(ref, rad, use, skin, B.Grid(lo, h, dims, cs, ce), B.Bonds(st.sp_ptr, st.sp_other, st.sp_idx, intact),
+                counts, stride, idx, marks)
     disp2 = ((pos - ref) ** 2).sum(axis=1)
     lo, h, dims, cs = grid(pos, 2 * r + 1.5 * skin)
     ce = np.empty(n, np.int64)
@@ -178,9 +180,9 @@ def _refresh_setup(pos, ref, r, skin, stride=8):
 def _refresh(pos, skin, frac, c):
     lo, h, dims, cs, ce = c["grid"]
     st = c["st"]
-    return K.local_refresh(pos, c["rad"], c["use"], skin, (frac * 0.5 * skin) ** 2, lo, h, dims, cs, ce, st.sp_ptr,
-                           st.sp_other, st.sp_idx, c["intact"], c["marks"], c["counts"], c["stride"], c["idx"],
-                           c["disp2"], c["pos_ref"])
+    return K.local_refresh(pos, c["rad"], c["use"], skin, (frac * 0.5 * skin) ** 2, B.Grid(lo, h, dims, cs, ce),
+                           B.Bonds(st.sp_ptr, st.sp_other, st.sp_idx, c["intact"]), c["marks"],
+                           B.Candidates(c["counts"], c["stride"], c["idx"]), c["disp2"], c["pos_ref"])
 
 
 def _missed(pos, c):
@@ -286,13 +288,13 @@ def test_candidate_lists_follow_what_a_caller_changes_between_calls(block):
     def missed_if_unchecked(pretend):
         """Misses on the current state if the lists were taken as they are (pretend() makes
         the kept references say nothing changed)."""
-        saved = {k: sc[k].copy() for k in ("counts", "nbr_idx", "pos_ref", "intact_ref", "use")}
+        saved = {k: getattr(sc, k).copy() for k in ("counts", "nbr_idx", "pos_ref", "intact_ref", "use")}
         pretend()
         used = (s.active.astype(bool) & s.small.astype(bool)).astype(np.uint8)
-        m = K.verify_candidates(s.pos, s.radius, used, s.sp_ptr, s.sp_other, s.sp_idx, s.intact, sc["counts"],
-                                int(sc["lists_i"][1]), sc["nbr_idx"])
+        m = K.verify_candidates(s.pos, s.radius, used, s.sp_ptr, s.sp_other, s.sp_idx, s.intact, sc.counts,
+                                int(sc.lists_i[1]), sc.nbr_idx)
         for k, v in saved.items():
-            sc[k][...] = v
+            getattr(sc, k)[...] = v
         return m
 
     # 1. an element put onto another (no spring between them), far from where it was
@@ -302,7 +304,7 @@ def test_candidate_lists_follow_what_a_caller_changes_between_calls(block):
     s.vel[0] = 0.0
 
     def same_place():
-        sc["pos_ref"][0] = s.pos[0]
+        sc.pos_ref[0] = s.pos[0]
     assert missed_if_unchecked(same_place) > 0
     before = sim.list_refreshes + sim.list_rebuilds
     sim._run(5)
@@ -315,7 +317,7 @@ def test_candidate_lists_follow_what_a_caller_changes_between_calls(block):
     s.intact[cut] = 0
 
     def still_intact():
-        sc["intact_ref"][...] = s.intact
+        sc.intact_ref[...] = s.intact
     assert missed_if_unchecked(still_intact) > 0
     sim._run(5)
     assert sim.candidates_missed == 0
@@ -1005,12 +1007,15 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     w_out, frac = np.zeros(n), np.zeros(n, np.uint8)
     z3 = np.zeros((0, 3))
     def element_pass(nth, po, vo, qo, oo, w_out, frac):
-        return K.element_pass(dt, 0.0, 0.0, 0.0, 0.0, s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia,
-                              s.object_id, s.active, s.small, s.kinematic, s.kin_body, s.kin_local, s.kin_pose,
-                              np.zeros((n, 3)), sim._mat, s.sp_ptr, code, row, np.zeros(n, np.int64), 1,
-                              np.zeros(n + 1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int8), z3,
-                              z3, np.zeros(0), np.zeros(1, np.int64), z3, z3, po, vo, qo, oo,
-                              s.pos.copy(), np.zeros(n), 1.0, s.edem, False, w_out, frac, nth)
+        return K.element_pass(B.Loads(dt, 0.0, 0.0, 0.0, 0.0, np.zeros((n, 3)), sim._mat),
+                              B.Elements(s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia, s.object_id,
+                                         s.active, s.small, s.edem),
+                              B.Kinematics(s.kinematic, s.kin_body, s.kin_local, s.kin_pose),
+                              B.SpringSide(s.sp_ptr, code, row, frac, s.sp_ptr),
+                              B.Candidates(np.zeros(n, np.int64), 1, np.zeros(n + 1, np.int64)),
+                              B.Bodies(np.zeros(0, np.int64), np.zeros(0, np.int8), z3, z3),
+                              B.Polygons(z3, np.zeros(0), np.zeros(1, np.int64), z3, z3),
+                              B.ElementOut(po, vo, qo, oo, s.pos.copy(), np.zeros(n), w_out, frac), 1.0, False, nth)
 
     element_pass(1, po, vo, qo, oo, w_out, frac)
     for nth in (2, 5):      # the elements shared among more threads: the same, bit for bit
@@ -1072,23 +1077,23 @@ def test_spring_tables_are_kept_and_follow_the_material_table(block):
     sim._run(2)
     sc = sim._scratch
     names = ("sp_geom", "sp_ends", "obj_const", "sp_code")
-    kept = [sc[k] for k in names]
+    kept = [getattr(sc, k) for k in names]
     sim._run(1)
-    assert all(sc[k] is a for k, a in zip(names, kept))
+    assert all(getattr(sc, k) is a for k, a in zip(names, kept))
     s = sim.state
     geom, ends, obj_const = np.empty((s.n_springs, 4)), np.empty((s.n_springs, 2), np.int32), np.empty((1, 4))
     K.spring_constants(s.pairs, s.object_id, sim._mat, s.rest, s.rest_len, geom, ends, obj_const)
-    np.testing.assert_array_equal(sc["sp_geom"], geom)
-    np.testing.assert_array_equal(sc["sp_geom"][:, :3], s.rest)
-    np.testing.assert_array_equal(sc["sp_ends"], s.pairs)
-    np.testing.assert_array_equal(sc["obj_const"], obj_const)
+    np.testing.assert_array_equal(sc.sp_geom, geom)
+    np.testing.assert_array_equal(sc.sp_geom[:, :3], s.rest)
+    np.testing.assert_array_equal(sc.sp_ends, s.pairs)
+    np.testing.assert_array_equal(sc.obj_const, obj_const)
     assert obj_const[0, 0] == sim._mat[0, K.K_P] and obj_const[0, 2] == sim._mat[0, K.COS_HALF_BREAK]
     sim._mat[0, K.K_P] *= 2.0
     sim._mat[0, K.BREAK_STRAIN] *= 2.0
     sim._run(1)
-    np.testing.assert_array_equal(sc["obj_const"][0, 0], 2.0 * obj_const[0, 0])
-    np.testing.assert_array_equal(sc["obj_const"][0, 1:], obj_const[0, 1:])
-    np.testing.assert_array_equal(sc["sp_geom"][:, 3], 4.0 * geom[:, 3])
+    np.testing.assert_array_equal(sc.obj_const[0, 0], 2.0 * obj_const[0, 0])
+    np.testing.assert_array_equal(sc.obj_const[0, 1:], obj_const[0, 1:])
+    np.testing.assert_array_equal(sc.sp_geom[:, 3], 4.0 * geom[:, 3])
 
 
 def test_fuse_plan_matches_a_direct_count():
@@ -1137,10 +1142,10 @@ def _pulled(block, fuse, force, c_b=None, fill_row=False, steps=300, threads=1):
             # sweep: then it does that pass again)
             i = int(np.argmax(np.diff(sim.state.sp_ptr)))
             sc = sim._scratch
-            stride = int(sc["lists_i"][1])
+            stride = int(sc.lists_i[1])
             far = np.argsort(-np.linalg.norm(sim.state.pos - sim.state.pos[i], axis=1))[:stride - 1]
-            sc["nbr_idx"][i * stride:i * stride + stride - 1] = far
-            sc["counts"][i] = stride - 1
+            sc.nbr_idx[i * stride:i * stride + stride - 1] = far
+            sc.counts[i] = stride - 1
             f[i] = [0.0, 2e5, 0.0]
         sim._run(1)
         log.append((sim.fused_substeps > u0, sim.springs_broken - b0, sim.elements_fractured - f0))
@@ -1162,7 +1167,7 @@ def test_fused_sweep_is_the_two_passes_bit_for_bit(block, case, monkeypatch):
     runs = [_pulled(block, True, **kw), _pulled(block, True, threads=numba.config.NUMBA_NUM_THREADS, **kw)]
     with monkeypatch.context() as m:     # 5 shares (the kernels' nth) on numba's threads
         rs = K.run_substeps
-        m.setattr(K, "run_substeps", lambda *a: rs(*a[:-1], 5))
+        m.setattr(K, "run_substeps", lambda n, s0, loads, opts, *a: rs(n, s0, loads, opts._replace(nth=5), *a))
         runs.append(_pulled(block, True, threads=numba.config.NUMBA_NUM_THREADS, **kw))
     for sim, log in runs:
         for f in ("pos", "vel", "quat", "omega", "intact", "active"):

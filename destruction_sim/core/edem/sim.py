@@ -18,7 +18,7 @@ Decisions where the paper is open (each is tested in test/core/test_edem_*.py):
   the start of the substep, *including* those breaking in that substep (with their
   energy at break), so a spring snapped by an impact still loads its elements. It is
   taken per unit mass for eq. (4): R_max = (C_B / (W_I / m))^2 with
-  C_B = 39.7 W_i J kg^-1 m^0.5 (NOTES.md). R_max < r: the element leaves EDEM
+  C_B = 39.7 W_i J kg^-1 m^0.5 (core/laws.py; docs/paper_notes.md). R_max < r: the element leaves EDEM
   (active = 0), its remaining springs break with cause 3, and an element fracture event
   is emitted (position/velocity/orientation at the start of that substep).
 - Contact between two elements joined by an intact pore spring is skipped (the spring
@@ -45,9 +45,10 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from . import bundles as B
 from . import kernels as K
 from ..threads import auto_threads
-from .state import EdemState
+from .state import EdemScratch, EdemState
 
 FPS_DEFAULT = 60.0
 CONTACT_COORD = 6.0  # 1, coordination factor for contacts inside an object (half of ~12 neighbours)
@@ -209,9 +210,9 @@ class EdemSim:
         self.springs_broken = 0
         self.elements_fractured = 0
         self.max_cells_factor = 8
-        # 1 (x largest element radius): candidate-list skin. 1.0 since rebuilds are one pass
-        # and bonded candidates cost one test (wall_ball, 1 thread: 0.5 -> 3.59 M, 0.75 ->
-        # 3.85 M, 1.0 -> 3.90 M, 1.5 -> 3.34 M element-substeps/s; standing 4.73 -> 4.85 M)
+        # 1 (x largest element radius): candidate-list skin. A wide skin is cheap since a
+        # rebuild is one pass and a bonded candidate costs one test; 1.0 was the fastest
+        # of 0.5 ... 1.5 on wall_ball, impact and standing.
         self.skin_factor = 1.0
         self.list_rebuilds = 0          # full candidate-list builds
         self.list_refreshes = 0         # local updates of the rows of elements that moved
@@ -515,20 +516,8 @@ class EdemSim:
         s = self.state
         n, S = s.n_elements, s.n_springs
         sc = getattr(self, "_scratch", None)
-        if sc is None or sc["n"] != n or sc["S"] != S or sc["state"] is not s:
-            # (a new scratch has no candidate lists: the next call builds them)
-            self._scratch = dict(
-                n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
-                omega_o=np.empty((n, 3)), sp_row=K.aligned_rows(S),
-                sp_stretch=np.zeros(S), sp_angle=np.zeros(S),
-                sp_broke=np.zeros(-(-S // 8) * 8, np.uint8),  # padded: read 8 at a time
-                w_buf=np.zeros(n), frac_buf=np.zeros(n, np.uint8),
-                marks=np.zeros((numba.config.NUMBA_NUM_THREADS, n), np.uint8),
-                # candidate lists and grid kept from call to call (kernels.run_substeps)
-                lists_i=np.zeros(5, np.int64), lists_f=np.zeros(6), counts=np.zeros(n, np.int64),
-                nbr_idx=np.zeros(17 * n + 1, np.int64), pos_ref=np.zeros((n, 3)), disp2=np.zeros(n),
-                use=np.zeros(n, np.uint8), intact_ref=np.zeros(S, np.uint8), cell_start=np.zeros(65, np.int64),
-                cell_elems=np.zeros(n, np.int64), elem_cell=np.zeros(n, np.int64))
+        if sc is None or sc.n != n or sc.S != S or sc.state is not s:
+            self._scratch = EdemScratch.for_state(s, numba.config.NUMBA_NUM_THREADS)
         return self._scratch
 
     def _spring_tables(self, sc):
@@ -541,9 +530,9 @@ class EdemSim:
         otherwise)."""
         s = self.state
         key = (s.pairs, s.object_id, s.rest, s.rest_len, s.sp_idx, s.sp_sign)
-        old = sc.get("tables_key")
+        old = sc.tables_key
         if (old is None or any(a is not b for a, b in zip(old, key))
-                or not np.array_equal(sc["tables_mat"], self._mat)):
+                or not np.array_equal(sc.tables_mat, self._mat)):
             geom = np.empty((s.n_springs, 4))
             ends = np.empty((s.n_springs, 2), np.int32)
             obj_const = np.empty((self._mat.shape[0], 4))
@@ -555,16 +544,16 @@ class EdemSim:
             fz_rng = np.empty((nch, 2), np.int64)
             if not K.fuse_plan(ends, s.n_elements, fz_lo, fz_rng):
                 fz_lo, fz_rng = np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
-            sc.update(sp_geom=geom, sp_ends=ends, obj_const=obj_const, sp_code=code, fz_lo=fz_lo, fz_rng=fz_rng,
-                      tables_key=key, tables_mat=self._mat.copy())
+            sc.sp_geom, sc.sp_ends, sc.obj_const, sc.sp_code, sc.fz_lo, sc.fz_rng = geom, ends, obj_const, code, \
+                fz_lo, fz_rng
+            sc.tables_key, sc.tables_mat = key, self._mat.copy()
         if self.fuse_passes not in (None, True, False):
             raise ValueError(f"fuse_passes must be None (from kernels.FUSE_MIN_ELEMENTS elements), True or False, "
                              f"got {self.fuse_passes!r}")
         fuse = self.fuse_passes if self.fuse_passes is not None else s.n_elements >= K.FUSE_MIN_ELEMENTS
         if not fuse:
-            return (sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"], np.zeros(0, np.int64),
-                    np.zeros((0, 2), np.int64))
-        return sc["sp_geom"], sc["sp_ends"], sc["obj_const"], sc["sp_code"], sc["fz_lo"], sc["fz_rng"]
+            return sc.sp_geom, sc.sp_ends, sc.obj_const, sc.sp_code, np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
+        return sc.sp_geom, sc.sp_ends, sc.obj_const, sc.sp_code, sc.fz_lo, sc.fz_rng
 
     @property
     def external_force(self) -> np.ndarray:
@@ -601,22 +590,26 @@ class EdemSim:
         return self._collect(out, s, sc)
 
     def _call_driver(self, nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr):
+        sp_geom, sp_ends, obj_const, sp_code, fz_lo, fz_rng = self._spring_tables(sc)
         return K.run_substeps(
-            int(nsteps), int(self.substeps), self.dt, g[0], g[1], g[2], self.linear_damping, self.max_cells_factor,
-            h_min, rmax_small, skin, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-            s.radius, s.mass, s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body,
-            s.kin_local, s.kin_pose, self.external_force, self._mat,
-            s.pairs, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other,
-            *self._spring_tables(sc), sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"],
-            sc["w_buf"], sc["frac_buf"], s.large_idx, s.large_kind, s.large_half, s.large_inertia,
-            s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat, sc["marks"], evbi, evbr, evfi, evfr,
-            bool(self.verify_candidate_lists), sc["lists_i"], sc["lists_f"], sc["counts"], sc["nbr_idx"],
-            sc["pos_ref"], sc["disp2"], sc["use"], sc["intact_ref"], sc["cell_start"], sc["cell_elems"],
-            sc["elem_cell"], numba.get_num_threads())
+            int(nsteps), int(self.substeps),
+            B.Loads(self.dt, g[0], g[1], g[2], self.linear_damping, self.external_force, self._mat),
+            B.DriverOptions(self.max_cells_factor, h_min, rmax_small, skin, bool(self.verify_candidate_lists),
+                            numba.get_num_threads()),
+            B.DriverState(s.pos, s.vel, s.quat, s.omega, sc.pos_o, sc.vel_o, sc.quat_o, sc.omega_o, s.radius, s.mass,
+                          s.inertia, s.object_id, s.active, s.small, s.edem, s.kinematic, s.kin_body, s.kin_local,
+                          s.kin_pose),
+            B.DriverSprings(s.pairs, s.intact, s.sp_ptr, s.sp_idx, s.sp_sign, s.sp_other, sp_geom, sp_ends, obj_const,
+                            sp_code, fz_lo, fz_rng, sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke),
+            B.Bodies(s.large_idx, s.large_kind, s.large_half, s.large_inertia),
+            B.Polygons(s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat),
+            B.DriverLists(sc.lists_i, sc.lists_f, sc.counts, sc.nbr_idx, sc.pos_ref, sc.disp2, sc.use, sc.intact_ref,
+                          sc.cell_start, sc.cell_elems, sc.elem_cell, sc.marks),
+            B.DriverEvents(evbi, evbr, evfi, evfr, sc.w_buf, sc.frac_buf))
 
     def _collect(self, out, s, sc):
-        (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc["pos_o"], sc["vel_o"], sc["quat_o"], sc["omega_o"],
-         evbi, evbr, evfi, evfr, nreb, nref, nmiss, nfused, sc["nbr_idx"], sc["cell_start"]) = out
+        (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc.pos_o, sc.vel_o, sc.quat_o, sc.omega_o,
+         evbi, evbr, evfi, evfr, nreb, nref, nmiss, nfused, sc.nbr_idx, sc.cell_start) = out
         self.list_rebuilds += nreb
         self.list_refreshes += nref
         self.candidates_missed += nmiss
@@ -812,8 +805,8 @@ class EdemSim:
         sc = self._ensure_scratch()
         geom, ends, obj_const = self._spring_tables(sc)[:3]
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
-                      sc["sp_row"], sc["sp_stretch"], sc["sp_angle"], sc["sp_broke"], numba.get_num_threads())
-        energy = sc["sp_row"][:, 3]
+                      sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke, numba.get_num_threads())
+        energy = sc.sp_row[:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
         np.add.at(w, s.pairs[on, 0], energy[on])
@@ -895,4 +888,4 @@ class EdemSim:
 
     def memory_bytes(self) -> int:
         sc = self._ensure_scratch()
-        return self.state.nbytes() + sum(v.nbytes for v in sc.values() if isinstance(v, np.ndarray))
+        return self.state.nbytes() + sc.nbytes()

@@ -140,3 +140,65 @@ class EdemState:
         self.sp_other = np.ascontiguousarray(other[order], dtype=np.int64)
         cnt = np.bincount(ends, minlength=n) if S else np.zeros(n, np.int64)
         self.sp_ptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
+
+
+@dataclass
+class EdemScratch:
+    """The work arrays of ``EdemSim`` for one state (n elements, S springs), kept from call
+    to call of the driver: the double buffer of the element state, the spring pass's rows
+    and figures, the fracture buffers, the candidate lists and grid between calls
+    (driver.run_substeps documents each), and the spring tables made from the state
+    (``EdemSim._spring_tables``; None until made)."""
+
+    n: int
+    S: int
+    state: EdemState
+    pos_o: np.ndarray           # (n, 3) the state after the substep (double buffer)
+    vel_o: np.ndarray           # (n, 3)
+    quat_o: np.ndarray          # (n, 4)
+    omega_o: np.ndarray         # (n, 3)
+    sp_row: np.ndarray          # (S, 8) 64-byte aligned: force, energy, torque per spring
+    sp_stretch: np.ndarray      # (S,) |dx| of a spring that breaks (m)
+    sp_angle: np.ndarray        # (S,) its relative rotation (rad)
+    sp_broke: np.ndarray        # (S padded to 8k,) uint8 break causes of the substep
+    w_buf: np.ndarray           # (n,) W_I (J)
+    frac_buf: np.ndarray        # (n,) uint8 fracture flags
+    marks: np.ndarray           # (threads, n) uint8, all 0: bonded-pair marks of the list builds
+    lists_i: np.ndarray         # (5,) int64: lists valid, row width, grid dims
+    lists_f: np.ndarray         # (6,): grid lo (m), cell size (m), skin and h_min of the lists
+    counts: np.ndarray          # (n,) int64 candidates per row
+    nbr_idx: np.ndarray         # (width n + 1,) int64 candidate rows (replaced when they widen)
+    pos_ref: np.ndarray         # (n, 3) where each row was built (m)
+    disp2: np.ndarray           # (n,) squared displacement since (m^2)
+    use: np.ndarray             # (n,) uint8 elements listed
+    intact_ref: np.ndarray      # (S,) uint8 springs intact when the lists were left
+    cell_start: np.ndarray      # (cells + 1,) int64 grid (replaced when it grows)
+    cell_elems: np.ndarray      # (n,) int64
+    elem_cell: np.ndarray       # (n,) int64
+    sp_geom: np.ndarray | None = None      # (S, 4) springs.spring_constants
+    sp_ends: np.ndarray | None = None      # (S, 2) int32
+    obj_const: np.ndarray | None = None    # (n_objects, 4)
+    sp_code: np.ndarray | None = None      # (2 S,) int32 springs.spring_codes
+    fz_lo: np.ndarray | None = None        # passes.fuse_plan, or empty
+    fz_rng: np.ndarray | None = None
+    tables_key: tuple | None = None        # the state arrays the tables were made from
+    tables_mat: np.ndarray | None = None   # and the material table
+
+    @classmethod
+    def for_state(cls, s: EdemState, threads: int) -> "EdemScratch":
+        """Fresh scratch for ``s`` (no candidate lists: the next driver call builds them);
+        ``threads``: the most numba threads a call may use (rows of ``marks``)."""
+        from .springs import aligned_rows
+
+        n, S = s.n_elements, s.n_springs
+        return cls(
+            n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
+            omega_o=np.empty((n, 3)), sp_row=aligned_rows(S), sp_stretch=_z(S), sp_angle=_z(S),
+            sp_broke=_z(-(-S // 8) * 8, np.uint8), w_buf=_z(n), frac_buf=_z(n, np.uint8),
+            marks=_z((threads, n), np.uint8), lists_i=_z(5, np.int64), lists_f=_z(6), counts=_z(n, np.int64),
+            nbr_idx=_z(17 * n + 1, np.int64), pos_ref=_z((n, 3)), disp2=_z(n), use=_z(n, np.uint8),
+            intact_ref=_z(S, np.uint8), cell_start=_z(65, np.int64), cell_elems=_z(n, np.int64),
+            elem_cell=_z(n, np.int64))
+
+    def nbytes(self) -> int:
+        return int(sum(v.nbytes for f in fields(self) if isinstance(v := getattr(self, f.name), np.ndarray)))
