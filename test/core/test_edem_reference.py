@@ -40,25 +40,27 @@ def test_scalar_fma_rounds_once():
 
 
 def _spring_state(rng, n=60, S=203):
-    """Random elements and springs: positions near a lattice, orientations of either
-    sign, some springs stretched or twisted past their limits, some not intact."""
+    """Random elements and springs: small rotations of either sign, rest offsets near the
+    current ones, so that some springs stay, some break by stretch and some (object 1,
+    a small break angle) by rotation; some springs not intact."""
     pos = rng.normal(size=(n, 3)) * 0.05
     vel = rng.normal(size=(n, 3))
     omega = rng.normal(size=(n, 3)) * 10.0
-    quat = rng.normal(size=(n, 4))
-    quat[:, 3] += 6.0                     # small rotations: most springs stay below the break angle
+    quat = np.zeros((n, 4))
+    quat[:, :3] = rng.normal(size=(n, 3)) * 1e-3
+    quat[:, 3] = 1.0
     quat /= np.linalg.norm(quat, axis=1)[:, None]
     quat[::3] *= -1.0                     # the same rotation, the other sign
     ends = np.empty((S, 2), np.int32)
     for s in range(S):
         a, b = rng.choice(n, 2, replace=False)
         ends[s] = (min(a, b), max(a, b))
-    rest = (pos[ends[:, 1]] - pos[ends[:, 0]]) + rng.normal(size=(S, 3)) * 2e-4
+    rest = (pos[ends[:, 1]] - pos[ends[:, 0]]) + rng.normal(size=(S, 3)) * 1e-4
     geom = np.empty((S, 4))
     geom[:, :3] = rest
     geom[:, 3] = (0.004 * np.linalg.norm(rest, axis=1)) ** 2 * rng.uniform(0.2, 3.0, S)
     obj = (np.arange(n) % 2).astype(np.int32)
-    obj_const = np.array([[1.0e6, 20.0, np.cos(0.15), 0.0], [2.5e6, 5.0, np.cos(0.1), 0.0]])
+    obj_const = np.array([[1.0e6, 20.0, np.cos(0.15 / 2), 0.0], [2.5e6, 5.0, np.cos(0.004 / 2), 0.0]])
     intact = (rng.random(S) < 0.85).astype(np.uint8)
     intact[8:12] = 0                      # a block of four with none intact
     return pos, vel, quat, omega, ends, geom, obj, obj_const, intact
