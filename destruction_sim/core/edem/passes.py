@@ -123,11 +123,13 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
 
 
 # ------------------------------------------------------------------ element forces and integration
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _kinematic_element(i, kin, outs, half_skin2):
     """Element i of a kinematic EDEM object takes the pose of its body at the end of the
     substep (see element_pass). Returns 1 if it moved more than sqrt(half_skin2) from
-    pos_ref (or not finite), else 0."""
+    pos_ref (or not finite), else 0. Not inlined: numba's inliner let this function's
+    locals clash with _element_chunk's (its writes were lost; test_edem_physics's
+    kinematic tests show it), and kinematic elements are not a hot path."""
     kinematic, kin_body, kin_local, kin_next = kin
     pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac = outs
     moved = 0
@@ -226,12 +228,12 @@ def _integrate_chunk(c0, nk, fb, dt, lin_damp, half_skin2, elems, outs):
     how many moved more than sqrt(half_skin2)."""
     pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
     pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac = outs
-    moved = 0
+    n_mv = 0
     kk = 0
     while kk + 4 <= nk:
         slow, mv = _integrate4(dt, lin_damp, half_skin2, fb, kk, c0 + kk, pos, vel, quat, omega, mass,
                                inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
-        moved += mv
+        n_mv += mv
         if slow != 0:
             for ll in range(4):
                 if slow & (1 << ll):
@@ -240,9 +242,9 @@ def _integrate_chunk(c0, nk, fb, dt, lin_damp, half_skin2, elems, outs):
         kk += 4
     for k in range(kk, nk):
         if fb[k, 7] != 0.0:
-            moved += _integrate1(dt, lin_damp, half_skin2, fb, k, c0 + k, pos, vel, quat, omega, mass,
+            n_mv += _integrate1(dt, lin_damp, half_skin2, fb, k, c0 + k, pos, vel, quat, omega, mass,
                                    inertia, pos_ref, pos_o, vel_o, quat_o, omega_o, disp2)
-    return moved
+    return n_mv
 
 
 @njit(cache=True, inline="always")
