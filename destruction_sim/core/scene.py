@@ -137,7 +137,7 @@ def build(cfg: SceneConfig) -> EdemSim:
             try:
                 # deterministic for (shape, n, r, seed, packing parameters, code): cached on disk
                 ck = cache.key(type(shape).__name__, _shape_state(shape), n_el, r_el,
-                               int(seed), kw, cache.source_hash(packing, K, meshbvh))
+                               int(seed), kw, cache.source_hash(packing, K.neighbours, meshbvh))
                 pr = cache.get_or_compute("packing", ck, lambda: packing.fill(shape, n_el, r_el, seed, **kw))
                 if not o.kinematic:      # a kinematic object is moved rigidly: its springs never act
                     packing.check_solid(pr, o.name)
