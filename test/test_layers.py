@@ -38,7 +38,6 @@ LAYERS = {
 # Files whose function-level imports are not checked yet (layers and cycles are: they hold
 # everywhere). Each entry is owned by other work in progress; shrink this list as it lands.
 NOT_YET_CLEANED = {
-    "destruction_sim/core/edem/": "EDEM split by concept (issue 23 items 1-4)",
 }
 # Single function-level imports left as they are for the same reason: (file, imported module).
 NOT_YET_CLEANED_IMPORTS = {

@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
+from scipy.spatial import cKDTree
 
 from . import kernels as K
 from .sim import oscillator_dt_limit
@@ -202,7 +203,6 @@ def _mix(a, b):
 
 def _sphere_pairs(sim, act_small):
     """Element-element and element-rigid-sphere contacts: (i, j, n, li, lj, k, en, et)."""
-    from scipy.spatial import cKDTree
 
     s = sim.state
     idx = np.nonzero(act_small)[0]

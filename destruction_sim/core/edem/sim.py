@@ -47,6 +47,7 @@ import numpy as np
 
 from . import bundles as B
 from . import kernels as K
+from ..params import make_material
 from ..threads import auto_threads
 from .state import EdemScratch, EdemState
 
@@ -326,8 +327,6 @@ class EdemSim:
             raise ValueError(f"{name}: orientation quaternion must be non-zero")
         q = q / nq
         if material is None:
-            from ..params import make_material
-
             material = make_material("steel")
         if mass is None:
             dens = material.density if density is None else float(_finite(
@@ -816,7 +815,7 @@ class EdemSim:
     def energy(self) -> dict:
         """Energies in J: kinetic (translation + rotation), spring (intact pore springs),
         contact (element-element, element-large, polygons; k/2 overlap^2), gravity (-m g.x)."""
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # deferred: ~0.6 s to import; only this diagnostic needs it
 
         s = self.state
         act = s.active.astype(bool)

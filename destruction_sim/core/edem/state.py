@@ -63,6 +63,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .springs import aligned_rows
+
 
 def _z(shape, dtype=np.float64):
     return np.zeros(shape, dtype=dtype)
@@ -188,8 +190,6 @@ class EdemScratch:
     def for_state(cls, s: EdemState, threads: int) -> "EdemScratch":
         """Fresh scratch for ``s`` (no candidate lists: the next driver call builds them);
         ``threads``: the most numba threads a call may use (rows of ``marks``)."""
-        from .springs import aligned_rows
-
         n, S = s.n_elements, s.n_springs
         return cls(
             n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
