@@ -144,11 +144,13 @@ def max_elements(shape, radius):
     return _cap(*_depth_samples(shape), radius)
 
 
-def element_size(shape, elements=0, radius=0.0, fraction=None):
+def element_size(shape, elements=0, radius=0.0, fraction=None, check_fill=True):
     """(count, radius): the missing one of ``elements`` / ``radius`` (0 = missing) derived at
     ``fraction`` of the shape's volume (default DEFAULT_FRACTION), lowered to what
     ``max_elements`` allows for a thin shape; both given: checked against MIN_FRACTION and
-    ``max_elements``. Raises ValueError with the figures."""
+    ``max_elements`` (unless ``check_fill`` is False: a kinematic tool has no springs and its
+    elements never push each other, so only its surface matters). Raises ValueError with the
+    figures."""
     vol = float(shape.volume)
     phi = DEFAULT_FRACTION if fraction is None else float(fraction)
     n, r = int(elements or 0), float(radius or 0.0)
@@ -171,12 +173,12 @@ def element_size(shape, elements=0, radius=0.0, fraction=None):
                              f"at packing fraction {phi:g}")
     got = n * _sphere_volume(r) / vol
     cap = _cap(bv, sd, r)
-    if n > cap:
+    if check_fill and n > cap:
         r_ok = r * (cap / n) ** (1.0 / 3.0)          # the cap grows a little as r shrinks: conservative
         raise ValueError(f"impossible fill: {n} elements of radius {r:g} m (fraction {got:.0%} of the volume "
                          f"{vol:.4g} m^3) cannot be relaxed inside the shape: at most {cap} elements of this "
                          f"radius, or element_radius <= {r_ok:.4g} m for {n}")
-    if got < MIN_FRACTION:
+    if check_fill and got < MIN_FRACTION:
         raise ValueError(f"too sparse for a bonded solid: {n} elements of radius {r:g} m fill {got:.1%} of the "
                          f"volume {vol:.4g} m^3, less than {MIN_FRACTION:.0%}: use at least "
                          f"{int(np.ceil(MIN_FRACTION * vol / _sphere_volume(r)))} elements, or element_radius "

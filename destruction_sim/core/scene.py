@@ -127,7 +127,8 @@ def build(cfg: SceneConfig) -> EdemSim:
         if o.kind == "edem":
             try:
                 shape = make_shape(o, cfg.base_dir)
-                n_el, r_el = packing.element_size(shape, o.elements, o.element_radius, o.packing_fraction)
+                n_el, r_el = packing.element_size(shape, o.elements, o.element_radius, o.packing_fraction,
+                                                      check_fill=not o.kinematic)
             except ValueError as e:
                 raise ConfigError(o.name, str(e)) from None
             seed = o.seed if o.seed is not None else cfg.seed + idx
