@@ -81,6 +81,6 @@ def register_source_tree(directory, exclude=()) -> str:
 
 
 #: EDEM modules without kernels, imported by no kernel module: left out of the stamp
-EDEM_API_MODULES = ("sim.py", "state.py")
+EDEM_API_MODULES = ("sim.py", "state.py", "critical_dt.py")
 #: hash of the EDEM kernel sources: part of the stamp of every EDEM kernel's cache entry
 EDEM_SOURCE_HASH = register_source_tree(os.path.dirname(os.path.abspath(__file__)), EDEM_API_MODULES)
