@@ -26,6 +26,7 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-lz4</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <!-- llvmlite comes with numba; without a rosdep key (pip: requirements.txt): mcap, moderngl,
        manifold3d; imageio-ffmpeg is optional (ffmpeg from PATH otherwise) -->
 

@@ -70,9 +70,11 @@ def test_setup_is_idempotent_and_quick_when_nothing_changed():
 
 # import name -> rosdep key, for the Python libraries that have one
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
-               "numba": "python3-numba", "zstandard": "python3-zstandard", "lz4": "python3-lz4"}
-# imports with no exec_depend of their own: numba's llvmlite; imageio_ffmpeg is optional
-WITHOUT_KEY = {"llvmlite", "imageio_ffmpeg"}
+               "numba": "python3-numba", "zstandard": "python3-zstandard", "lz4": "python3-lz4",
+               "PIL": "python3-pil"}
+# imports with no exec_depend of their own: numba's llvmlite; imageio_ffmpeg is optional; yade is
+# bench/yade_wall.py's own interpreter (the script is run by yade, never imported)
+WITHOUT_KEY = {"llvmlite", "imageio_ffmpeg", "yade"}
 
 
 def _top_level_imports(root: Path) -> set[str]:

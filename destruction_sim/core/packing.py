@@ -112,6 +112,8 @@ DEFAULT_FRACTION = 0.55   # sphere volume / object volume: the paper-figure scen
 # ~0.15 r (measured: a cube 7.6 diameters wide at total fraction 0.62, a wall 2.4 diameters
 # thick at 0.58); the layer next to the surface holds fewer centres, so a thin object holds less.
 MAX_DEEP_FRACTION = 0.76
+MAX_TOTAL_FRACTION = 0.74  # sphere volume / object volume above the densest packing: never relaxes
+IMPOSSIBLE_OVER_CAP = 1.5  # refused above this multiple of max_elements; between 1 and it: a warning
 MIN_FRACTION = 0.15       # sparser: <= 4 springs per element and unbonded elements (measured)
 MIN_SPRINGS_PER_ELEMENT = 4.0   # mean; a relaxed fill of a solid has 8-13
 
@@ -175,9 +177,14 @@ def element_size(shape, elements=0, radius=0.0, fraction=None, check_fill=True):
     cap = _cap(bv, sd, r)
     if check_fill and n > cap:
         r_ok = r * (cap / n) ** (1.0 / 3.0)          # the cap grows a little as r shrinks: conservative
-        raise ValueError(f"impossible fill: {n} elements of radius {r:g} m (fraction {got:.0%} of the volume "
-                         f"{vol:.4g} m^3) cannot be relaxed inside the shape: at most {cap} elements of this "
-                         f"radius, or element_radius <= {r_ok:.4g} m for {n}")
+        msg = (f"{n} elements of radius {r:g} m (fraction {got:.0%} of the volume {vol:.4g} m^3) cannot be "
+               f"relaxed inside the shape: at most {cap} elements of this radius, or element_radius <= "
+               f"{r_ok:.4g} m for {n}")
+        # the cap is a measured estimate: just above it the relaxation ends with larger overlaps
+        # (a thin wall at the paper's density, Table 1's rows), far above it it never settles
+        if got > MAX_TOTAL_FRACTION or n > IMPOSSIBLE_OVER_CAP * cap:
+            raise ValueError("impossible fill: " + msg)
+        warnings.warn(f"dense fill, packed with overlaps: {msg}", stacklevel=2)
     if check_fill and got < MIN_FRACTION:
         raise ValueError(f"too sparse for a bonded solid: {n} elements of radius {r:g} m fill {got:.1%} of the "
                          f"volume {vol:.4g} m^3, less than {MIN_FRACTION:.0%}: use at least "

@@ -376,3 +376,15 @@ def test_sample_bunny_scene_is_listed_and_placed():
     # the ball flies along +y at the height of the bunny's body and meets it
     assert ball.velocity[1] > 0 and lo[2] < ball.center[2] < hi[2] and ball.center[1] < lo[1]
     assert s.contains([[ball.center[0], 0.0, ball.center[2]]])[0]
+
+
+def test_a_fill_just_above_the_estimate_is_packed_with_a_warning():
+    """Table 1's 256-element row (the paper's wall at the paper's density, r = 0.034 m) is above
+    max_elements but far from impossible: warned about, packed; 1.5x the estimate is refused."""
+    wall = Box([0, 0, 0.5], [0.5, 0.04, 0.5])
+    cap = packing.max_elements(wall, 0.034)
+    assert cap < 256 < packing.IMPOSSIBLE_OVER_CAP * cap
+    with pytest.warns(UserWarning, match=r"dense fill, packed with overlaps: 256 elements of radius 0.034 m"):
+        assert packing.element_size(wall, 256, 0.034) == (256, 0.034)
+    with pytest.raises(ValueError, match="impossible fill"):
+        packing.element_size(wall, int(packing.IMPOSSIBLE_OVER_CAP * cap) + 1, 0.034)

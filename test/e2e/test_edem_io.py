@@ -42,12 +42,14 @@ def test_spawn_service_and_pose_driven_impactor(ros_domain, tmp_path):
 
 
 def test_named_scene_takes_the_nodes_own_overrides(ros_domain, tmp_path):
-    """-p scene:=wall_ball -p wall.elements:=300: the override amends the named scene."""
+    """-p scene:=wall_ball -p wall.elements:=300 (and a radius that makes 300 a bonded solid): the
+    overrides amend the named scene."""
     import json
     edem = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "edem_node"
     report = tmp_path / "edem.json"
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
     res = subprocess.run(netns_cmd([str(edem), "--ros-args", "-p", "scene:=wall_ball", "-p", "wall.elements:=300",
+                                    "-p", "wall.element_radius:=0.03",
                                     "-p", "frames:=1", "-p", f"report_file:={report}"]),
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -42,7 +42,7 @@ def graph_script(lib: Path, params: Path, out: Path, prologue: str = "") -> str:
         node("dust_node", f'-p report_file:="{O}/dust.json"', "dust"), "U=$!",
         node("render_node", f'-p width:=320 -p height:=180 -p report_file:="{O}/render.json"', "render"), "N=$!",
         node("viz_node", f'-p report_file:="{O}/viz.json"', "viz"), "V=$!",
-        f'"{L}/edem_node" --ros-args --params-file "{P}" -p frames:={FRAMES} -p wall.elements:=256 -p report_file:="{O}/edem.json" '
+        f'"{L}/edem_node" --ros-args --params-file "{P}" -p frames:={FRAMES} -p wall.elements:=256 -p wall.element_radius:=0.03 -p report_file:="{O}/edem.json" '
         f'> "{O}/edem.log" 2>&1; echo "EDEM_RC=$?"',
         "sleep 1",
         "for p in $V $N $U $D; do kill -INT $p; done; for p in $V $N $U $D; do wait $p; echo \"RC $p=$?\"; done",
