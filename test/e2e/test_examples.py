@@ -128,7 +128,8 @@ def subscribers_script(examples, out: Path, body: str) -> str:
         f'PYTHONPATH="{examples["pythonpath"]}:$PYTHONPATH" "{sys.executable}" -u "{examples["py"]}/damage_summary" '
         f'> "{out}/summary.txt" 2>&1 & S=$!',
         f'"{examples["c"]}" > "{out}/c.txt" 2>&1 & C=$!',
-        f'for i in $(seq 300); do grep -q LISTENING "{out}/c.txt" && break; sleep 0.1; done',
+        f'for i in $(seq 600); do grep -q LISTENING "{out}/c.txt" && grep -q LISTENING "{out}/summary.txt" '
+        f'&& break; sleep 0.1; done',
         "sleep 2",            # discovery: the player / edem_node should see both subscriptions
         body,
         "sleep 1; kill -INT $S $C; wait $S; echo \"SUMMARY_RC=$?\"; wait $C; echo \"C_RC=$?\"",

@@ -40,6 +40,9 @@ class DamageSummary(Node):
         self.create_subscription(ElementGeometry, "/edem/element_geometry", self.on_geometry, LATCHED)
         self.create_subscription(ElementFractures, "/edem/element_fractures", self.on_fractures, EVENTS)
         self.create_subscription(SpringBreaks, "/edem/spring_breaks", self.on_breaks, EVENTS)
+        # events are volatile: a publisher that starts before discovery has matched us loses them
+        # for us, so say when we listen (scripts wait for this line)
+        print("LISTENING /edem/element_fractures /edem/spring_breaks", flush=True)
 
     def on_geometry(self, msg):
         # re-sent after a spawn (a new object): the ids of the earlier objects stay the same
