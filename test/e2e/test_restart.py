@@ -32,7 +32,7 @@ def _run(out, domain, kill=None, kill_at=20):
                 break
             assert time.monotonic() - t0 < 300, "".join(seen)
         k = subprocess.run(["pkill", "-KILL", "-f", f"__node:={kill}.*{out}"], capture_output=True)
-        assert k.returncode == 0, f"no {kill} process to kill"
+        assert k.returncode == 0, f"no {kill} process to kill; dsim printed:\n" + "".join(seen[-30:])
     rest, err = p.communicate(timeout=300)
     assert p.returncode == 0, "".join(seen) + rest + err
     return json.loads((out / "summary.json").read_text()), "".join(seen) + rest
