@@ -67,6 +67,7 @@ from destruction_sim.bag.reader import BagReader
 from destruction_sim.bag.rosbag2 import BagError, type_hash_from_share
 from destruction_sim.nodes.bag_recorder import _strings, import_type
 from destruction_sim.nodes.common import Lockstep, ParameterError, declare, teardown_watchdog
+from destruction_sim.nodes.lockstep import matching_view
 from destruction_sim.nodes.qos import MAX_LOCKSTEP_WINDOW
 
 __all__ = ["BagPlayer", "main", "playback_qos"]
@@ -92,17 +93,6 @@ def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
         q.durability = DurabilityPolicy.TRANSIENT_LOCAL
         q.depth = max(1, min(int(count) or 1, depth))
     return q
-
-
-def _qos_compatible(offered: QoSProfile, requested) -> bool:
-    """Can a publisher with ``offered`` match a subscription with ``requested`` (reliability
-    and durability, the two our topics differ in)?"""
-    if requested.reliability == ReliabilityPolicy.RELIABLE and offered.reliability == ReliabilityPolicy.BEST_EFFORT:
-        return False
-    if (requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
-            and offered.durability == DurabilityPolicy.VOLATILE):
-        return False
-    return True
 
 
 class _Stop(Exception):
@@ -320,18 +310,10 @@ class BagPlayer(Node):
     def _matching_view(self) -> dict[str, tuple[int, int]]:
         """{played topic: (subscriptions discovery shows there that our publisher can match,
         subscriptions it matched)}."""
-        me = self.get_fully_qualified_name()
         pubs = dict(self.pubs)
         if self.clock_pub is not None:
             pubs[CLOCK_TOPIC] = self.clock_pub
-        view = {}
-        for name, pub in pubs.items():
-            seen = 0
-            for i in self.get_subscriptions_info_by_topic(pub.topic_name):
-                if f"{i.node_namespace.rstrip('/')}/{i.node_name}" != me and _qos_compatible(pub.qos_profile, i.qos_profile):
-                    seen += 1
-            view[name] = (seen, pub.get_subscription_count())
-        return view
+        return matching_view(self, pubs)
 
     def _wait_for_matched(self) -> None:
         """Before the first message: every played topic matched every subscription discovery

@@ -21,6 +21,7 @@ from typing import Callable, Iterable
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from destruction_sim_msgs.msg import FrameAck
 
@@ -461,3 +462,27 @@ def steady_clock():
     discovery, flushing) must run on steady time or the graph never starts.
     """
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def qos_compatible(offered, requested) -> bool:
+    """Can a publisher with ``offered`` QoS match a subscription with ``requested`` (reliability
+    and durability, the two our topics differ in)?"""
+    if requested.reliability == ReliabilityPolicy.RELIABLE and offered.reliability == ReliabilityPolicy.BEST_EFFORT:
+        return False
+    if (requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            and offered.durability == DurabilityPolicy.VOLATILE):
+        return False
+    return True
+
+
+def matching_view(node: Node, publishers: dict) -> dict[str, tuple[int, int]]:
+    """{name: (subscriptions discovery shows on that publisher's topic that it can match,
+    subscriptions it has matched)} for ``publishers`` {name: rclpy publisher} of ``node``."""
+    me = node.get_fully_qualified_name()
+    view = {}
+    for name, pub in publishers.items():
+        seen = sum(1 for i in node.get_subscriptions_info_by_topic(pub.topic_name)
+                   if f"{i.node_namespace.rstrip('/')}/{i.node_name}" != me
+                   and qos_compatible(pub.qos_profile, i.qos_profile))
+        view[name] = (seen, pub.get_subscription_count())
+    return view
