@@ -55,7 +55,7 @@ from destruction_sim.core.params import ConfigError, flatten
 from destruction_sim.core.scene_files import resolve_scene
 from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
-from .lockstep import Lockstep, matching_view
+from .lockstep import Lockstep
 from .params import ParameterError, declare, overrides
 from .repeated_impact import PARAMS as REPEATED_IMPACT_PARAMS
 from .repeated_impact import RepeatedImpact
@@ -66,12 +66,6 @@ NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_
                "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin",
                "use_sim_time") + REPEATED_IMPACT_PARAMS
 
-
-# frame 0 waits until the event topics matched every subscription discovery shows (settled this
-# long, at most EVENT_MATCH_LIMIT_S): a subscriber started before edem_node (a user's program)
-# would otherwise lose the first frames' events, which are volatile
-EVENT_MATCH_SETTLE_S = 0.5
-EVENT_MATCH_LIMIT_S = 5.0
 
 SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
 
@@ -168,7 +162,6 @@ class EdemNode(Node):
         self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"),
                                  open_join=True, join_wait_s=self.join_wait)
         self._told_waiting = 0.0
-        self._match_view, self._match_since = None, 0.0
         self._spawn_times: list[float] = []
         self._pose_target = None
         self._last_pose = None
@@ -306,20 +299,6 @@ class EdemNode(Node):
         return None
 
     # ------------------------------------------------------------------ frames
-    def _events_matched(self, now: float) -> bool:
-        """Frame 0 only: have the event publishers matched every subscription discovery shows,
-        unchanged for EVENT_MATCH_SETTLE_S (at most EVENT_MATCH_LIMIT_S after READY)?"""
-        view = matching_view(self, {"/edem/spring_breaks": self.pub_breaks,
-                                    "/edem/element_fractures": self.pub_frac})
-        if view != self._match_view:
-            self._match_view, self._match_since = view, now
-        settled = all(m >= s for s, m in view.values()) and now - self._match_since >= EVENT_MATCH_SETTLE_S
-        if not settled and now - self.t_ready > EVENT_MATCH_LIMIT_S:
-            self.get_logger().warning("event topics not matched by every subscription after "
-                                      f"{EVENT_MATCH_LIMIT_S:g} s ({view}); frame 0 goes out anyway")
-            settled = True
-        return settled
-
     def tick(self) -> float:
         """Do what can be done now; return how long the caller may wait for input."""
         if self.done:
@@ -340,8 +319,6 @@ class EdemNode(Node):
                 self.get_logger().info(f"offline lockstep: frame 0 goes out; consumers {got}")
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
-        if self.frame == 0 and not self._events_matched(now):
-            return 0.02
         if self.lockstep.rejoin_pending is not None:
             # a consumer came back (restarted): hold the next frame until its endpoints have
             # matched (Lockstep.rejoin_settled), then give it what it missed that it cannot
