@@ -12,7 +12,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from render_scenes import wall  # noqa: E402
 
 moderngl = pytest.importorskip("moderngl")
 
@@ -24,19 +23,7 @@ from destruction_sim.render.video import write_png  # noqa: E402
 TOL_FRACTION, TOL_LEVEL, TOL_MEAN = 0.01, 24, 1.5
 
 
-@pytest.fixture(scope="module")
-def ctx():
-    try:
-        c = moderngl.create_standalone_context(backend="egl")
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"no EGL context: {e}")
-    yield c
-    c.release()
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return wall(n=48, seed=1)
+from test_renderer import ctx, scene  # noqa: E402,F401  (the same GL context and wall fixtures)
 
 
 def frame_inputs(g, sp, seed=2):
