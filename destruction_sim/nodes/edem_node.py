@@ -312,11 +312,19 @@ class EdemNode(Node):
                 self._told_waiting = now
                 self.get_logger().info(f"offline lockstep: waiting for READY from {', '.join(self.lockstep.missing())}")
             return 0.05
+        if self.t_ready is None and not self.lockstep.start_matched():
+            if now - self._told_waiting > 5.0:
+                self._told_waiting = now
+                self.get_logger().info("offline lockstep: waiting for the consumers' endpoints to match ("
+                                       + "; ".join(f"{c}: {m}" for c in self.lockstep.consumers
+                                                   for m in self.lockstep.unmatched(c)) + ")")
+            return 0.05
         if self.t_ready is None:
             self.t_ready = now
             if self.mode == "offline":
                 got = ", ".join(self.lockstep.consumers) or "none (nothing said READY: running free)"
-                self.get_logger().info(f"offline lockstep: frame 0 goes out; consumers {got}")
+                self.get_logger().info(f"offline lockstep: frame 0 goes out; consumers {got} (endpoints matched "
+                                       f"{self.lockstep.start_match_wait_s:.2f} s after READY)")
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
         if self.lockstep.rejoin_pending is not None:
@@ -424,7 +432,9 @@ class EdemNode(Node):
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
                 "rejected": dict(self.rejected), "mode": self.mode,
-                "rejoins": list(self.lockstep.rejoins), "impacts": self.repeated.launches}
+                "rejoins": list(self.lockstep.rejoins), "start_unmatched": list(self.lockstep.start_unmatched),
+                "start_match_wait_s": round(self.lockstep.start_match_wait_s, 3),
+                "impacts": self.repeated.launches}
 
     def close(self) -> None:
         write_report(self.report_file, self.report())

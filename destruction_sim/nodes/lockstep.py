@@ -131,6 +131,7 @@ def parse_match_report(text: str) -> dict[tuple[str, str], int] | None:
 REJOIN_MARGIN_S = 0.5       # s after a rejoiner's endpoints matched, for the far side of each match
 REJOIN_MATCH_LIMIT_S = 30.0  # s a rejoin waits for matching at most; then it goes on with a warning
 REJOIN_STALL_S = 20.0        # s without any ack after a rejoin before the stalled consumer is skipped
+START_MATCH_LIMIT_S = 30.0   # s frame 0 waits at most for the consumers' endpoints to match
 
 
 class Lockstep:
@@ -205,6 +206,9 @@ class Lockstep:
         self._last_check = 0.0
         self._settled_unhandled = False         # settled, not yet cleared by the producer (rejoin_pending)
         self._probation: dict | None = None      # after a rejoin: {frame, min, t} (see _check_stall)
+        self._start_t0: float | None = None      # start_matched: when it was first asked
+        self.start_unmatched: list[str] = []     # what had not matched when frame 0 went anyway
+        self.start_match_wait_s = 0.0            # how long start_matched held frame 0
         self.sub = node.create_subscription(FrameAck, ACK_TOPIC, self._on_ack, qos_for("event"))
 
     def _on_ack(self, msg: FrameAck) -> None:
@@ -357,6 +361,29 @@ class Lockstep:
             if now - self._t_changed < self.join_wait_s:
                 return False
         return not self.missing()
+
+    def start_matched(self) -> bool:
+        """Frame 0 may go out (asked once ``all_ready()``): every consumer's endpoints, as
+        its last READY reports them, matched their peers (``unmatched``), as after a rejoin.
+        READY only says a node's endpoints exist; a consumer's input published by another
+        consumer before the two matched is lost to a volatile reader (dust_node's frame 0
+        grid to render_node), and that consumer never acks frame 0. After
+        START_MATCH_LIMIT_S frame 0 goes anyway, with a warning and ``start_unmatched``."""
+        if not self.enabled:
+            return True
+        now = time.monotonic()
+        if self._start_t0 is None:
+            self._start_t0 = now
+        missing = [f"{c}: {m}" for c in self.consumers for m in self.unmatched(c)]
+        self.start_match_wait_s = now - self._start_t0
+        if not missing:
+            return True
+        if now - self._start_t0 <= START_MATCH_LIMIT_S:
+            return False
+        self.start_unmatched = missing
+        self.node.get_logger().warning(f"consumers' endpoints not matched {START_MATCH_LIMIT_S:.0f} s after READY "
+                                       f"({'; '.join(missing)}); frame 0 goes anyway: the lockstep may stall")
+        return True
 
     def missing(self) -> list[str]:
         out = [c for c in self.consumers if c not in self.ready]

@@ -211,7 +211,16 @@ class RenderNode(Node):
                 "image_bytes_mean": self.image_bytes / n,
                 "video": self.video if self.writer is not None else "",
                 "video_fps": self.video_fps, "slow_motion": self.slow_motion,
-                "published": dict(self.counts)}
+                "published": dict(self.counts), "incomplete": self.incomplete()}
+
+    def incomplete(self) -> dict[str, list[str]]:
+        """{frame: the inputs it still lacks} for frames not drawn (a stalled lockstep's why)."""
+        need = ["states"] + (["debris"] if self.with_debris else []) + (["dust"] if self.with_dust else [])
+        out = {str(f): [k for k in need if k not in parts] for f, parts in sorted(self.pending.items())}
+        out.update({str(f): [f"{BREAKS} events"] for f, _m, _e in self.gate.markers})
+        if self._waiting:
+            out["geometry"] = [f"{len(self._waiting)} frames wait for /edem/element_geometry"]
+        return out
 
     def close(self) -> None:
         if self.writer is not None:
@@ -219,7 +228,10 @@ class RenderNode(Node):
         if self.sheet and self.keep:
             idx = key_frame_indices(len(self.keep), 8)
             write_png(self.sheet, contact_sheet([self.keep[i] for i in idx], columns=4))
-        write_report(self.report_file, self.report())
+        rep = self.report()
+        if rep["incomplete"]:
+            self.get_logger().warning(f"frames never complete (inputs missing): {rep['incomplete']}")
+        write_report(self.report_file, rep)
         self.drawer.release()
 
 

@@ -97,3 +97,50 @@ def test_named_consumers_ignore_strangers(clock):
     assert "/viz_node" not in ls.acked and not ls.all_ready()
     ls._on_ack(_ack("READY", "/debris_node"))
     assert ls.all_ready()
+
+
+class GraphNode(FakeNode):
+    """FakeNode with endpoints on the graph's topics: {topic: [node names]}."""
+
+    def __init__(self, pubs, subs):
+        super().__init__()
+        self.pubs, self.subs = pubs, subs
+
+    def get_publishers_info_by_topic(self, topic):
+        if topic == lockstep.ACK_TOPIC:
+            return super().get_publishers_info_by_topic(topic)
+        return [SimpleNamespace(node_namespace="/", node_name=n) for n in self.pubs.get(topic, [])]
+
+    def get_subscriptions_info_by_topic(self, topic):
+        return [SimpleNamespace(node_namespace="/", node_name=n) for n in self.subs.get(topic, [])]
+
+
+def _ready(node, report):
+    m = _ack("READY", node)
+    m.header.frame_id = report
+    return m
+
+
+def test_frame_0_waits_until_the_consumers_endpoints_matched_each_other(clock):
+    """READY says a node's endpoints exist, not that they matched: dust_node's frame-0 grid
+    sent before render_node's subscription matched is lost, and render_node never acks."""
+    node = GraphNode(pubs={"/dust/grid": ["dust_node"]}, subs={"/dust/grid": ["render_node", "bag_recorder"]})
+    ls = lockstep.Lockstep(node, ["/dust_node", "/render_node"], window=2)
+    ls._on_ack(_ready("/dust_node", "matched w:/dust/grid=1"))        # the recorder only, so far
+    ls._on_ack(_ready("/render_node", "matched r:/dust/grid=1"))
+    assert ls.all_ready() and not ls.start_matched()
+    assert ls.unmatched("/dust_node") == ["/dust/grid: its publisher matched 1 of 2 subscriptions"]
+    clock.t += 1.0
+    ls._on_ack(_ready("/dust_node", "matched w:/dust/grid=2"))
+    assert ls.start_matched() and ls.start_unmatched == []
+
+
+def test_frame_0_goes_with_a_warning_when_endpoints_never_match(clock):
+    node = GraphNode(pubs={"/dust/grid": ["dust_node"]}, subs={"/dust/grid": ["render_node"]})
+    ls = lockstep.Lockstep(node, ["/render_node"], window=2)
+    ls._on_ack(_ready("/render_node", "matched r:/dust/grid=0"))       # e.g. a QoS mismatch
+    assert not ls.start_matched()
+    clock.t += lockstep.START_MATCH_LIMIT_S + 0.1
+    assert ls.start_matched()
+    assert ls.start_unmatched == ["/render_node: /dust/grid: its subscription matched 0 of 1 publishers"]
+    assert any("frame 0 goes anyway" in s for s in node.lines)
