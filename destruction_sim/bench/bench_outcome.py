@@ -18,8 +18,8 @@ Variants (``VARIANTS``): a name, a change of the scene config before the build a
 change of the built EdemSim after it. ``half_dt`` (the reference at half the step, to show
 the reference has converged), ``double_dt`` (2 dt, for the critical step of
 core.edem.critical_dt), ``threads1`` / ``threads2``, ``fused`` / ``unfused``
-(fuse_passes on / off; results bit-identical to the reference by design). A new loop
-(e.g. sleeping elements) is one more entry.
+(fuse_passes on / off; results bit-identical to the reference by design), ``sleep`` /
+``nosleep`` (sleeping elements on / off, whatever the scene's ``sleep`` key says).
 """
 from __future__ import annotations
 
@@ -74,8 +74,14 @@ def _fuse(on):
     return setup
 
 
+def _sleep(on):
+    def setup(sim):
+        sim.sleep = on
+    return setup
+
+
 VARIANTS = {
-    "reference": Variant("reference", description="full integration at the scene's dt"),
+    "reference": Variant("reference", setup=_sleep(False), description="full integration at the scene's dt"),
     "half_dt": Variant("half_dt", configure=_with_dt(0.5), description="the reference at dt / 2"),
     "double_dt": Variant("double_dt", configure=_with_dt(2.0, stability_safety=1.0),
                          description="the reference at 2 dt (EdemSim's stability_safety raised to 1 to allow it)"),
@@ -83,6 +89,8 @@ VARIANTS = {
     "threads2": Variant("threads2", configure=_with(threads=2), description="EDEM on 2 threads"),
     "fused": Variant("fused", setup=_fuse(True), description="fuse_passes on"),
     "unfused": Variant("unfused", setup=_fuse(False), description="fuse_passes off"),
+    "sleep": Variant("sleep", setup=_sleep(True), description="sleeping elements on (core/edem/activity.py)"),
+    "nosleep": Variant("nosleep", setup=_sleep(False), description="sleeping elements off"),
 }
 
 

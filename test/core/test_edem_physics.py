@@ -945,18 +945,20 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     assert row.ctypes.data % 64 == 0
     stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
     broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
+    awake, live = np.ones(s.n_elements, np.uint8), np.zeros(0, np.int64)     # no sleeping
     nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
-                       broke, 1)
+                       broke, awake, live, 1)
     # shared among more threads (chunks of the springs claimed at run time; more shares
     # than numba threads run one after the other): the same output, bit for bit
     for nth in (2, 3, 7):
         out = (K.aligned_rows(s.n_springs), np.zeros(s.n_springs), np.zeros(s.n_springs), np.zeros_like(broke))
-        assert K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, *out, nth) == nb
+        assert K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, *out, awake, live,
+                             nth) == nb
         for x, y in zip(out, (row, stretch, angle, broke)):
             np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="nth"):
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
-                      broke, 0)
+                      broke, awake, live, 0)
     force, torque, energy, cause, st_ref, ang_ref = _spring_rows_reference(s, mat, obj)
     assert len(set(obj[s.pairs[:, 0]])) == 2
     on = s.intact.astype(bool)
@@ -983,7 +985,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         st2, an2 = np.zeros(m), np.zeros(m)
         br2 = np.zeros(-(-m // 8) * 8, np.uint8)
         nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends[:m], geom[:m], obj, obj_const, it, rows[:m],
-                            st2, an2, br2, 1)
+                            st2, an2, br2, awake, live, 1)
         on2 = it.astype(bool)
         act2 = on2 & (cause[:m] == 0)
         assert nb2 == np.count_nonzero(cause[:m][on2])
@@ -1009,13 +1011,14 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     def element_pass(nth, po, vo, qo, oo, w_out, frac):
         return K.element_pass(B.Loads(dt, 0.0, 0.0, 0.0, 0.0, np.zeros((n, 3)), sim._mat),
                               B.Elements(s.pos, s.vel, s.quat, s.omega, s.radius, s.mass, s.inertia, s.object_id,
-                                         s.active, s.small, s.edem),
+                                         s.active, s.small, s.edem, np.ones(n, np.uint8), np.zeros(-(-n // 8) * 8, np.uint8)),
                               B.Kinematics(s.kinematic, s.kin_body, s.kin_local, s.kin_pose),
                               B.SpringSide(s.sp_ptr, code, row, frac, s.sp_ptr),
                               B.Candidates(np.zeros(n, np.int64), 1, np.zeros(n + 1, np.int64)),
                               B.Bodies(np.zeros(0, np.int64), np.zeros(0, np.int8), z3, z3),
                               B.Polygons(z3, np.zeros(0), np.zeros(1, np.int64), z3, z3),
-                              B.ElementOut(po, vo, qo, oo, s.pos.copy(), np.zeros(n), w_out, frac), 1.0, False, nth)
+                              B.ElementOut(po, vo, qo, oo, s.pos.copy(), np.zeros(n), w_out, frac), 1.0, False,
+                              np.zeros(0, np.int64), nth)
 
     element_pass(1, po, vo, qo, oo, w_out, frac)
     for nth in (2, 5):      # the elements shared among more threads: the same, bit for bit

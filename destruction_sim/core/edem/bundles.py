@@ -9,7 +9,8 @@ from __future__ import annotations
 from collections import namedtuple
 
 #: the element state the passes read, and what they need of each element
-Elements = namedtuple("Elements", "pos vel quat omega radius mass inertia obj active small edem")
+#: (awake: activity.py's flags, 1 for every element with sleeping off; wake: requests the passes write)
+Elements = namedtuple("Elements", "pos vel quat omega radius mass inertia obj active small edem awake wake")
 #: kinematic EDEM bodies: flag per element, body row, centre in the body, body poses at the end of the substep
 Kinematics = namedtuple("Kinematics", "kinematic kin_body kin_local kin_next")
 #: the element pass's side of the pore springs (sp_broke, sp_other: the pairs of springs
@@ -43,5 +44,11 @@ DriverSprings = namedtuple("DriverSprings", "pairs intact sp_ptr sp_idx sp_sign 
 #: the candidate lists and grid kept from call to call, and the scratch of their builds
 DriverLists = namedtuple("DriverLists", "lists_i lists_f counts nbr_idx pos_ref disp2 use intact_ref cell_start "
                                         "cell_elems elem_cell marks")
+#: sleeping (activity.py): settle (substeps quiet before sleeping; 0: sleeping off), the flags and requests, quiet time, sleep speed, the
+#: boundary springs (list, membership, stretch when entered), live counts per element and spring
+#: chunk, the elements flagged 2, counters
+Activity = namedtuple("Activity", "settle awake wake quiet v_sleep bnd bnd_in bnd_ref el_live sp_live just stats")
+#: what activity.py reads of the springs
+ActSprings = namedtuple("ActSprings", "ends intact sp_ptr sp_idx sp_other obj mat sp_row")
 #: the growable event buffers: spring breaks (int, real), element fractures (int, real), fracture scratch
 DriverEvents = namedtuple("DriverEvents", "ev_b_int ev_b_real ev_f_int ev_f_real w_buf frac_buf")

@@ -20,6 +20,9 @@ from .materials import C_B, K_P, R_DUST
 from .neighbours import REFRESH_FRACTION, _grid, _row_append, local_refresh, nbr_build, verify_candidates
 from .bundles import Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
+from .activity import (S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary, settle_copies, sleep_check,
+                       sweep_wake, wake_near_breaks)
+from .bundles import ActSprings
 from .scheduler import FUSE_ELEMENTS
 
 
@@ -50,7 +53,7 @@ def _grow2(a, n):
 
 
 @njit(cache=True)
-def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, lists, events):
+def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, lists, events, act):
     """Run up to nsteps substeps from substep number step0. The arrays come in the
     bundles of bundles.py: loads (Loads), opts (DriverOptions), state (DriverState), springs
     (DriverSprings), bodies (Bodies), polys (Polygons), lists (DriverLists), events
@@ -97,6 +100,13 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     substep).
     Kinematic EDEM bodies: kin_pose (K, 13) is advanced in place by their set velocities.
     nth: the number of threads of the spring and element passes (numba.get_num_threads()).
+    act (Activity): sleeping elements (activity.py). With act.settle > 0, after each
+    substep: the copies of the elements that fell asleep settle, the neighbours of broken
+    springs and the elements touched while asleep wake, the half-asleep springs are
+    checked; every SLEEP_CHECK_STEPS substeps the large bodies' sweeps wake what they may
+    reach and the quiet elements fall asleep. It needs fz_lo empty (no fused_pass: its
+    chunks are not the live counts'). With act.settle == 0, act.awake all 1 and
+    act.el_live, act.sp_live empty, the passes compute what they compute without it.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
     n_fused (substeps run by fused_pass), nbr_idx, cell_start) with status 0 ok, 1 non-finite state.
     (~240 lines: the substep loop as one piece; it is rewritten by the activity-driven
@@ -111,6 +121,22 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     lists_i, lists_f, counts, nbr_idx, pos_ref, disp2, use, intact_ref, cell_start, cell_elems, elem_cell, marks = lists
     ev_b_int, ev_b_real, ev_f_int, ev_f_real, w_buf, frac_buf = events
     n = pos.shape[0]
+    sleep = act.settle > 0
+    awake, wake = act.awake, act.wake
+    if awake.shape[0] != n or wake.shape[0] < n or wake.shape[0] % 8 != 0:
+        raise ValueError("run_substeps: act.awake needs one flag per element, act.wake as many padded to a multiple of 8")
+    if sleep and fz_lo.shape[0] > 0:
+        raise ValueError("run_substeps: sleeping (act.settle > 0) runs without fused_pass: give no fuse plan")
+    aspr = ActSprings(sp_ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row)
+    g_abs = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if sleep:
+        for i in range(n):      # an applied force wakes (such elements do not sleep)
+            if awake[i] != 1 and (ext_force[i, 0] != 0.0 or ext_force[i, 1] != 0.0 or ext_force[i, 2] != 0.0):
+                wake[i] = 1
+        apply_wakes(act, aspr, S_WAKE_CONTACT)
+        sweep_wake(act, aspr, pos, vel, radius, active, small, large_idx, rmax_small + skin,
+                   2 * SLEEP_CHECK_STEPS * dt, g_abs)
+    nb_seen = 0
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")
     if (sp_geom.shape[0] != pairs.shape[0] or sp_ends.shape[0] != pairs.shape[0]
@@ -188,7 +214,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             # pore springs and element forces and integration in one sweep, with the
             # fracture test (eq. 3-4) on the start-of-step energies
             nb, nf, n_new = fused_pass(loads, Elements(pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                                                       small, edem),
+                                                       small, edem, awake, wake),
                                        Kinematics(kinematic, kin_body, kin_local, kin_next),
                                        SpringSide(sp_ptr, sp_code, sp_row, sp_broke, sp_other),
                                        SpringRows(sp_ends, sp_geom, obj_const, intact, sp_row, sp_stretch, sp_angle,
@@ -199,7 +225,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         else:
             # pore springs: stretch, break, force, energy
             nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
-                             sp_angle, sp_broke, nth)
+                             sp_angle, sp_broke, awake, act.sp_live, nth)
         # springs broken by stretch/rotation: record and apply in one pass
         if nb > 0:
             nb_tot, rebuild, ev_b_int, ev_b_real = _apply_breaks(
@@ -251,12 +277,12 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         while True:
             if redo:
                 nf, n_new = element_pass(loads, Elements(pos, vel, quat, omega, radius, mass, inertia, obj, active,
-                                                         small, edem),
+                                                         small, edem, awake, wake),
                                          Kinematics(kinematic, kin_body, kin_local, kin_next),
                                          SpringSide(sp_ptr, sp_code, sp_row, sp_broke, sp_other),
                                          Candidates(counts, nbr_stride, nbr_idx), bodies, polys,
                                          ElementOut(pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_buf, frac_buf),
-                                         half_skin2, detect, nth)
+                                         half_skin2, detect, act.el_live, nth)
             redo = True
             if nf == 0:
                 break
@@ -270,7 +296,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
                                                             (obj, pos, quat), mat, nb_tot, (ev_b_int, ev_b_real))
             detect = False
         n_moved = n_new
-        large_pass(loads, Elements(pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem), kinematic,
+        large_pass(loads, Elements(pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake),
+                   kinematic,
                    (lo, h, dims, cell_start, cell_elems), rmax_small + skin, bodies, polys,
                    (pos_o, vel_o, quat_o, omega_o))
         pos, pos_o = pos_o, pos
@@ -279,6 +306,17 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         omega, omega_o = omega_o, omega
         kin_pose[:] = kin_next
         done += 1
+        if sleep:
+            settle_copies(act)
+            if nb_tot > nb_seen:
+                wake_near_breaks(act, aspr, ev_b_int, nb_seen, nb_tot)
+                nb_seen = nb_tot
+            apply_wakes(act, aspr, S_WAKE_CONTACT)
+            check_boundary(act, aspr, sp_geom)
+            if (step0 + st + 1) % SLEEP_CHECK_STEPS == 0:
+                sweep_wake(act, aspr, pos, vel, radius, active, small, large_idx, rmax_small + skin,
+                           2 * SLEEP_CHECK_STEPS * dt, g_abs)
+                sleep_check(act, aspr, (vel, omega, radius, active, ext_force))
     if status == 0 and not rebuild:
         lists_i[0] = 1
         lists_i[1] = nbr_stride

@@ -5,9 +5,9 @@ map is in the package docstring, ``destruction_sim/core/edem/__init__.py``)."""
 
 from __future__ import annotations
 
-from . import bundles, contacts, driver, intrinsics, laws, materials, neighbours, passes, scheduler, springs
+from . import activity, bundles, contacts, driver, intrinsics, laws, materials, neighbours, passes, scheduler, springs
 
-_HOMES = (materials, bundles, intrinsics, laws, contacts, neighbours, springs, scheduler, passes, driver)
+_HOMES = (materials, bundles, intrinsics, laws, contacts, neighbours, springs, scheduler, passes, driver, activity)
 
 
 def _export(mods):

@@ -34,15 +34,20 @@ def _spring_blocks(s_lo, s_hi, st, rows, brk, mark):
     st: (pos, vel, quat, omega, obj); rows: bundles.SpringRows. With mark,
     brk[a] = brk[b] = 1 for the ends of every spring that breaks (fused_pass).
     Returns the number that break."""
-    pos, vel, quat, omega, obj = st
+    pos, vel, quat, omega, obj, awake, sleep = st
     ends, geom, obj_const, intact, sp_row, stretch, angle, broke = rows
     nb = 0
     for s0 in range(s_lo, s_hi, SPRING_LANES):
         nv = min(SPRING_LANES, s_hi - s0)
         any_intact = 0
+        live = 0
         for k in range(nv):
             broke[s0 + k] = 0
             any_intact |= intact[s0 + k]
+            if sleep and (awake[ends[s0 + k, 0]] == 1 or awake[ends[s0 + k, 1]] == 1):
+                live = 1
+        if sleep and live == 0:      # both ends of each asleep: the rows stay as they are
+            continue
         if any_intact == 0:         # a block with no intact spring (broken parts): rows 0
             for k in range(nv):
                 for c in range(8):
@@ -65,7 +70,8 @@ def _spring_blocks(s_lo, s_hi, st, rows, brk, mark):
 
 
 @njit(cache=True, parallel=True)
-def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, nth):
+def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, awake,
+                sp_live, nth):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -92,7 +98,10 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     what one does.
     Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), obj (n,) int32 and, from
     spring_constants, ends (S, 2) int32, geom (S, 4), obj_const (n_objects, 4); intact (S,)
-    uint8, sp_row (S, 8). nth: the number of threads to share the springs among (the
+    uint8, sp_row (S, 8). Sleeping (activity.py), when sp_live (one count per chunk of
+    activity.SPRING_CHUNK springs) is not empty: a chunk whose count is 0 is skipped, a
+    block of SPRING_LANES springs none of which has an awake end (awake[e] == 1) keeps
+    its rows; with sp_live empty, awake is not read. nth: the number of threads to share the springs among (the
     caller's numba.get_num_threads(); see "load balance" above: the results do not depend
     on it). Returns the number of springs that break."""
     if pos.shape[1] != 3 or vel.shape[1] != 3 or omega.shape[1] != 3 or quat.shape[1] != 4:
@@ -108,7 +117,10 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
         raise ValueError("spring_pass: nth (the number of threads) must be at least 1")
     nch = (S + BALANCE_SPRING_BLOCKS * SPRING_LANES - 1) // (BALANCE_SPRING_BLOCKS * SPRING_LANES)
     ctr = _shares(nch, nth)
-    st = (pos, vel, quat, omega, obj)
+    sleep = sp_live.shape[0] > 0
+    if sleep and (sp_live.shape[0] != nch or awake.shape[0] != pos.shape[0]):
+        raise ValueError("spring_pass: sp_live needs one count per chunk of springs and awake one flag per element")
+    st = (pos, vel, quat, omega, obj, awake, sleep)
     rows = (ends, geom, obj_const, intact, sp_row, stretch, angle, broke)    # as bundles.SpringRows
     for t in prange(nth):
         nb_t = 0
@@ -116,6 +128,8 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
+            if sleep and sp_live[ch] == 0:
+                continue
             s_lo = ch * BALANCE_SPRING_BLOCKS * SPRING_LANES
             nb_t += _spring_blocks(s_lo, min(s_lo + BALANCE_SPRING_BLOCKS * SPRING_LANES, S), st, rows, broke, False)
         ctr[PART_STRIDE * t + 1] = nb_t
@@ -169,7 +183,7 @@ def _candidate_contacts(i, si, ncand, elems, mat, cand):
     candidate row, summed in row order into two sums: (f1, t1) from elements of its own
     object, (f2, t2) from other objects (element_pass adds them at their places in the
     order of Sect. 4.1). si: i as a signed index."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     nbr_cnt, nbr_stride, nbr_idx = cand
     oi = obj[i]
     ri = radius[i]
@@ -203,6 +217,8 @@ def _candidate_contacts(i, si, ncand, elems, mat, cand):
         r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
         if not r[0]:
             continue
+        if awake[j] != 1:
+            wake[j] = 1             # touched by an awake element: it wakes after the substep
         if oj == oi:
             f1x += r[1]
             f1y += r[2]
@@ -226,7 +242,7 @@ def _integrate_chunk(c0, nk, fb, dt, lin_damp, half_skin2, elems, outs):
     (column 7): four at a call of _integrate4, the chunk's last nk % 4 and any lane off
     the common quaternion path by the scalar code (bit for bit the same step). Returns
     how many moved more than sqrt(half_skin2)."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_out, frac = outs
     n_mv = 0
     kk = 0
@@ -262,7 +278,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
     n_moved) of the chunk. The sums of one element stay in this loop body, in the order
     of element_pass's docstring, so that they read in that order."""
     dt, gx, gy, gz, lin_damp, ext_force, mat = loads
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     kinematic = kin.kinematic
     sp_ptr, sp_code, sp_row, sp_broke, sp_other = springs
     nbr_cnt, nbr_stride, nbr_idx = cand
@@ -292,6 +308,15 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
                 omega_o[i, c] = omega[i, c]
             for c in range(4):
                 quat_o[i, c] = quat[i, c]
+            continue
+        if awake[i] != 1:
+            if awake[i] == 2:       # fell asleep after the last substep: copied once
+                for c in range(3):
+                    pos_o[i, c] = pos[i, c]
+                    vel_o[i, c] = vel[i, c]
+                    omega_o[i, c] = omega[i, c]
+                for c in range(4):
+                    quat_o[i, c] = quat[i, c]
             continue
         if kinematic[i]:
             moved += _kinematic_element(i, kin, outs, half_skin2)
@@ -375,7 +400,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
 
 
 @njit(cache=True, parallel=True)
-def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_skin2, detect, nth):
+def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_skin2, detect, el_live, nth):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -408,6 +433,9 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
     nth: the number of threads to share the elements among, as in spring_pass.
+    Sleeping (activity.py): an element with awake[i] != 1 is not integrated (flag 2: copied
+    once); a contact with one asks for its wake-up (wake[j] = 1). With el_live not empty
+    (one count per chunk of BALANCE_ELEMENTS elements) a chunk whose count is 0 is skipped.
     The integration runs after the forces of a chunk's elements, four elements at a time
     (_integrate4, vector lanes; the chunk's last nk % 4 and any lane off the common
     quaternion path by the scalar code, bit for bit the same step).
@@ -419,6 +447,9 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
         raise ValueError("element_pass: nth (the number of threads) must be at least 1")
     frac = outs.frac
     nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
+    skip = el_live.shape[0] > 0
+    if skip and el_live.shape[0] != nch:
+        raise ValueError("element_pass: el_live needs one count per chunk of BALANCE_ELEMENTS elements")
     ctr = _shares(nch, nth)
     for t in prange(nth):
         nf_t = 0
@@ -428,6 +459,8 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
+            if skip and el_live[ch] == 0:
+                continue
             c0 = ch * BALANCE_ELEMENTS
             nf_c, mv_c = _element_chunk(c0, min(BALANCE_ELEMENTS, n - c0), fb, loads, half_skin2, detect, False,
                                         elems, kin, springs, cand, bodies, polys, outs, frac)
@@ -504,7 +537,7 @@ def fused_pass(loads, elems, kin, springs, rows, cand, bodies, polys, outs, half
     if (nch != (n + FUSE_ELEMENTS - 1) // FUSE_ELEMENTS or fz_lo.shape[0] != nch + 1
             or fz_state.shape[0] != 2 * nch or brk.shape[0] != n or fz_lo[nch] != ends.shape[0]):
         raise ValueError("fused_pass: fz_lo, fz_rng (fuse_plan), fz_state and brk do not fit the elements and springs")
-    st = (elems.pos, elems.vel, elems.quat, elems.omega, elems.obj)
+    st = (elems.pos, elems.vel, elems.quat, elems.omega, elems.obj, elems.awake, False)   # no sleeping here
     for c in range(2 * nch):
         fz_state[c] = 0
     ctr = _shares(nch, nth)
@@ -543,7 +576,7 @@ def _large_from_elements(bb, j, elems, mat, grid, reach, bodies, f):
     small elements touching it, found in the grid cells overlapping its bounding box
     (its radius + reach, m): the same contact functions as element_pass with the roles
     kept, so each reaction is the exact negative of the element's force."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     lo, h, dims, cell_start, cell_elems = grid
     large_kind, large_half = bodies.large_kind, bodies.large_half
     fx, fy, fz, tx, ty, tz = f
@@ -568,6 +601,8 @@ def _large_from_elements(bb, j, elems, mat, grid, reach, bodies, f):
                         r = _contact_large(i, j, bb, obj[i], oj, mat, large_kind, large_half, pos, vel, quat,
                                            omega, radius)
                         if r[0]:
+                            if awake[i] != 1:
+                                wake[i] = 1     # touched by the body (the sweep should have woken it)
                             fx -= r[1]
                             fy -= r[2]
                             fz -= r[3]
@@ -582,7 +617,7 @@ def _large_from_large(bb, j, elems, mat, bodies, f):
     """f plus the contacts of large body bb (element j) with the other large bodies:
     sphere-sphere, sphere-box, box-box by corners in the other box (each pair evaluates
     the same calls from both sides, so the forces are equal and opposite)."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     large_idx, large_kind, large_half = bodies.large_idx, bodies.large_kind, bodies.large_half
     fx, fy, fz, tx, ty, tz = f
     oj = obj[j]
@@ -650,7 +685,7 @@ def _large_from_large(bb, j, elems, mat, bodies, f):
 def _large_from_polygons(bb, j, elems, bodies, polys, f):
     """f plus the contacts of large body bb (element j) with the static polygons (a sphere
     as a sphere, a box by its corners)."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     large_kind, large_half = bodies.large_kind, bodies.large_half
     poly_n, poly_d, poly_ptr, poly_verts, poly_mat = polys
     fx, fy, fz, tx, ty, tz = f
@@ -674,7 +709,7 @@ def _step_large(bb, j, dt, lin_damp, elems, bodies, f, outs):
     """Semi-implicit Euler step of large body bb (element j) under force and torque f,
     after the linear damping: a sphere's spin by its scalar inertia, a box's by Euler's
     equations in its body frame (explicit gyroscopic term), into outs."""
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     large_kind, large_inertia = bodies.large_kind, bodies.large_inertia
     pos_o, vel_o, quat_o, omega_o = outs
     fx, fy, fz, tx, ty, tz = f
@@ -727,7 +762,7 @@ def large_pass(loads, elems, kinematic, grid, reach, bodies, polys, outs):
     element_pass; grid = (lo, h, dims, cell_start, cell_elems) of the current
     positions; outs = (pos_o, vel_o, quat_o, omega_o)."""
     dt, gx, gy, gz, lin_damp, ext_force, mat = loads
-    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem = elems
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     pos_o, vel_o, quat_o, omega_o = outs
     large_idx = bodies.large_idx
     B = large_idx.shape[0]

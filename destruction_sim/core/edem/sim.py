@@ -100,6 +100,11 @@ class FrameEvents:
     substeps: int
     spring_breaks: SpringBreaks
     element_fractures: ElementFractures
+    # sleeping (EdemSim.sleep): awake EDEM elements at the end, wake-ups and sleeps in the call
+    # (all 0 with sleeping off, when every element is integrated)
+    awake: int = 0
+    wakeups: int = 0
+    sleeps: int = 0
 
 
 @dataclass
@@ -227,6 +232,13 @@ class EdemSim:
         # the same bit for bit; the sweep keeps the spring rows and the state in cache.
         self.fuse_passes = None
         self.fused_substeps = 0         # substeps run by fused_pass
+        # sleeping elements (core/edem/activity.py): quiet elements are not integrated until
+        # something reaches them; False: every element every substep (the reference)
+        self.sleep = False
+        self._act = None
+        self._start_asleep = True
+        self.wakeups = 0
+        self.sleeps = 0
         self._dirty = True
         self.dt = dt
         self.substeps_per_frame = 1
@@ -582,14 +594,102 @@ class EdemSim:
         evfr = np.empty((16, 16))
         old_threads = numba.get_num_threads()
         numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        st = self._activity(sc).stats
+        w0, s0 = int(st[1]), int(st[2])          # activity.S_WAKEUPS, S_SLEEPS
         try:
             out = self._call_driver(nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr)
         finally:
             numba.set_num_threads(old_threads)
+        st = self._act[0].stats
+        self.wakeups += int(st[1]) - w0
+        self.sleeps += int(st[2]) - s0
+        self._last_activity = (int(st[1]) - w0, int(st[2]) - s0)
         return self._collect(out, s, sc)
+
+    def _frame_events(self, done, b, f) -> FrameEvents:
+        w, z = self._last_activity
+        return FrameEvents(self.frames, self.sim_time, done, b, f, self.n_awake, w, z)
+
+    def _activity(self, sc):
+        """The Activity bundle for run_substeps (rebuilt when the elements or springs changed).
+        Sleeping off: every flag 1 and no live counts, so the passes do what they always did.
+        On: an EDEM element of a non-kinematic object that is at rest when first seen
+        starts asleep (an object built at rest is taken as settled); spawned elements start
+        awake; rigid bodies and kinematic elements never sleep."""
+        from . import activity as A  # deferred: kernels are imported through K; this is its Python side
+        s = self.state
+        n, S = s.n_elements, s.n_springs
+        a = self._act
+        key = (n, S, bool(self.sleep), s.pairs, s.sp_idx)
+        if a is not None and a[1][:3] == key[:3] and a[1][3] is key[3] and a[1][4] is key[4]:
+            return a[0]
+        old = a[0] if a is not None else None
+        pad = -(-max(n, 1) // 8) * 8
+        awake = np.ones(n, np.uint8)
+        if self.sleep:
+            settle = max(1, int(math.ceil(A.SETTLE_TIME / self.dt)))
+            geom = self._spring_tables(sc)[0]
+            b = np.full(n, np.inf)
+            if S:
+                bs = np.sqrt(geom[:, 3])
+                np.minimum.at(b, s.pairs[:, 0], bs)
+                np.minimum.at(b, s.pairs[:, 1], bs)
+            lone = ~np.isfinite(b)           # no springs: a break stretch of the contact scale
+            b[lone] = self._mat[s.object_id[lone], K.BREAK_STRAIN] * 2.0 * s.radius[lone]
+            may = (s.small == 1) & (s.edem == 1) & (s.kinematic == 0)
+            v_sleep = np.where(may, A.sleep_speed(b), 0.0)
+            if old is not None and old.settle > 0:
+                m = min(n, len(old.awake))
+                awake[:m] = old.awake[:m]
+                quiet = np.zeros(n, np.int64)
+                quiet[:m] = old.quiet[:m]
+            else:
+                at_rest = (np.all(s.vel == 0.0, axis=1) & np.all(s.omega == 0.0, axis=1)) if n else np.zeros(0, bool)
+                start = self.substeps == 0 and self._start_asleep
+                awake[may & at_rest & (s.active == 1)] = 0 if start else 1
+                quiet = np.zeros(n, np.int64)
+            nce = -(-n // K.BALANCE_ELEMENTS)
+            ncs = -(-S // A.SPRING_CHUNK) if S else 1
+            act = B.Activity(settle, awake, np.zeros(pad, np.uint8), quiet, v_sleep, np.zeros(max(S, 1), np.int64),
+                             np.zeros(max(S, 1), np.uint8), np.zeros(max(S, 1)), np.zeros(nce, np.int64),
+                             np.zeros(ncs, np.int64), np.zeros(max(n, 1), np.int64), np.zeros(A.STATS, np.int64))
+            geom, ends = self._spring_tables(sc)[:2]
+            K.rebuild_counts(act, B.ActSprings(ends, s.intact, s.sp_ptr, s.sp_idx, s.sp_other, s.object_id,
+                                               self._mat, sc.sp_row))
+        else:
+            e = np.zeros(0, np.int64)
+            act = B.Activity(0, awake, np.zeros(pad, np.uint8), np.zeros(n, np.int64), np.zeros(n), e,
+                             np.zeros(0, np.uint8), np.zeros(0), e, e, e, np.zeros(A.STATS, np.int64))
+        self._act = (act, key)
+        return act
+
+    def wake_all(self) -> None:
+        """Wake every sleeping element (the scene was changed from outside); an object built
+        at rest then no longer starts asleep."""
+        self._start_asleep = False
+        if self._act is not None and self._act[0].settle > 0:
+            act = self._act[0]
+            act.awake[:] = 1
+            act.quiet[:] = 0
+            s = self.state
+            sc = self._ensure_scratch()
+            K.rebuild_counts(act, B.ActSprings(self._spring_tables(sc)[1], s.intact, s.sp_ptr, s.sp_idx, s.sp_other,
+                                               s.object_id, self._mat, sc.sp_row))
+
+    @property
+    def n_awake(self) -> int:
+        """EDEM elements integrated now (all active EDEM elements with sleeping off)."""
+        s = self.state
+        m = (s.small == 1) & (s.edem == 1) & (s.active == 1)
+        if self._act is None or self._act[0].settle == 0 or len(self._act[0].awake) != s.n_elements:
+            return int(m.sum())
+        return int((m & (self._act[0].awake == 1)).sum())
 
     def _call_driver(self, nsteps, s, sc, g, h_min, rmax_small, skin, evbi, evbr, evfi, evfr):
         sp_geom, sp_ends, obj_const, sp_code, fz_lo, fz_rng = self._spring_tables(sc)
+        act = self._activity(sc)
+        if act.settle > 0:              # fused_pass's chunks are not the live counts'
+            fz_lo, fz_rng = np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
         return K.run_substeps(
             int(nsteps), int(self.substeps),
             B.Loads(self.dt, g[0], g[1], g[2], self.linear_damping, self.external_force, self._mat),
@@ -604,7 +704,7 @@ class EdemSim:
             B.Polygons(s.poly_n, s.poly_d, s.poly_ptr, s.poly_verts, s.poly_mat),
             B.DriverLists(sc.lists_i, sc.lists_f, sc.counts, sc.nbr_idx, sc.pos_ref, sc.disp2, sc.use, sc.intact_ref,
                           sc.cell_start, sc.cell_elems, sc.elem_cell, sc.marks),
-            B.DriverEvents(evbi, evbr, evfi, evfr, sc.w_buf, sc.frac_buf))
+            B.DriverEvents(evbi, evbr, evfi, evfr, sc.w_buf, sc.frac_buf), act)
 
     def _collect(self, out, s, sc):
         (status, done, nb, nf, s.pos, s.vel, s.quat, s.omega, sc.pos_o, sc.vel_o, sc.quat_o, sc.omega_o,
@@ -636,14 +736,14 @@ class EdemSim:
     def step(self) -> FrameEvents:
         """One substep of ``dt`` seconds. Returns its events."""
         done, b, f = self._run(1)
-        return FrameEvents(self.frames, self.sim_time, done, b, f)
+        return self._frame_events(done, b, f)
 
     def advance_frame(self) -> FrameEvents:
         """All substeps of one frame (1/frame_rate s). Returns the frame's events."""
         self._check_dt()
         done, b, f = self._run(self.substeps_per_frame)
         self.frames += 1
-        return FrameEvents(self.frames, self.sim_time, done, b, f)
+        return self._frame_events(done, b, f)
 
     def run(self, seconds: float) -> list:
         """Advance whole frames for ``seconds`` of simulated time; returns the FrameEvents."""
@@ -804,7 +904,8 @@ class EdemSim:
         sc = self._ensure_scratch()
         geom, ends, obj_const = self._spring_tables(sc)[:3]
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
-                      sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke, numba.get_num_threads())
+                      sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke, np.ones(s.n_elements, np.uint8),
+                      np.zeros(0, np.int64), numba.get_num_threads())
         energy = sc.sp_row[:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)

@@ -1,0 +1,140 @@
+"""Sleeping elements (core/edem/activity.py) as physics: what sleeps is at rest, what wakes
+it comes in time, the thresholds follow the break criterion, and a sleeping run is as
+deterministic as a full one. (Whether whole scenes break the same way: test_outcome.py.)"""
+
+import numpy as np
+import pytest
+
+from destruction_sim.core import packing, params
+from destruction_sim.core.edem import activity as A
+from destruction_sim.core.edem.sim import EdemSim
+from destruction_sim.core.shapes import Box
+
+R = 0.017
+
+
+@pytest.fixture(scope="module")
+def wall():
+    shape = Box([0, 0, 0.2], [0.2, 0.04, 0.2])
+    return shape, packing.fill(shape, 300, R, seed=4)
+
+
+def _sim(wall, sleep=True, gravity=(0, 0, -9.81), ball=None, threads=1):
+    shape, pr = wall
+    sim = EdemSim(dt=1 / 30000, gravity=gravity, threads=threads)
+    sim.add_floor(0.0, half_size=2.0)
+    sim.add_edem_object("wall", shape, pr, params.make_material("concrete", {"c_b_scale": 0.004}))
+    sim.freeze_initial()
+    if ball is not None:
+        sim.spawn_rigid_sphere(ball[0], 0.06, velocity=ball[1], material=params.make_material("steel"))
+    sim.sleep = sleep
+    return sim
+
+
+def _max_stretch_change(sim, pos0):
+    """Largest change of a spring's length (m) from the positions pos0, and the break stretch."""
+    s = sim.state
+    a, b = s.pairs[:, 0], s.pairs[:, 1]
+    d0 = np.linalg.norm(pos0[b] - pos0[a], axis=1)
+    d1 = np.linalg.norm(s.pos[b] - s.pos[a], axis=1)
+    geom = sim._spring_tables(sim._ensure_scratch())[0]
+    return np.abs(d1 - d0), np.sqrt(geom[:, 3])
+
+
+def test_a_wall_built_at_rest_sleeps_and_its_sag_is_what_that_leaves_out(wall):
+    """Asleep, the wall is not integrated (its state unchanged to the bit). What that
+    leaves out: the full integration's sag under gravity, which over the same frames moves
+    each spring by less than activity.START_TOLERANCE of its break stretch (at most 4 %
+    here over 3 frames, half of them less than 0.3 %) -- the error a sleeping start accepts."""
+    sim = _sim(wall)
+    pos0, vel0 = sim.state.pos.copy(), sim.state.vel.copy()
+    for _ in range(3):
+        ev = sim.advance_frame()
+    assert ev.awake == 0 and sim.n_awake == 0
+    np.testing.assert_array_equal(sim.state.pos, pos0)
+    np.testing.assert_array_equal(sim.state.vel, vel0)
+    ref = _sim(wall, sleep=False)
+    for _ in range(3):
+        ref.advance_frame()
+    assert ref.n_awake == ref.state.n_elements
+    change, brk = _max_stretch_change(ref, pos0)
+    assert change.max() > 0                                   # it does sag
+    assert np.all(change < A.START_TOLERANCE * brk)           # by a few % of a break stretch
+    assert np.median(change / brk) < 0.25 * A.WAKE_FRACTION
+
+
+def test_the_ball_wakes_the_wall_before_it_touches_it(wall):
+    sim = _sim(wall, ball=([0, -0.3, 0.2], [0, 20.0, 0]))
+    s = sim.state
+    j = int(s.large_idx[0])
+    first_awake = first_touch = None
+    for k in range(400):
+        sim.step()
+        small = s.small == 1
+        gap = np.linalg.norm(s.pos[small] - s.pos[j], axis=1) - s.radius[small] - s.radius[j]
+        if first_awake is None and sim.n_awake > 0:
+            first_awake = k
+        if first_touch is None and gap.min() < 0:
+            first_touch = k
+            break
+    assert first_touch is not None and first_awake is not None and first_awake < first_touch
+    # what is awake at the touch is near the ball, not the whole wall
+    aw = sim._act[0].awake[:s.n_elements] == 1
+    d = np.linalg.norm(s.pos[:s.n_elements][aw & (s.small == 1)] - s.pos[j], axis=1)
+    assert 0 < aw.sum() < s.n_elements // 2 and d.max() < 0.06 + 0.2
+
+
+def test_a_pushed_element_wakes_its_neighbours_through_its_springs(wall):
+    sim = _sim(wall, gravity=(0, 0, 0))
+    sim.advance_frame()
+    assert sim.n_awake == 0
+    s = sim.state
+    i = int(np.argmin(np.linalg.norm(s.pos - [0, 0, 0.2], axis=1)))     # in the middle
+    sim.external_force[i] = [0.0, 50.0, 0.0]
+    for _ in range(200):
+        sim.step()
+    aw = np.flatnonzero(sim._act[0].awake == 1)
+    nbrs = set(s.pairs[s.pairs[:, 0] == i, 1]) | set(s.pairs[s.pairs[:, 1] == i, 0])
+    assert i in aw and nbrs & set(aw)                     # the strain reached them
+    assert sim._act[0].stats[A.S_WAKE_STRAIN] > 0
+
+
+def test_quiet_elements_fall_asleep_after_the_settle_time_and_not_before(wall):
+    sim = _sim(wall, gravity=(0, 0, 0))
+    sim.wake_all()
+    sim.step()
+    assert sim.n_awake == sim.state.n_elements             # woken: the flags start at 1
+    settle = int(np.ceil(A.SETTLE_TIME / sim.dt))
+    for _ in range(settle - 2 * A.SLEEP_CHECK_STEPS):
+        sim.step()
+    assert sim.n_awake == sim.state.n_elements             # quiet, but not for long enough
+    for _ in range(3 * A.SLEEP_CHECK_STEPS):
+        sim.step()
+    assert sim.n_awake == 0
+
+
+def test_the_sleep_speed_follows_the_break_stretch(wall):
+    """An element drifting at just above its sleep speed stays awake; below it, it sleeps."""
+    for drift, sleeps in ((lambda v: 2.0 * v.max(), False), (lambda v: 0.3 * v[v > 0].min(), True)):
+        sim = _sim(wall, gravity=(0, 0, 0))
+        sim.wake_all()
+        sim.step()
+        v = sim._act[0].v_sleep
+        brk = np.sqrt(sim._spring_tables(sim._ensure_scratch())[0][:, 3]).min()
+        assert v.max() <= A.sleep_speed(np.sqrt(sim._spring_tables(sim._ensure_scratch())[0][:, 3]).max()) + 1e-15
+        assert v[v > 0].min() >= A.sleep_speed(brk) - 1e-15
+        sim.state.vel[:] = [drift(v), 0.0, 0.0]               # a rigid drift: no strain rate
+        for _ in range(int(np.ceil(A.SETTLE_TIME / sim.dt)) + 2 * A.SLEEP_CHECK_STEPS):
+            sim.step()
+        assert (sim.n_awake == 0) == sleeps
+
+
+def test_sleeping_runs_are_the_same_for_any_thread_count(wall):
+    runs = []
+    for th in (1, 2):
+        sim = _sim(wall, ball=([0, -0.3, 0.2], [0, 20.0, 0]), threads=th)
+        for _ in range(6):
+            sim.advance_frame()
+        runs.append((sim.state.pos.copy(), sim.springs_broken, sim.wakeups, sim.sleeps))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1:] == runs[1][1:] and runs[0][1] > 0
