@@ -172,3 +172,18 @@ def test_outcome_section(tmp_path):
     assert "reference vs half_dt" in res.stdout
     md = (tmp_path / "bench.md").read_text()
     assert "## Destruction outcome (wall_ball, 2 perturbed runs" in md and "| springs_broken |" in md
+
+
+def test_activity(bench):
+    """Sleeping elements against the reference in the same run, both loops timed per case."""
+    d, md, _ = bench
+    a = d["sections"]["activity"]
+    assert [c["tiles"] for c in a["cases"]] == [1, 4]
+    for c in a["cases"]:
+        for loop in ("sleep", "reference"):
+            positive(c, f"{loop}.mean_ms")
+            positive(c, f"{loop}.worst_ms")
+        positive(c, "speedup")
+        assert c["sleep"]["awake_mean"] <= c["sleep"]["elements"]
+    positive(a, "scale_ratio")
+    assert "Cost that follows activity" in md

@@ -2,14 +2,15 @@
 
 * ``suite``: ``dsim bench``, every section in one run -> bench.json, bench.md.
 * ``report``: bench.json -> docs/benchmarks.md (machine, date, command, the latest figures).
-* ``bench_edem``, ``bench_debris_dust``, ``bench_render``, ``bench_graph``, ``bench_transport``:
+* ``bench_edem``, ``bench_debris_dust``, ``bench_render``, ``bench_graph``, ``bench_transport``,
+  ``bench_activity`` (sleeping elements against full integration), ``bench_outcome``:
   one part each, also runnable alone (``python -m destruction_sim.bench.bench_edem``);
   ``yade_wall.py`` is the Yade script of the EDEM comparison (run by ``yade``, never imported).
 
 This module holds only the command-line options, so that ``dsim`` can offer them without
 loading the kernels.
 """
-SECTIONS = ("table1", "yade", "scaling", "graph", "startup")
+SECTIONS = ("table1", "yade", "scaling", "graph", "startup", "activity")
 # run only when named in --only: ensembles of whole runs take ~10 minutes (quick: ~1 minute)
 OPTIONAL_SECTIONS = ("outcome",)
 

@@ -136,6 +136,28 @@ def markdown(res):
         L += [f"Graph: {s['graph']}.", "", "| numba cache | to first frame s | 1-frame run s |", "|---|---|---|",
               f"| cold (empty) | {s['cold']['first_frame_s']:.1f} | {s['cold']['run_1_frame_s']:.1f} |",
               f"| warm | {s['warm']['first_frame_s']:.1f} | {s['warm']['run_1_frame_s']:.1f} |", ""]
+    a = res["sections"].get("activity", {})
+    if "error" in a:
+        L += ["## Cost that follows activity (sleeping elements)", "", f"ERROR: {a['error'].splitlines()[-1]}", ""]
+    elif a:
+        L += ["## Cost that follows activity (sleeping elements)", "",
+              f"A row of wall_ball walls hit by the ball at the first; EDEM alone, {a['threads']} thread(s); "
+              "sleeping on against full integration, in the same process. Frame times in ms (frame 1, "
+              "which builds the lists, left out).", "",
+              "| walls | elements | awake (mean) | sleep mean / p99 / worst | reference mean | speed-up |",
+              "|---|---|---|---|---|---|"]
+        for c in a["cases"]:
+            sl, rf = c.get("sleep", {}), c.get("reference", {})
+            L.append(f"| {c['tiles']} | {sl.get('elements', 0)} | {sl.get('awake_mean', 0):.0f} | "
+                     f"{sl.get('mean_ms', 0):.0f} / {sl.get('p99_ms', 0):.0f} / {sl.get('worst_ms', 0):.0f} | "
+                     f"{rf.get('mean_ms', 0):.0f} | {c.get('speedup', 0):.2f} |")
+        if "scale_ratio" in a:
+            L += ["", f"Largest row / one wall, frame time with sleeping: {a['scale_ratio']:.2f} "
+                      f"(awake {a['scale_awake'][0]:.0f} vs {a['scale_awake'][1]:.0f})."]
+        for name, r in a.get("scenes", {}).items():
+            L += ["", f"{name}: sleeping {r['sleep']['mean_ms']:.0f} ms / frame (awake {r['sleep']['awake_mean']:.0f}), "
+                      f"reference {r['reference']['mean_ms']:.0f} ms: x{r['speedup']:.2f}"]
+        L.append("")
     o = res["sections"].get("outcome", {})
     if "error" in o:
         L += ["## Destruction outcome", "", f"ERROR: {o['error'].splitlines()[-1]}", ""]

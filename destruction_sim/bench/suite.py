@@ -79,7 +79,8 @@ from destruction_sim.core.packing import PackResult
 from destruction_sim.core.scene import make_shape
 from destruction_sim.pipeline import InProcess
 
-from . import OPTIONAL_SECTIONS, SECTIONS, add_arguments, bench_debris_dust, bench_edem, bench_outcome, bench_transport
+from . import (OPTIONAL_SECTIONS, SECTIONS, add_arguments, bench_activity, bench_debris_dust, bench_edem,
+               bench_outcome, bench_transport)
 from .report import markdown
 
 YADE_SCRIPT = Path(__file__).with_name("yade_wall.py")   # run by yade, never imported
@@ -580,6 +581,18 @@ def bench_outcome_section(quick: bool) -> dict:
     return out
 
 
+def bench_activity_section(quick: bool) -> dict:
+    """Sleeping elements against full integration in the same process: a row of wall_ball
+    walls hit at the first (1 and 512 copies = 1M elements; quick: 1 and 4) and wall_ball
+    itself (bench_activity)."""
+    from destruction_sim.core.threads import auto_threads  # deferred: as the other sections' imports
+    if quick:
+        return bench_activity.bench((1, 4), n_frames=3, ref_frames=1, threads=auto_threads(0), scenes=(),
+                                    log=lambda s: print(s, flush=True))
+    return bench_activity.bench((1, 64, 512), n_frames=20, ref_frames=2, threads=auto_threads(0),
+                                scenes=("wall_ball",), scene_frames=30, log=lambda s: print(s, flush=True))
+
+
 # ----------------------------------------------------------------------------- entry points
 def run(args) -> int:
     t_start = time.perf_counter()
@@ -597,7 +610,8 @@ def run(args) -> int:
     tmp = tempfile.mkdtemp(prefix="dsim_bench_")
     jobs = {"table1": lambda: bench_table1(args.quick), "yade": lambda: bench_yade(args.quick),
             "scaling": lambda: bench_scaling(args.quick, tmp), "graph": lambda: bench_graph(args.quick, tmp),
-            "startup": lambda: bench_startup(args.quick, tmp), "outcome": lambda: bench_outcome_section(args.quick)}
+            "startup": lambda: bench_startup(args.quick, tmp), "outcome": lambda: bench_outcome_section(args.quick),
+            "activity": lambda: bench_activity_section(args.quick)}
     try:
         for name in only:
             key = "edem_vs_yade" if name == "yade" else name

@@ -322,6 +322,13 @@ def restart_args(name: str, n: int, out: Path, reports: Path) -> list[str]:
     return a
 
 
+def _activity_summary(a: dict) -> dict:
+    aw = a.get("awake", [])
+    return {"awake_per_frame": aw, "awake_max": max(aw, default=0), "awake_mean": sum(aw) / len(aw) if aw else 0.0,
+            "wakeups": sum(a.get("wakeups", [])), "sleeps": sum(a.get("sleeps", [])),
+            "wakeups_per_frame": a.get("wakeups", []), "sleeps_per_frame": a.get("sleeps", [])}
+
+
 def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: float, t_first,
                   codes: dict, failure, sig, restarts: list | None = None, rss: dict | None = None) -> dict:
     edem = _read_json(out / "reports" / "edem_node.json")
@@ -338,6 +345,9 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
         "pore_springs_initial": edem.get("pore_springs_initial", 0),
         "springs_broken": edem.get("springs_broken", 0),
         "elements_fractured": edem.get("elements_fractured", 0),
+        # sleeping elements (scene key sleep): per frame the awake EDEM elements, wake-ups, sleeps
+        "sleep": edem.get("sleep", False),
+        "activity": _activity_summary(edem.get("activity", {})),
         "debris_spawned": debris.get("debris_spawned", 0),
         "dust_mass_injected": dust.get("dust_mass_injected", debris.get("dust_mass_emitted", 0.0)),
         "sim_time_s": edem.get("sim_time_s", 0.0),

@@ -255,6 +255,7 @@ class SceneConfig:
     dt_policy: str = "refuse"       # refuse | substep: what to do when dt exceeds the stability limit
     stability_safety: float = 0.6   # 1, fraction of the stiffest spring's critical step allowed
     threads: int = 0                # numba threads for the EDEM kernels (0 = auto, see EdemSim)
+    sleep: bool = True              # sleeping elements (core/edem/activity.py); False: integrate all (reference)
     floor: FloorParams = field(default_factory=FloorParams)
     packing: PackingParams = field(default_factory=PackingParams)
     polygons: list = field(default_factory=list)   # [PolygonParams]
@@ -268,6 +269,7 @@ _SCENE_SCALARS = {
     "linear_damping": ("num", dict(nonneg=True)),
     "seed": ("num", dict(integer=True, nonneg=True)), "dt_policy": ("choice", ("refuse", "substep")),
     "stability_safety": ("num", dict(positive=True, hi=1.0)), "threads": ("num", dict(integer=True, nonneg=True)),
+    "sleep": ("bool", {}),
 }
 _PACK = {"max_iterations": dict(integer=True, positive=True), "still_displacement": dict(positive=True),
          "still_overlap": dict(positive=True), "max_spring_length": dict(positive=True),
@@ -411,6 +413,8 @@ def parse_scene_dict(params: dict, name: str = "", base_dir: str = ".") -> Scene
             v = _str(v, k)
         elif kind == "choice":
             v = _choice(v, k, opt)
+        elif kind == "bool":
+            v = _bool(v, k)
         setattr(cfg, k, v)
     fl = params.get("floor", {}) or {}
     if not isinstance(fl, dict):

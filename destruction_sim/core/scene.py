@@ -113,6 +113,7 @@ def build(cfg: SceneConfig) -> EdemSim:
     sim = EdemSim(dt=cfg.dt, frame_rate=cfg.frame_rate, gravity=cfg.gravity, linear_damping=cfg.linear_damping,
                   dt_policy=cfg.dt_policy, stability_safety=cfg.stability_safety, threads=cfg.threads)
     sim.scene = cfg
+    sim.sleep = bool(cfg.sleep)
     if cfg.floor.enabled:
         f = cfg.floor
         sim.add_floor(f.height, f.half_size, f.k_n, f.eta_n, f.eta_t)

@@ -172,6 +172,7 @@ class EdemNode(Node):
         self.frame = 0              # next frame to publish
         self.done = False
         self.frame_walls: list[float] = []   # s since frame 0, at each frame's publication
+        self.activity: dict[str, list[int]] = {"awake": [], "wakeups": [], "sleeps": []}   # per frame (sleep key)
         self.t_wall0 = None
         self.t_ready = None
         self.t_start = time.monotonic()
@@ -373,6 +374,8 @@ class EdemNode(Node):
         nb = nf = 0
         if ev is not None:
             nb, nf = len(ev.spring_breaks), len(ev.element_fractures)
+            for key in self.activity:
+                self.activity[key].append(int(getattr(ev, key)))
             if nb:
                 self.pub_breaks.publish(spring_breaks_msg(ev.spring_breaks, k, stamp))
                 self.counts["/edem/spring_breaks"] += 1
@@ -431,6 +434,7 @@ class EdemNode(Node):
                 "realtime_factor": st["rtf"], "substeps_per_frame": int(self.sim.substeps_per_frame),
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
+                "sleep": bool(self.sim.sleep), "activity": self.activity,
                 "rejected": dict(self.rejected), "mode": self.mode,
                 "rejoins": list(self.lockstep.rejoins), "start_unmatched": list(self.lockstep.start_unmatched),
                 "start_match_wait_s": round(self.lockstep.start_match_wait_s, 3),

@@ -1185,3 +1185,17 @@ def test_fused_sweep_is_the_two_passes_bit_for_bit(block, case, monkeypatch):
         else:   # the first break, in a fused substep, overflows i's row: the second build
             first = np.flatnonzero(log[:, 1])[0]
             assert fused[first] and ref.list_rebuilds == 2
+
+
+def test_contact_energy_of_the_floor_counts_only_elements_over_it():
+    """energy()'s polygon term is the overlap the element pass sees: an element sinking into
+    the floor stores k/2 d^2; one past the floor's edge, crossing the plane as it falls,
+    stores nothing (it was counted before, which read as a gain of energy in ensembles)."""
+    sim = EdemSim(dt=1 / 30000, gravity=(0, 0, 0))
+    sim.add_floor(0.0, half_size=1.0)
+    shape = Box([0, 0, 0.0], [0.5, 0.5, 0.05])
+    pos = np.array([[0.0, 0.0, R - 0.002], [3.0, 0.0, R - 0.002]])       # over the floor, past its edge
+    sim.add_edem_object("two", shape, PackResult(pos, np.zeros((0, 2), np.int64), R, {}), _mat())
+    e = sim.energy()["contact"]
+    k = sim.state.poly_mat[0, 0]
+    assert e == pytest.approx(0.5 * k * 0.002 ** 2, rel=1e-9)

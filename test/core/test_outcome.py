@@ -148,3 +148,24 @@ def test_small_ensemble_judges_variants():
     half = {r.metric: r for r in v["half_dt"]["rows"]}
     assert all(r.passed for k, r in half.items() if k != "dust_mass"), \
         [dataclasses.asdict(r) for r in half.values() if not r.passed]
+
+
+def test_small_ensemble_sleeping_keeps_the_outcome():
+    """The suite's small version of issue 24's acceptance: 5 perturbed runs of the 128-element
+    wall (0.2 s) with sleeping elements on pass every metric against the full integration
+    (the 10-run ensembles of the paper's scenes: dsim bench --only outcome, and the note), and
+    sleeping did engage (the wall started asleep and the ball woke it)."""
+    from destruction_sim.core import scene
+
+    b = _bench()
+    cfg = scene.load_scene_file(os.path.join(ROOT, "test", "e2e", "small_wall_ball.yaml"))
+    sims = []
+
+    def on(sim):
+        sim.sleep = True
+        sims.append(sim)
+
+    res = b.judge(cfg, [b.Variant("sleep", setup=on)], runs=5, duration=0.2, dust_resolution=16)
+    v = res["variants"]["sleep"]
+    assert v["passed"], [dataclasses.asdict(r) for r in v["rows"] if not r.passed]
+    assert len(sims) == 5 and all(s.wakeups > 0 for s in sims)

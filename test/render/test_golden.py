@@ -27,7 +27,9 @@ def _draw(name):
     """(image at FRAME, image 4 frames later, the pipeline)."""
     from destruction_sim.core import scene
     from destruction_sim.pipeline import InProcess
-    p = InProcess(scene.load_scene_file(ROOT / "config" / f"{name}.yaml"), W, H)
+    cfg = scene.load_scene_file(ROOT / "config" / f"{name}.yaml")
+    cfg.sleep = False       # the goldens pin the renderer on the full integration's frames
+    p = InProcess(cfg, W, H)
     try:
         for _ in range(FRAME + 1):
             p.step()

@@ -24,6 +24,8 @@ passes.py          the passes of a substep: ``spring_pass``, ``element_pass``,
                    ``fused_pass`` (the two in one sweep), ``large_pass``
 driver.py          ``run_substeps``: the substep loop, the candidate-list updates, the
                    events (the per-frame driver EdemSim calls)
+activity.py        sleeping elements: when an element falls asleep, what wakes it, the
+                   live counts the passes skip chunks by (docs/sleeping.md)
 materials.py       the columns of the material table ``mat``
 bundles.py         the named tuples the passes and the driver take their arrays in
 kernels.py         all of the above in one namespace (``K.name``)

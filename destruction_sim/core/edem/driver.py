@@ -134,8 +134,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             if awake[i] != 1 and (ext_force[i, 0] != 0.0 or ext_force[i, 1] != 0.0 or ext_force[i, 2] != 0.0):
                 wake[i] = 1
         apply_wakes(act, aspr, S_WAKE_CONTACT)
-        sweep_wake(act, aspr, pos, vel, radius, active, small, large_idx, rmax_small + skin,
-                   2 * SLEEP_CHECK_STEPS * dt, g_abs)
+    # (the sweeps run on the substep count, not per call, so that a run does not depend on
+    # how its substeps are split into calls)
     nb_seen = 0
     if sp_broke.shape[0] % 8 != 0 or sp_broke.shape[0] < pairs.shape[0]:
         raise ValueError("run_substeps: sp_broke needs n_springs entries padded with zeros to a multiple of 8")

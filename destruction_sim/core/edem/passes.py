@@ -299,18 +299,12 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
         if pending:
             bk = brk[i]
             brk[i] = 0
-        if not (active[i] and small[i]):
-            if not small[i]:
-                continue  # large bodies: written by large_pass
-            for c in range(3):
-                pos_o[i, c] = pos[i, c]
-                vel_o[i, c] = vel[i, c]
-                omega_o[i, c] = omega[i, c]
-            for c in range(4):
-                quat_o[i, c] = quat[i, c]
-            continue
-        if awake[i] != 1:
-            if awake[i] == 2:       # fell asleep after the last substep: copied once
+        if not small[i]:
+            continue  # large bodies: written by large_pass
+        if not active[i] or awake[i] != 1:
+            # copied: a fractured element every substep, a sleeping one once (flag 2: it fell
+            # asleep after the last substep; then both buffers hold it)
+            if not active[i] or awake[i] == 2:
                 for c in range(3):
                     pos_o[i, c] = pos[i, c]
                     vel_o[i, c] = vel[i, c]

@@ -961,10 +961,15 @@ class EdemSim:
                            for o in s.object_id[sm][ov > 0]])
             cont += float(np.sum(0.5 * ks * ov[ov > 0] ** 2)) if len(ks) else 0.0
         for p in range(len(s.poly_d)):
-            sd = s.pos[act] @ s.poly_n[p] - s.poly_d[p]
-            ov = s.radius[act] - sd
-            hit = (ov > 0) & (sd > -s.radius[act]) & s.small[act].astype(bool)
-            cont += float(np.sum(0.5 * s.poly_mat[p, 0] * ov[hit] ** 2))
+            # the overlap the element pass sees: only within the polygon's outline (an element
+            # past the floor's edge, falling through the plane, touches nothing)
+            sd = s.pos @ s.poly_n[p] - s.poly_d[p]
+            near = np.flatnonzero(act & s.small.astype(bool) & (np.abs(sd) < s.radius))
+            for i in near:
+                r = K._point_polygon(s.pos[i, 0], s.pos[i, 1], s.pos[i, 2], s.radius[i], p, s.poly_n, s.poly_d,
+                                     s.poly_ptr, s.poly_verts)
+                if r[0]:
+                    cont += 0.5 * s.poly_mat[p, 0] * r[4] ** 2
         return dict(kinetic=kin, spring=sp, contact=cont, gravity=grav, total=kin + sp + cont + grav)
 
     def momentum(self):
