@@ -138,3 +138,33 @@ def test_sleeping_runs_are_the_same_for_any_thread_count(wall):
         runs.append((sim.state.pos.copy(), sim.springs_broken, sim.wakeups, sim.sleeps))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[0][1:] == runs[1][1:] and runs[0][1] > 0
+
+
+def test_a_kinematic_tool_wakes_the_sleeping_wall_it_pushes(wall):
+    """A kinematic EDEM tool gets no forces computed, so its contacts must ask for the
+    wake-ups themselves: pushed into the sleeping wall, it wakes what it touches and the
+    wall moves (it does not pass through a frozen wall)."""
+    shape, pr = wall
+    sim = _sim(wall)
+    tool_shape = Box([0, -0.12, 0.2], [0.06, 0.03, 0.06])
+    tool = sim.add_edem_object("tool", tool_shape, packing.fill(tool_shape, 60, R, seed=5),
+                               params.make_material("steel"), kinematic=True)
+    sim.advance_frame()
+    assert sim.n_awake == 0                               # the wall sleeps, the tool waits
+    c = sim.kinematic_pose(tool)[0]
+    sim.set_kinematic_pose(tool, c, (0, 0, 0, 1), linear_velocity=(0.0, 2.0, 0.0))
+    pos0 = sim.state.pos[:len(pr.positions)].copy()
+    for _ in range(6):
+        sim.advance_frame()
+    assert sim._act[0].stats[A.S_WAKE_CONTACT] > 0 and sim.n_awake > 0
+    moved = np.linalg.norm(sim.state.pos[:len(pr.positions)] - pos0, axis=1)
+    assert moved.max() > 0.01
+
+
+def test_a_scene_without_springs_runs_with_sleeping_on():
+    sim = EdemSim(dt=1 / 30000)
+    sim.add_floor(0.0, half_size=2.0)
+    sim.spawn_rigid_sphere([0, 0, 0.5], 0.1, material=params.make_material("steel"))
+    sim.sleep = True
+    sim.advance_frame()
+    assert sim.state.pos[0, 2] < 0.5                      # it falls

@@ -177,6 +177,23 @@ def _kinematic_element(i, kin, outs, half_skin2):
     return moved
 
 
+@njit(cache=True)
+def _wake_touched(i, si, elems, cand):
+    """A kinematic element's forces are not computed, so it asks for the wake-up of each
+    sleeping element it touches (from its candidate row), as an awake element's contact
+    does (activity.py). Reads only when nothing sleeps."""
+    pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
+    nbr_cnt, nbr_stride, nbr_idx = cand
+    for q in range(si * nbr_stride, si * nbr_stride + nbr_cnt[i]):
+        j = nbr_idx[q]
+        if awake[j] == 1 or not active[j]:
+            continue
+        d2 = (pos[j, 0] - pos[i, 0]) ** 2 + (pos[j, 1] - pos[i, 1]) ** 2 + (pos[j, 2] - pos[i, 2]) ** 2
+        rs = radius[i] + radius[j]
+        if d2 < rs * rs:
+            wake[j] = 1
+
+
 @njit(cache=True, inline="always")
 def _candidate_contacts(i, si, ncand, elems, mat, cand):
     """The contact forces and torques on element i from the first ncand entries of its
@@ -314,6 +331,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
             continue
         if kinematic[i]:
             moved += _kinematic_element(i, kin, outs, half_skin2)
+            _wake_touched(i, si, elems, cand)
             continue
         oi = obj[i]
         m = mass[i]

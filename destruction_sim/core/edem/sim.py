@@ -649,7 +649,7 @@ class EdemSim:
                 awake[may & at_rest & (s.active == 1)] = 0 if start else 1
                 quiet = np.zeros(n, np.int64)
             nce = -(-n // K.BALANCE_ELEMENTS)
-            ncs = -(-S // A.SPRING_CHUNK) if S else 1
+            ncs = -(-S // A.SPRING_CHUNK)    # 0 without springs: spring_pass then skips nothing
             act = B.Activity(settle, awake, np.zeros(pad, np.uint8), quiet, v_sleep, np.zeros(max(S, 1), np.int64),
                              np.zeros(max(S, 1), np.uint8), np.zeros(max(S, 1)), np.zeros(nce, np.int64),
                              np.zeros(ncs, np.int64), np.zeros(max(n, 1), np.int64), np.zeros(A.STATS, np.int64))
@@ -678,9 +678,10 @@ class EdemSim:
 
     @property
     def n_awake(self) -> int:
-        """EDEM elements integrated now (all active EDEM elements with sleeping off)."""
+        """EDEM elements integrated now (all active EDEM elements with sleeping off; the
+        elements of kinematic objects, posed rather than integrated, are not counted)."""
         s = self.state
-        m = (s.small == 1) & (s.edem == 1) & (s.active == 1)
+        m = (s.small == 1) & (s.edem == 1) & (s.active == 1) & (s.kinematic == 0)
         if self._act is None or self._act[0].settle == 0 or len(self._act[0].awake) != s.n_elements:
             return int(m.sum())
         return int((m & (self._act[0].awake == 1)).sum())
