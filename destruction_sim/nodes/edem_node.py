@@ -55,7 +55,7 @@ from destruction_sim.core.params import ConfigError, flatten
 from destruction_sim.core.scene_files import resolve_scene
 from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
-from .lockstep import Lockstep
+from .lockstep import Lockstep, matching_view
 from .params import ParameterError, declare, overrides
 from .repeated_impact import PARAMS as REPEATED_IMPACT_PARAMS
 from .repeated_impact import RepeatedImpact
@@ -66,6 +66,15 @@ NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_
                "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin",
                "use_sim_time") + REPEATED_IMPACT_PARAMS
 
+
+# frame 0 waits until discovery has had DISCOVERY_MIN_S to find the programs already subscribed
+# to the event topics and the event publishers matched every subscription it shows (unchanged for
+# EVENT_MATCH_SETTLE_S; at most EVENT_MATCH_LIMIT_S after the consumers were ready): the events are
+# volatile, and with sleeping elements the frames before an impact cost next to nothing, so a
+# program started before the run lost the impact's events (test_examples' live-graph test)
+DISCOVERY_MIN_S = 1.5
+EVENT_MATCH_SETTLE_S = 0.5
+EVENT_MATCH_LIMIT_S = 5.0
 
 SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
 
@@ -162,6 +171,7 @@ class EdemNode(Node):
         self.lockstep = Lockstep(self, self.consumers, self.window, enabled=(m == "offline"),
                                  open_join=True, join_wait_s=self.join_wait)
         self._told_waiting = 0.0
+        self._match_view, self._match_since = None, 0.0
         self._spawn_times: list[float] = []
         self._pose_target = None
         self._last_pose = None
@@ -300,6 +310,22 @@ class EdemNode(Node):
         return None
 
     # ------------------------------------------------------------------ frames
+    def _events_matched(self, now: float) -> bool:
+        """Frame 0 only: DISCOVERY_MIN_S since the start, and the event publishers matched
+        every subscription discovery shows, unchanged for EVENT_MATCH_SETTLE_S (at most
+        EVENT_MATCH_LIMIT_S after the consumers were ready, then with a warning)?"""
+        view = matching_view(self, {"/edem/spring_breaks": self.pub_breaks,
+                                    "/edem/element_fractures": self.pub_frac})
+        if view != self._match_view:
+            self._match_view, self._match_since = view, now
+        settled = (all(m >= seen for seen, m in view.values()) and now - self._match_since >= EVENT_MATCH_SETTLE_S
+                   and now - self.t_start >= DISCOVERY_MIN_S)
+        if not settled and now - self.t_ready > EVENT_MATCH_LIMIT_S:
+            self.get_logger().warning(f"event topics not matched by every subscription {EVENT_MATCH_LIMIT_S:g} s "
+                                      f"after the consumers were ready ({view}); frame 0 goes out anyway")
+            settled = True
+        return settled
+
     def tick(self) -> float:
         """Do what can be done now; return how long the caller may wait for input."""
         if self.done:
@@ -328,6 +354,8 @@ class EdemNode(Node):
                                        f"{self.lockstep.start_match_wait_s:.2f} s after READY)")
         if self.lockstep.enabled and now - self.t_ready < 0.5:
             return 0.05      # READY seen: give the remaining endpoints of the same peers time to match
+        if self.frame == 0 and not self._events_matched(now):
+            return 0.02
         if self.lockstep.rejoin_pending is not None:
             # a consumer came back (restarted): hold the next frame until its endpoints have
             # matched (Lockstep.rejoin_settled), then give it what it missed that it cannot
