@@ -653,9 +653,7 @@ class EdemSim:
             act = B.Activity(settle, awake, np.zeros(pad, np.uint8), quiet, v_sleep, np.zeros(max(S, 1), np.int64),
                              np.zeros(max(S, 1), np.uint8), np.zeros(max(S, 1)), np.zeros(nce, np.int64),
                              np.zeros(ncs, np.int64), np.zeros(max(n, 1), np.int64), np.zeros(A.STATS, np.int64))
-            geom, ends = self._spring_tables(sc)[:2]
-            K.rebuild_counts(act, B.ActSprings(ends, s.intact, s.sp_ptr, s.sp_idx, s.sp_other, s.object_id,
-                                               self._mat, sc.sp_row))
+            K.rebuild_counts(act, self._act_springs(sc))
         else:
             e = np.zeros(0, np.int64)
             act = B.Activity(0, awake, np.zeros(pad, np.uint8), np.zeros(n, np.int64), np.zeros(n), e,
@@ -671,10 +669,13 @@ class EdemSim:
             act = self._act[0]
             act.awake[:] = 1
             act.quiet[:] = 0
-            s = self.state
-            sc = self._ensure_scratch()
-            K.rebuild_counts(act, B.ActSprings(self._spring_tables(sc)[1], s.intact, s.sp_ptr, s.sp_idx, s.sp_other,
-                                               s.object_id, self._mat, sc.sp_row))
+            K.rebuild_counts(act, self._act_springs(self._ensure_scratch()))
+
+    def _act_springs(self, sc):
+        """What activity.py's Python-side calls read of the springs (bundles.ActSprings)."""
+        s = self.state
+        return B.ActSprings(self._spring_tables(sc)[1], s.intact, s.sp_ptr, s.sp_idx, s.sp_other, s.object_id,
+                            self._mat, sc.sp_row)
 
     @property
     def n_awake(self) -> int:
