@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import ROOT, run_in_netns
+from harness import ROOT, STOP_FN, run_in_netns
 
 pytestmark = [pytest.mark.ros, pytest.mark.netns]
 HERE = Path(__file__).parent
@@ -121,10 +121,14 @@ def check_subscribers(out: Path, bag: Path) -> None:
     assert f"TOTAL messages={len(want['fractures'])} fractures={len(want['records'])}" in c
 
 
+def _logs(out: Path) -> str:
+    return "".join(f"\n--- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted(out.glob("*.txt")))
+
+
 def subscribers_script(examples, out: Path, body: str) -> str:
     """Start both subscribers, wait until they listen, run ``body``, stop them (SIGINT)."""
     return "\n".join([
-        "set -u",
+        "set -u", STOP_FN,
         f'PYTHONPATH="{examples["pythonpath"]}:$PYTHONPATH" "{sys.executable}" -u "{examples["py"]}/damage_summary" '
         f'> "{out}/summary.txt" 2>&1 & S=$!',
         f'"{examples["c"]}" > "{out}/c.txt" 2>&1 & C=$!',
@@ -132,7 +136,7 @@ def subscribers_script(examples, out: Path, body: str) -> str:
         f'&& break; sleep 0.1; done',
         "sleep 2",            # discovery: the player / edem_node should see both subscriptions
         body,
-        "sleep 1; kill -INT $S $C; wait $S; echo \"SUMMARY_RC=$?\"; wait $C; echo \"C_RC=$?\"",
+        "sleep 1; stop SUMMARY $S; stop C $C",
     ])
 
 
@@ -140,7 +144,7 @@ def test_subscribers_against_dsim_play(examples, ros_domain, tmp_path):
     body = f'"{sys.executable}" -m destruction_sim.cli.dsim play "{SAMPLE}" --log-dir "{tmp_path}/play" > "{tmp_path}/play.txt" 2>&1'
     res = run_in_netns(subscribers_script(examples, tmp_path, body), timeout=180,
                        env={"ROS_DOMAIN_ID": str(ros_domain)})
-    assert "SUMMARY_RC=0" in res.stdout and "C_RC=0" in res.stdout, res.stdout + res.stderr
+    assert "SUMMARY_RC=0" in res.stdout and "C_RC=0" in res.stdout, res.stdout + res.stderr + _logs(tmp_path)
     check_subscribers(tmp_path, SAMPLE)
 
 
@@ -156,7 +160,7 @@ def test_subscribers_against_a_live_graph(examples, ros_domain, tmp_path):
     res = run_in_netns(subscribers_script(examples, tmp_path, body), timeout=400,
                        env={"ROS_DOMAIN_ID": str(ros_domain)})
     assert "RUN_RC=0" in res.stdout, res.stdout + (tmp_path / "run.txt").read_text()[-3000:]
-    assert "SUMMARY_RC=0" in res.stdout and "C_RC=0" in res.stdout, res.stdout + res.stderr
+    assert "SUMMARY_RC=0" in res.stdout and "C_RC=0" in res.stdout, res.stdout + res.stderr + _logs(tmp_path)
     check_subscribers(tmp_path, tmp_path / "run" / "bag")
 
 
@@ -165,14 +169,14 @@ def test_spawn_and_impactor_path_against_a_live_graph(examples, ros_domain, tmp_
     py = f'PYTHONPATH="{examples["pythonpath"]}:$PYTHONPATH" "{sys.executable}" -u "{examples["py"]}'
     o = tmp_path
     script = "\n".join([
-        "set -u",
+        "set -u", STOP_FN,
         f'"{lib}/bag_recorder" --ros-args -p output:="{o}/bag" -p "topics:=[\'/edem/impactor_pose\',\'/edem/element_geometry\']" '
         f'> "{o}/rec.log" 2>&1 & R=$!',
         f'"{lib}/edem_node" --ros-args --params-file "{HERE / "small_wall.yaml"}" -p mode:=realtime '
         f'-p report_file:="{o}/edem.json" > "{o}/edem.log" 2>&1 & E=$!',
         f'{py}/spawn_impactor" --ros-args -p object_name:=thrown_ball > "{o}/spawn.txt" 2>&1; echo "SPAWN_RC=$?"',
         f'{py}/impactor_path" --ros-args -p speed:=1.0 -p hold_s:=0.5 > "{o}/path.txt" 2>&1; echo "PATH_RC=$?"',
-        "sleep 1; kill -INT $E; wait $E; echo \"EDEM_RC=$?\"; kill -INT $R; wait $R; echo \"REC_RC=$?\"",
+        "sleep 1; stop EDEM $E; stop REC $R",
     ])
     res = run_in_netns(script, timeout=300, env={"ROS_DOMAIN_ID": str(ros_domain)})
     logs = "".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in o.glob("*.txt")) + (o / "edem.log").read_text()[-3000:]

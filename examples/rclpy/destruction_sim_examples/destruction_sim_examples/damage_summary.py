@@ -15,7 +15,7 @@ from collections import defaultdict
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -88,8 +88,14 @@ class DamageSummary(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = DamageSummary()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        # Not rclpy.spin(): on a signal rclpy shuts the context down from its own thread, and that
+        # does not always wake a wait without a timeout. A shell's background job ignores SIGINT, so
+        # no KeyboardInterrupt comes either: `kill -INT` hung spin() in 3 of 12 runs under load.
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):   # Ctrl-C, SIGTERM
         pass
     print("FINAL")
