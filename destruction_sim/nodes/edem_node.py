@@ -77,6 +77,11 @@ EVENT_MATCH_SETTLE_S = 0.5
 EVENT_MATCH_LIMIT_S = 5.0
 
 SPAWN_QUEUE_DEPTH = 64   # spawn requests queued before DDS drops them (rclpy's default: 10)
+# A service answer can be lost while discovery is incomplete (Fast DDS drops a response whose
+# reader has not matched: "failed to send response (timeout)"), so a client may send the same
+# request again: a named request identical to one accepted in the last SPAWN_REPEAT_WINDOW_S is
+# answered with the object already spawned, not spawned twice (examples/ spawn_impactor retries)
+SPAWN_REPEAT_WINDOW_S = 30.0
 
 
 def stamp_of(t: float):
@@ -150,7 +155,8 @@ class EdemNode(Node):
                                       "/edem/spring_breaks", "/edem/element_fractures", "/tf_static",
                                       "/edem/broken_springs")}
         self.rejected = {"spawn": 0, "pose": 0}
-        self.accepted = {"spawn": 0, "pose": 0}
+        self.accepted = {"spawn": 0, "pose": 0, "spawn_repeat": 0}
+        self._spawned: dict = {}     # _spawn_key of a named request -> (object id, time accepted)
 
         m = self.mode
         self.pub_clock = self.create_publisher(Clock, "/clock", qos_for("clock", m))
@@ -223,6 +229,14 @@ class EdemNode(Node):
 
     def _on_spawn(self, req: SpawnImpactor.Request, resp: SpawnImpactor.Response):
         now = time.monotonic()
+        key = _spawn_key(req)
+        if key in self._spawned and now - self._spawned[key][1] < SPAWN_REPEAT_WINDOW_S:
+            oid = self._spawned[key][0]
+            self.accepted["spawn_repeat"] += 1
+            self.get_logger().info(f"spawn request repeated (its answer lost?): object {oid} "
+                                   f"({self.sim.object_names[oid]}) is spawned already")
+            resp.accepted, resp.reason, resp.object_id = True, "", int(oid)
+            return resp
         self._spawn_times = [t for t in self._spawn_times if now - t < 1.0]
         reason = None
         if len(self._spawn_times) >= max(1, int(self.spawn_rate)):
@@ -255,6 +269,8 @@ class EdemNode(Node):
         except Exception as e:  # noqa: BLE001 - a bad body must not take the node down
             self.get_logger().error(f"geometry of spawned object {oid} failed: {e}")
         resp.accepted, resp.reason, resp.object_id = True, "", int(oid)
+        if key is not None:
+            self._spawned[key] = (int(oid), now)
         self.get_logger().info(f"spawned object {oid} ({self.sim.object_names[oid]})")
         return resp
 
@@ -606,6 +622,17 @@ def pose_angular_velocity(q0, q1, dt: float) -> np.ndarray:
         return np.zeros(3)
     ang = 2.0 * math.atan2(s, dw)
     return np.array([dx, dy, dz]) * (ang / (s * dt))
+
+
+def _spawn_key(req) -> tuple | None:
+    """What makes two spawn requests the same (None for an unnamed one: never a repeat). Not
+    the serialized bytes: two equal requests were seen to serialize to different bytes."""
+    if not req.name:
+        return None
+    p, q, h = req.pose.position, req.pose.orientation, req.half_extents
+    v, w = req.linear_velocity, req.angular_velocity
+    return (req.name, int(req.shape), float(req.radius), float(req.mass), bool(req.kinematic),
+            *(float(x) for x in (p.x, p.y, p.z, q.x, q.y, q.z, q.w, h.x, h.y, h.z, v.x, v.y, v.z, w.x, w.y, w.z)))
 
 
 def _unit_quat(q) -> tuple:

@@ -6,7 +6,9 @@
    the impactor element must follow the commanded positions;
 4. sends a pose in an unknown frame: ignored (the element does not jump there);
 5. floods the spawn service with 20 requests at once: at most 5 accepted, the rest refused
-   as rate limited, every one answered.
+   as rate limited, every one answered;
+6. sends the sane request of 2 again (as a client whose answer was lost would): answered with
+   the object spawned in 2, not a second one.
 Prints one line per check: "OK name" or "FAIL name why", then "DONE".
 """
 import math
@@ -109,8 +111,10 @@ def main():
     limited = sum((not r.accepted) and "rate limited" in r.reason for r in res)
     print("OK flood_rate_limited" if len(res) == 20 and 1 <= acc <= 5 and acc + limited == 20
           else f"FAIL flood_rate_limited answered {len(res)} accepted {acc} rate-limited {limited}")
-    r = call(good)  # the node is still up and answering
+    r = call(good)  # the node is still up and answering: the same named request is a repeat
     print("OK still_serving" if r is not None else "FAIL still_serving")
+    print("OK repeat_same_object" if r is not None and r.accepted and r.object_id == oid
+          else f"FAIL repeat_same_object {r} (first: {oid})")
     print("DONE", flush=True)
     node.destroy_node()
     rclpy.shutdown()

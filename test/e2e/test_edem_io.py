@@ -33,12 +33,13 @@ def test_spawn_service_and_pose_driven_impactor(ros_domain, tmp_path):
     fails = [ln for ln in out if ln.startswith("FAIL")]
     assert not fails, "\n".join(fails) + "\n" + log[-3000:]
     assert {"OK nan_refused", "OK spawn_accepted", "OK pose_followed", "OK foreign_frame_ignored",
-            "OK flood_rate_limited", "OK still_serving"} <= set(out)
+            "OK flood_rate_limited", "OK still_serving", "OK repeat_same_object"} <= set(out)
     assert "EDEM_RC=0" in out, log[-3000:]
     import json
     rep = json.loads(report.read_text())
     assert rep["rejected"]["spawn"] >= 1 + 15 and rep["rejected"]["pose"] >= 1   # NaN + the flood
     assert rep["accepted"]["spawn"] >= 1 and rep["accepted"]["pose"] > 10
+    assert rep["accepted"]["spawn_repeat"] == 1
 
 
 def test_named_scene_takes_the_nodes_own_overrides(ros_domain, tmp_path):
