@@ -168,3 +168,81 @@ def test_a_scene_without_springs_runs_with_sleeping_on():
     sim.sleep = True
     sim.advance_frame()
     assert sim.state.pos[0, 2] < 0.5                      # it falls
+
+
+# ---- the grid near activity (driver._near_grid, activity.near_elements, neighbours.grid_build_list)
+
+def test_grid_build_list_bins_as_grid_build_of_the_same_elements():
+    from destruction_sim.core.edem import neighbours as N
+    rng = np.random.default_rng(7)
+    n = 500
+    pos = rng.uniform(0, 1, (n, 3))
+    mask = (rng.uniform(size=n) < 0.4).astype(np.uint8)
+    sel = np.flatnonzero(mask).astype(np.int64)
+    ok, lo, h, dims = N.grid_params(pos, mask, 0.1, 8 * n + 64)
+    cs, ce = np.zeros(4096, np.int64), np.zeros(n, np.int64)
+    N.grid_build(pos, mask, lo, h, dims, cs, ce, np.zeros(n, np.int64))
+    cs2, ce2 = np.zeros(65, np.int64), np.zeros(n, np.int64)
+    lo2, h2, dims2, cs2 = N.grid_build_list(pos, sel, len(sel), 0.1, 8 * n + 64, cs2, ce2, np.zeros(n, np.int64))
+    nc = int(np.prod(dims))
+    np.testing.assert_array_equal(lo2, lo)
+    assert h2 == h and list(dims2) == list(dims)
+    np.testing.assert_array_equal(cs2[:nc + 1], cs[:nc + 1])
+    np.testing.assert_array_equal(ce2[:len(sel)], ce[:len(sel)])
+
+
+def test_near_elements_is_the_box_test_of_every_element_whatever_sleeps(wall):
+    """near_elements passes over fully asleep chunks by their kept boxes: its answer is the
+    plain box test of every used element, before and after elements wake and move."""
+    sim = _sim(wall, ball=([0, -1.0, 0.2], [0, 20.0, 0]))
+    rng = np.random.default_rng(3)
+    dead, live = 0, 0
+    for frame in range(6):
+        sim.advance_frame()
+        act, s = sim._act[0], sim.state
+        use = sim._ensure_scratch().use
+        dead += int((act.el_live == 0).sum())
+        live += int((act.el_live > 0).sum())
+        sel = np.empty(s.n_elements, np.int64)
+        for _ in range(20):
+            c = rng.uniform([-0.2, -0.1, 0.0], [0.2, 0.1, 0.4])
+            half = rng.uniform(0.01, 0.15, 3)
+            lo, hi = c - half, c + half
+            k = A.near_elements(act, s.pos, use, lo, hi, sel)
+            inside = (use == 1) & np.all((s.pos >= lo) & (s.pos <= hi), axis=1)
+            np.testing.assert_array_equal(sel[:k], np.flatnonzero(inside))
+    assert dead > 0 and live > 0        # chunks passed over by their boxes, and chunks awake
+
+
+def test_the_grid_near_activity_misses_no_contact_and_bins_only_that(wall):
+    """Eight walls in a row, the ball hits the first: the candidate lists miss no contact
+    (brute force every substep), every element the ball may touch is in the grid the large
+    pass searches, and a grid near activity bins the first wall, not all eight."""
+    shape, pr = wall
+    n_wall, tiles = len(pr.positions), 8
+    sim = EdemSim(dt=1 / 30000, threads=1)
+    sim.add_floor(0.0, half_size=6.0)
+    mat = params.make_material("concrete", {"c_b_scale": 0.004})
+    for k in range(tiles):
+        sim.add_edem_object(f"wall{k}", Box([0.6 * k, 0, 0.2], [0.2, 0.04, 0.2]),
+                            packing.PackResult(pr.positions + [0.6 * k, 0, 0], pr.springs, pr.radius, {}), mat)
+    sim.freeze_initial()
+    sim.spawn_rigid_sphere([0, -0.3, 0.2], 0.06, velocity=[0, 20.0, 0], material=params.make_material("steel"))
+    sim.sleep = True
+    sim.verify_candidate_lists = True
+    s = sim.state
+    j = int(s.large_idx[0])
+    rmax = s.radius[s.small == 1].max()
+    near_binned = []
+    for _ in range(30):
+        sim._run(20)
+        sc = sim._ensure_scratch()
+        m = int(sc.cell_start[int(np.prod(sc.lists_i[2:5]))])
+        if sc.lists_i[5] == 1:
+            near_binned.append(m)
+        binned = set(sc.cell_elems[:m].tolist())
+        gap = np.linalg.norm(s.pos - s.pos[j], axis=1) - s.radius - s.radius[j]
+        reach = np.flatnonzero((gap < rmax + sim.skin_factor * rmax) & (sc.use == 1))
+        assert set(reach.tolist()) <= binned, sorted(set(reach.tolist()) - binned)
+    assert sim.springs_broken > 0 and sim.candidates_missed == 0
+    assert near_binned and 0 < max(near_binned) <= 2 * n_wall < tiles * n_wall

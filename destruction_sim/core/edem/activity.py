@@ -73,7 +73,9 @@ S_WAKE_CONTACT = 4
 S_WAKE_STRAIN = 5
 S_WAKE_BREAK = 6
 S_WAKE_SWEEP = 7
-STATS = 8
+S_NEAR_GRIDS = 8  # grids binned near activity (driver._near_grid), of them for the large pass alone:
+S_BODY_GRIDS = 9
+STATS = 10
 
 
 def sleep_speed(break_stretch):
@@ -103,12 +105,13 @@ def _bnd_add(s, ends, obj, mat, sp_row, bnd, bnd_in, bnd_ref, stats):
 def set_awake(i, act, springs):
     """Wake element i (no-op when awake): its chunk counts, its springs' awake ends, and
     its springs to sleeping elements into the boundary list."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row = springs
     if awake[i] == 1:
         return
     if awake[i] == 0:
         el_live[i // BALANCE_ELEMENTS] += 1
+        ch_ok[i // BALANCE_ELEMENTS] = 0       # its chunk's box may move from now on
     awake[i] = 1
     quiet[i] = 0
     stats[S_WAKEUPS] += 1
@@ -123,7 +126,7 @@ def set_awake(i, act, springs):
 def set_asleep(i, act, springs, vel, omega):
     """Put element i to sleep (at rest: velocity and spin 0); flag 2 until the element
     pass has copied it once."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row = springs
     if awake[i] != 1:
         return
@@ -144,7 +147,7 @@ def set_asleep(i, act, springs, vel, omega):
 @njit(cache=True)
 def settle_copies(act):
     """After a substep's element pass: the elements flagged 2 have been copied: now 0."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     for k in range(stats[S_NJUST]):
         i = just[k]
         if awake[i] == 2:
@@ -157,7 +160,7 @@ def settle_copies(act):
 def apply_wakes(act, springs, cause):
     """Wake the elements asked for in ``wake`` (cleared); count them in stats[cause].
     Returns how many woke."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     words = wake.view(np.uint64)
     nw = 0
     for wi in range(words.shape[0]):
@@ -179,7 +182,7 @@ def check_boundary(act, springs, geom):
     more than WAKE_FRACTION of the break stretch (sqrt(geom[s, 3])) since the spring
     entered the list; drop the springs no longer half asleep (or broken). Returns how
     many woke."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row = springs
     k = 0
     n_req = 0
@@ -232,45 +235,49 @@ def wake_near_breaks(act, springs, ev_b_int, k0, k1):
 def sleep_check(act, springs, state):
     """Every SLEEP_CHECK_STEPS substeps: count the quiet time of each awake element that
     may sleep (v_sleep > 0, active, no applied force) and put to sleep those quiet for
-    act.settle substeps. state = (vel, omega, radius, active, ext_force)."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    act.settle substeps (only the chunks with a live element hold awake ones).
+    state = (vel, omega, radius, active, ext_force)."""
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row = springs
     vel, omega, radius, active, ext_force = state
     n = awake.shape[0]
-    for i in range(n):
-        vs = v_sleep[i]
-        if awake[i] != 1 or vs <= 0.0 or not active[i]:
+    for ch in range(el_live.shape[0]):
+        if el_live[ch] == 0:
             continue
-        vs2 = vs * vs
-        ok = (ext_force[i, 0] == 0.0 and ext_force[i, 1] == 0.0 and ext_force[i, 2] == 0.0)
-        if ok:
-            v2 = vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2
-            w2 = (omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2) * radius[i] ** 2
-            ok = v2 < vs2 and w2 < vs2
-        if ok:
-            for q in range(sp_ptr[i], sp_ptr[i + 1]):
-                if not intact[sp_idx[q]]:
-                    continue
-                j = sp_other[q]
-                d2 = ((vel[j, 0] - vel[i, 0]) ** 2 + (vel[j, 1] - vel[i, 1]) ** 2
-                      + (vel[j, 2] - vel[i, 2]) ** 2)
-                if not d2 < vs2:
-                    ok = False
-                    break
-        if not ok:
-            quiet[i] = 0
-            continue
-        quiet[i] += SLEEP_CHECK_STEPS
-        if quiet[i] >= settle:
-            set_asleep(i, act, springs, vel, omega)
+        for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, n)):
+            vs = v_sleep[i]
+            if awake[i] != 1 or vs <= 0.0 or not active[i]:
+                continue
+            vs2 = vs * vs
+            ok = (ext_force[i, 0] == 0.0 and ext_force[i, 1] == 0.0 and ext_force[i, 2] == 0.0)
+            if ok:
+                v2 = vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2
+                w2 = (omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2) * radius[i] ** 2
+                ok = v2 < vs2 and w2 < vs2
+            if ok:
+                for q in range(sp_ptr[i], sp_ptr[i + 1]):
+                    if not intact[sp_idx[q]]:
+                        continue
+                    j = sp_other[q]
+                    d2 = ((vel[j, 0] - vel[i, 0]) ** 2 + (vel[j, 1] - vel[i, 1]) ** 2
+                          + (vel[j, 2] - vel[i, 2]) ** 2)
+                    if not d2 < vs2:
+                        ok = False
+                        break
+            if not ok:
+                quiet[i] = 0
+                continue
+            quiet[i] += SLEEP_CHECK_STEPS
+            if quiet[i] >= settle:
+                set_asleep(i, act, springs, vel, omega)
 
 
 @njit(cache=True)
-def sweep_wake(act, springs, pos, vel, radius, active, small, large_idx, reach0, t_ahead, g):
+def sweep_wake(act, springs, pos, vel, radius, active, use, large_idx, reach0, t_ahead, g):
     """Wake every sleeping element within a large body's reach over the next t_ahead s:
     |x_i - c| < r_body + reach0 + |v| t + g t^2 / 2 (reach0: largest element radius +
-    skin). Returns how many woke."""
-    awake, stats = act.awake, act.stats
+    skin). Fully asleep chunks are tested by their box first (chunk_box). Returns how many woke."""
+    awake, stats, el_live, ch_box = act.awake, act.stats, act.el_live, act.ch_box
     n = pos.shape[0]
     w0 = stats[S_WAKEUPS]
     for bb in range(large_idx.shape[0]):
@@ -280,15 +287,80 @@ def sweep_wake(act, springs, pos, vel, radius, active, small, large_idx, reach0,
         sp = np.sqrt(vel[j, 0] ** 2 + vel[j, 1] ** 2 + vel[j, 2] ** 2)
         reach = radius[j] + reach0 + sp * t_ahead + 0.5 * g * t_ahead * t_ahead
         r2 = reach * reach
-        for i in range(n):
-            if awake[i] == 1 or not (active[i] and small[i]):
-                continue
-            d2 = (pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2 + (pos[i, 2] - pos[j, 2]) ** 2
-            if d2 < r2:
-                set_awake(i, act, springs)
+        lo = np.empty(3)
+        hi = np.empty(3)
+        for c in range(3):
+            lo[c] = pos[j, c] - reach
+            hi[c] = pos[j, c] + reach
+        for ch in range(el_live.shape[0]):
+            if el_live[ch] == 0:
+                chunk_box(ch, act, pos, use)
+                if _disjoint(ch_box[ch], lo, hi):
+                    continue
+            for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, n)):
+                if awake[i] == 1 or not use[i]:
+                    continue
+                d2 = (pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2 + (pos[i, 2] - pos[j, 2]) ** 2
+                if d2 < r2:
+                    set_awake(i, act, springs)
     nw = stats[S_WAKEUPS] - w0
     stats[S_WAKE_SWEEP] += nw
     return nw
+
+
+@njit(cache=True, inline="always")
+def _disjoint(box, lo, hi):
+    """box (lo x y z, hi x y z) and the box lo..hi do not meet (an empty box meets nothing)."""
+    return (box[0] > hi[0] or box[1] > hi[1] or box[2] > hi[2]
+            or box[3] < lo[0] or box[4] < lo[1] or box[5] < lo[2])
+
+
+@njit(cache=True)
+def chunk_box(ch, act, pos, use):
+    """act.ch_box[ch] = the bounding box (lo x y z, hi x y z; empty: lo > hi) of the used
+    elements of a fully asleep chunk ch (el_live 0), kept (ch_ok) until one of them wakes:
+    they do not move meanwhile."""
+    if act.ch_ok[ch]:
+        return
+    box = act.ch_box[ch]
+    for c in range(3):
+        box[c] = np.inf
+        box[3 + c] = -np.inf
+    for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, pos.shape[0])):
+        if use[i]:
+            for c in range(3):
+                box[c] = min(box[c], pos[i, c])
+                box[3 + c] = max(box[3 + c], pos[i, c])
+    act.ch_ok[ch] = 1
+
+
+@njit(cache=True)
+def near_elements(act, pos, use, lo, hi, sel):
+    """The used elements inside the box lo..hi (m) into sel, ascending; returns how many,
+    or -1 when an element of a live chunk has a position that is not finite. A fully
+    asleep chunk is passed over in one test of its box (chunk_box), so the cost follows
+    the awake chunks and the box, not the number of elements."""
+    el_live, ch_box = act.el_live, act.ch_box
+    n = pos.shape[0]
+    k = 0
+    for ch in range(el_live.shape[0]):
+        live = el_live[ch] > 0
+        if not live:
+            chunk_box(ch, act, pos, use)
+            if _disjoint(ch_box[ch], lo, hi):
+                continue
+        for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, n)):
+            if not use[i]:
+                continue
+            x = pos[i, 0]
+            y = pos[i, 1]
+            z = pos[i, 2]
+            if live and not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                return -1
+            if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]:
+                sel[k] = i
+                k += 1
+    return k
 
 
 @njit(cache=True)
@@ -296,10 +368,11 @@ def rebuild_counts(act, springs):
     """el_live, sp_live and the boundary list from ``awake`` (after the elements or springs
     changed: spawns, a scene built). Every sleeping element is flagged 2: the scratch's
     second state buffer may be new, so it is copied once more."""
-    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats = act
+    settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
     ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row = springs
     el_live[:] = 0
     sp_live[:] = 0
+    ch_ok[:] = 0
     bnd_in[:] = 0
     stats[S_NBND] = 0
     stats[S_NJUST] = 0

@@ -46,8 +46,10 @@ DriverLists = namedtuple("DriverLists", "lists_i lists_f counts nbr_idx pos_ref 
                                         "cell_elems elem_cell marks")
 #: sleeping (activity.py): settle (substeps quiet before sleeping; 0: sleeping off), the flags and requests, quiet time, sleep speed, the
 #: boundary springs (list, membership, stretch when entered), live counts per element and spring
-#: chunk, the elements flagged 2, counters
-Activity = namedtuple("Activity", "settle awake wake quiet v_sleep bnd bnd_in bnd_ref el_live sp_live just stats")
+#: chunk, the elements flagged 2, counters, and per element chunk the bounding box of a fully asleep one (lo, hi) and
+#: whether it is kept
+Activity = namedtuple("Activity", "settle awake wake quiet v_sleep bnd bnd_in bnd_ref el_live sp_live just stats "
+                                  "ch_box ch_ok")
 #: what activity.py reads of the springs
 ActSprings = namedtuple("ActSprings", "ends intact sp_ptr sp_idx sp_other obj mat sp_row")
 #: the growable event buffers: spring breaks (int, real), element fractures (int, real), fracture scratch

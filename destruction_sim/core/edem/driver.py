@@ -17,12 +17,12 @@ from numba import njit
 
 from .laws import _disp2, _qintegrate, fracture_radius
 from .materials import C_B, K_P, R_DUST
-from .neighbours import REFRESH_FRACTION, _grid, _row_append, local_refresh, nbr_build, verify_candidates
-from .bundles import Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
+from .neighbours import (REFRESH_FRACTION, _grid, _row_append, grid_build_list, local_refresh_moved, moved_elements,
+                         nbr_build, verify_candidates)
+from .bundles import ActSprings, Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
-from .activity import (S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary, settle_copies, sleep_check,
-                       sweep_wake, wake_near_breaks)
-from .bundles import ActSprings
+from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary, near_elements, settle_copies,
+                       sleep_check, sweep_wake, wake_near_breaks)
 from .scheduler import FUSE_ELEMENTS
 
 
@@ -86,8 +86,9 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     verify_lists (bool, for tests): count, every substep, by brute force, the pairs in
     contact missing from the lists (O(n^2)).
     The lists between calls (the caller keeps these arrays; all zeros: no lists yet):
-    lists_i int64 (5,): valid, row width, grid dims; lists_f (6,): grid lo (m), cell size
-    (m), the skin and h_min they were built with; counts (n,) int64 and nbr_idx (the rows;
+    lists_i int64 (6,): valid, row width, grid dims, 1 when the grid bins only the elements
+    near activity (below); lists_f (12,): grid lo (m), cell size
+    (m), the skin and h_min they were built with, the box a near grid covers (lo, hi); counts (n,) int64 and nbr_idx (the rows;
     replaced by a larger array when they widen, returned), pos_ref (n, 3) and disp2 (n,)
     (where each row was built, and the displacement since), use (n,) uint8 (the elements
     listed), intact_ref (S,) uint8 (the springs intact when the call ended), and the grid
@@ -105,7 +106,11 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     springs and the elements touched while asleep wake, the half-asleep springs are
     checked; every SLEEP_CHECK_STEPS substeps the large bodies' sweeps wake what they may
     reach and the quiet elements fall asleep. It needs fz_lo empty (no fused_pass: its
-    chunks are not the live counts'). With act.settle == 0, act.awake all 1 and
+    chunks are not the live counts'). While sleeping, the grid bins only the elements near
+    activity (_near_grid: those within reach of the moved elements and of the large
+    bodies, found chunk by chunk, activity.near_elements) while fewer than half the
+    element chunks are live, so a refresh costs what the awake part of the scene costs; the large pass re-bins when a body leaves the box the
+    grid covers. With act.settle == 0, act.awake all 1 and
     act.el_live, act.sp_live empty, the passes compute what they compute without it.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
     n_fused (substeps run by fused_pass), nbr_idx, cell_start) with status 0 ok, 1 non-finite state.
@@ -125,6 +130,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     awake, wake = act.awake, act.wake
     if awake.shape[0] != n or wake.shape[0] < n or wake.shape[0] % 8 != 0:
         raise ValueError("run_substeps: act.awake needs one flag per element, act.wake as many padded to a multiple of 8")
+    if lists_i.shape[0] < 6 or lists_f.shape[0] < 12:
+        raise ValueError("run_substeps: lists_i needs 6 entries, lists_f 12")
     if sleep and fz_lo.shape[0] > 0:
         raise ValueError("run_substeps: sleeping (act.settle > 0) runs without fused_pass: give no fuse plan")
     aspr = ActSprings(sp_ends, intact, sp_ptr, sp_idx, sp_other, obj, mat, sp_row)
@@ -156,6 +163,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         if u > use[i]:       # listed now, not then (one no longer listed is skipped as inactive)
             rebuild = True
         use[i] = u
+    if not sleep and lists_i[5] == 1:
+        rebuild = True       # the kept grid bins only what was near activity: the large pass needs all
     nbr_stride = lists_i[1] if not rebuild else 17   # row width (16 + a scratch slot); widened on overflow
     if nbr_idx.shape[0] < nbr_stride * n + 1:
         nbr_idx = np.empty(nbr_stride * n + 1, np.int64)
@@ -199,6 +208,20 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     brk = np.zeros(n if can_fuse else 0, np.uint8)
     n_new = 0
     n_fused = 0
+    every = np.zeros(0, np.int64)      # moved_elements over all chunks
+    sel = np.empty(n if sleep else 0, np.int64)     # the elements a near grid bins (sel[:nsel])
+    nsel = 0
+    ext = np.empty(n if sleep else 0)                # their displacements for local_refresh_moved
+    gq = np.full(6, np.inf)            # the box the grid covers (lo, hi; sleeping): none yet
+    gq[3:] = -np.inf
+    near = lists_i[5] == 1             # the grid is a near grid (the kept one: as the last call left it)
+    if not rebuild:                    # the kept grid goes on: so does the box it covers
+        if near:
+            gq[:] = lists_f[6:12]
+        else:
+            gq[:3] = -np.inf
+            gq[3:] = np.inf
+    reach_b = rmax_small + 2.0 * skin  # of a large body's surface: what its pass may touch, and a skin of travel
     for st in range(nsteps):
         t = (step0 + st) * dt
         large_ok = True
@@ -241,13 +264,25 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         if n_moved > local_max:
             rebuild = True
         if n_moved > 0 and not rebuild:
-            ok, lo, h, dims, cell_start = _grid(pos, use, h_local, max_cells, cell_start, cell_elems, elem_cell)
+            moved = moved_elements(use, disp2, refresh2, act.el_live if sleep else every)
+            if sleep and 2 * _live_chunks(act.el_live) < act.el_live.shape[0]:
+                ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, moved, h_local,
+                                                               (large_idx, active, reach_b), act, sel, max_cells,
+                                                               (cell_start, cell_elems, elem_cell), gq)
+                near = True
+            else:            # most of the scene awake: binning all is cheaper than finding the near part
+                ok, lo, h, dims, cell_start = _grid(pos, use, h_local, max_cells, cell_start, cell_elems, elem_cell)
+                nsel = 0
+                near = False
+                gq[:3] = -np.inf
+                gq[3:] = np.inf
             if not ok:
                 status = 1
                 break
-            if local_refresh(pos, radius, use, skin, refresh2, Grid(lo, h, dims, cell_start, cell_elems),
-                             Bonds(sp_ptr, sp_other, sp_idx, intact), marks, Candidates(counts, nbr_stride, nbr_idx),
-                             disp2, pos_ref):
+            if local_refresh_moved(moved, pos, radius, skin, Grid(lo, h, dims, cell_start, cell_elems),
+                                   Bonds(sp_ptr, sp_other, sp_idx, intact), marks,
+                                   Candidates(counts, nbr_stride, nbr_idx), disp2, pos_ref, sel[:nsel],
+                                   ext if near else ext[:0]):
                 n_refreshes += 1
             else:
                 rebuild = True
@@ -256,6 +291,9 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             if not ok:
                 status = 1
                 break
+            near = False
+            gq[:3] = -np.inf
+            gq[3:] = np.inf
             while True:
                 cmax = nbr_build(pos, radius, use, skin, Grid(lo, h, dims, cell_start, cell_elems),
                                  Bonds(sp_ptr, sp_other, sp_idx, intact), counts, nbr_stride, nbr_idx, marks)
@@ -296,6 +334,13 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
                                                             (obj, pos, quat), mat, nb_tot, (ev_b_int, ev_b_real))
             detect = False
         n_moved = n_new
+        if sleep and not _covers(gq, pos, radius, active, large_idx, reach_b):
+            ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, every, h_local, (large_idx, active, reach_b),
+                                                           act, sel, max_cells, (cell_start, cell_elems, elem_cell), gq)
+            near = True
+            if not ok:
+                status = 1
+                break
         large_pass(loads, Elements(pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake),
                    kinematic,
                    (lo, h, dims, cell_start, cell_elems), rmax_small + skin, bodies, polys,
@@ -314,7 +359,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             apply_wakes(act, aspr, S_WAKE_CONTACT)
             check_boundary(act, aspr, sp_geom)
             if (step0 + st + 1) % SLEEP_CHECK_STEPS == 0:
-                sweep_wake(act, aspr, pos, vel, radius, active, small, large_idx, rmax_small + skin,
+                sweep_wake(act, aspr, pos, vel, radius, active, use, large_idx, rmax_small + skin,
                            2 * SLEEP_CHECK_STEPS * dt, g_abs)
                 sleep_check(act, aspr, (vel, omega, radius, active, ext_force))
     if status == 0 and not rebuild:
@@ -324,12 +369,71 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             lists_i[2 + c] = dims[c]
             lists_f[c] = lo[c]
         lists_f[3] = h
+        lists_i[5] = 1 if near else 0
+        lists_f[6:12] = gq
         lists_f[4] = skin
         lists_f[5] = h_min
         for s in range(pairs.shape[0]):
             intact_ref[s] = intact[s]
     return (status, done, nb_tot, nf_tot, pos, vel, quat, omega, pos_o, vel_o, quat_o, omega_o,
             ev_b_int, ev_b_real, ev_f_int, ev_f_real, n_rebuilds, n_refreshes, n_missed, n_fused, nbr_idx, cell_start)
+
+
+@njit(cache=True)
+def _near_grid(pos, radius, use, moved, reach_m, bodies, act, sel, max_cells, grid_arrays, gq):
+    """The grid (cell size reach_m) of the used elements within reach_m of an element in
+    moved, or within r + reach_b + reach_m of an active large body (bodies = (large_idx,
+    active, reach_b); reach_m more, so that it serves the large pass for a while), found
+    with activity.near_elements; gq = the box it covers. grid_arrays = (cell_start,
+    cell_elems, elem_cell). Returns (ok, lo, h, dims, cell_start, k): sel[:k] binned; ok
+    False when an awake position is not finite."""
+    large_idx, active, reach_b = bodies
+    cell_start, cell_elems, elem_cell = grid_arrays
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for m in moved:
+        for c in range(3):
+            lo[c] = min(lo[c], pos[m, c] - reach_m)
+            hi[c] = max(hi[c], pos[m, c] + reach_m)
+    for bb in range(large_idx.shape[0]):
+        j = large_idx[bb]
+        if active[j]:
+            r = radius[j] + reach_b + reach_m
+            for c in range(3):
+                lo[c] = min(lo[c], pos[j, c] - r)
+                hi[c] = max(hi[c], pos[j, c] + r)
+    act.stats[S_NEAR_GRIDS] += 1
+    if moved.shape[0] == 0:
+        act.stats[S_BODY_GRIDS] += 1
+    k = near_elements(act, pos, use, lo, hi, sel)
+    if k < 0:
+        return False, lo, reach_m, np.ones(3, np.int64), cell_start, 0
+    glo, h, dims, cell_start = grid_build_list(pos, sel, k, reach_m, max_cells, cell_start, cell_elems, elem_cell)
+    gq[:3] = lo
+    gq[3:] = hi
+    return True, glo, h, dims, cell_start, k
+
+
+@njit(cache=True)
+def _live_chunks(el_live):
+    k = 0
+    for c in el_live:
+        k += 1 if c > 0 else 0
+    return k
+
+
+@njit(cache=True)
+def _covers(gq, pos, radius, active, large_idx, reach_b):
+    """The box gq (lo, hi) holds every active large body's sphere grown by reach_b."""
+    for bb in range(large_idx.shape[0]):
+        j = large_idx[bb]
+        if not active[j]:
+            continue
+        r = radius[j] + reach_b
+        for c in range(3):
+            if not (pos[j, c] - r >= gq[c] and pos[j, c] + r <= gq[3 + c]):
+                return False
+    return True
 
 
 @njit(cache=True)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .scheduler import BALANCE_ELEMENTS
+
 # local_refresh (candidate lists): when an element has moved more than skin/2, every
 # element that has moved more than REFRESH_FRACTION * skin/2 gets a new row, so the
 # elements about to cross do not each need a refresh of their own a step later. Any
@@ -33,10 +35,17 @@ def grid_params(pos, use, h_min, max_cells):
                     lo[a] = v
                 if v > hi[a]:
                     hi[a] = v
+    h, dims = _grid_dims(lo, hi, h_min, max_cells)
+    return True, lo, h, dims
+
+
+@njit(cache=True)
+def _grid_dims(lo, hi, h_min, max_cells):
+    """(h, dims) of a grid over the box lo..hi (lo set to 0 when the box is empty)."""
     dims = np.ones(3, np.int64)
     if not np.isfinite(lo[0]):
         lo[:] = 0.0
-        return True, lo, h_min, dims
+        return h_min, dims
     h = h_min
     while True:
         tot = 1
@@ -46,7 +55,7 @@ def grid_params(pos, use, h_min, max_cells):
         if tot <= max_cells:
             break
         h *= 1.5
-    return True, lo, h, dims
+    return h, dims
 
 
 @njit(cache=True, inline="always")
@@ -91,6 +100,46 @@ def grid_build(pos, use, lo, h, dims, cell_start, cell_elems, elem_cell):
         cell_start[c] = cell_start[c + 1]
     cell_start[ncell] = m
     return m
+
+
+@njit(cache=True)
+def grid_build_list(pos, sel, m, h_min, max_cells, cell_start, cell_elems, elem_cell):
+    """grid_params + grid_build of the elements sel[:m] only (ascending indices; their
+    positions finite), for a grid over part of the scene (activity.near_elements): the
+    same cells and in-cell order as grid_build of a mask of them on the same grid.
+    cell_start is replaced by a larger array when needed. Returns (lo, h, dims, cell_start)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for k in range(m):
+        i = sel[k]
+        for a in range(3):
+            v = pos[i, a]
+            if v < lo[a]:
+                lo[a] = v
+            if v > hi[a]:
+                hi[a] = v
+    h, dims = _grid_dims(lo, hi, h_min, max_cells)
+    ncell = dims[0] * dims[1] * dims[2]
+    if ncell + 1 > cell_start.shape[0]:
+        cell_start = np.zeros(2 * ncell + 1, np.int64)
+    for c in range(ncell + 1):
+        cell_start[c] = 0
+    for k in range(m):      # elem_cell[k]: the cell of sel[k]
+        i = sel[k]
+        cx, cy, cz = _cell_of(pos[i, 0], pos[i, 1], pos[i, 2], lo, h, dims)
+        c = (cz * dims[1] + cy) * dims[0] + cx
+        elem_cell[k] = c
+        cell_start[c + 1] += 1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    for k in range(m - 1, -1, -1):      # as grid_build: descending scatter, then shift back
+        c = elem_cell[k]
+        cell_start[c + 1] -= 1
+        cell_elems[cell_start[c + 1]] = sel[k]
+    for c in range(ncell):
+        cell_start[c] = cell_start[c + 1]
+    cell_start[ncell] = m
+    return lo, h, dims, cell_start
 
 
 @njit(cache=True, parallel=True)
@@ -192,10 +241,10 @@ def _nbr_scan(i, pos, radius, skin, grid, bonds, mark, w, stride, nbr_idx, exten
     """Candidates of element i (see nbr_build) written in the row of stride slots from
     slot w on; returns how many there are (more than stride - 1: the row overflowed).
     extend (a literal bool, folded by the compiler): the range to candidate j is widened
-    by ext[j] (m), see local_refresh. mark (n,) uint8 must be 0 everywhere and is left
-    so. The writes are unconditional (the slot index only advances on a hit, clamped to
-    the row's last slot, which is scratch): a branch on the distance test here cost as
-    much as the whole scan. grid = (lo, h, dims, cell_start, cell_elems) (bundles.Grid),
+    by ext[j] (m), see local_refresh_moved.
+    mark (n,) uint8 must be 0 everywhere and is left so. The writes are unconditional
+    (the slot index only advances on a hit, clamped to the row's last slot, which is
+    scratch): a branch on the distance test here cost as much as the whole scan. grid = (lo, h, dims, cell_start, cell_elems) (bundles.Grid),
     bonds = (sp_ptr, sp_other, sp_idx, intact) (bundles.Bonds)."""
     lo, h, dims, cell_start, cell_elems = grid
     sp_ptr, sp_other, sp_idx, intact = bonds
@@ -270,8 +319,8 @@ def nbr_build(pos, radius, use, skin, grid, bonds, counts, stride, nbr_idx, mark
 
 @njit(cache=True, parallel=True)
 def _refresh_rows(moved, pos, radius, skin, grid, bonds, marks, stride, nbr_idx, ext, found):
-    """New rows of the elements in moved (see local_refresh), in parallel: each writes only
-    its own row; found[k] = the count of moved[k]'s row."""
+    """New rows of the elements in moved (see local_refresh_moved), in parallel: each writes
+    only its own row; found[k] = the count of moved[k]'s row."""
     nm = moved.shape[0]
     nch = marks.shape[0]
     for ch in prange(nch):
@@ -282,13 +331,46 @@ def _refresh_rows(moved, pos, radius, skin, grid, bonds, marks, stride, nbr_idx,
 
 
 @njit(cache=True)
+def moved_elements(use, disp2, refresh2, el_live):
+    """The used elements with disp2 > refresh2 (or not finite), ascending: the set M of
+    local_refresh. el_live (sleeping: the live count per chunk of BALANCE_ELEMENTS
+    elements, activity.py) skips the chunks with no element awake, which do not move;
+    empty: all chunks."""
+    n = use.shape[0]
+    nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
+    nm = 0
+    for ch in range(nch):
+        if el_live.shape[0] == 0 or el_live[ch] > 0:
+            for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, n)):
+                if use[i] and not (disp2[i] <= refresh2):
+                    nm += 1
+    moved = np.empty(nm, np.int64)
+    nm = 0
+    for ch in range(nch):
+        if el_live.shape[0] == 0 or el_live[ch] > 0:
+            for i in range(ch * BALANCE_ELEMENTS, min((ch + 1) * BALANCE_ELEMENTS, n)):
+                if use[i] and not (disp2[i] <= refresh2):
+                    moved[nm] = i
+                    nm += 1
+    return moved
+
+
+@njit(cache=True)
 def local_refresh(pos, radius, use, skin, refresh2, grid, bonds, marks, cand, disp2, pos_ref):
-    """Update the candidate lists for the elements that moved more than sqrt(refresh2)
-    (at most skin/2; see REFRESH_FRACTION) since their reference position (the set M,
-    disp2 > refresh2) instead of rebuilding all.
-    The grid (lo, h, dims, cell_start, cell_elems) must bin the current positions, with
-    h >= largest 2 r + 1.5 skin. The new rows are found in parallel (marks: (C, n) uint8
-    scratch, all 0), the appends are made serially in element order: deterministic.
+    """local_refresh_moved of every used element that moved more than sqrt(refresh2)."""
+    return local_refresh_moved(moved_elements(use, disp2, refresh2, np.zeros(0, np.int64)), pos, radius, skin,
+                               grid, bonds, marks, cand, disp2, pos_ref, np.zeros(0, np.int64), np.zeros(0))
+
+
+@njit(cache=True)
+def local_refresh_moved(moved, pos, radius, skin, grid, bonds, marks, cand, disp2, pos_ref, binned, ext):
+    """Update the candidate lists for the elements in moved, those that moved more than
+    sqrt(refresh2) (at most skin/2; see REFRESH_FRACTION) since their reference position
+    (the set M, disp2 > refresh2: moved_elements), instead of rebuilding all.
+    The grid (lo, h, dims, cell_start, cell_elems) must bin the current positions of
+    every element within h of one in M, with h >= largest 2 r + 1.5 skin. The new rows
+    are found in parallel (marks: (C, n) uint8 scratch, all 0), the appends are made
+    serially in element order: deterministic.
 
     Each m in M gets pos_ref = pos (disp2 = 0) and a new row from the 27-cell search with
     the range to j widened by e_j = |x_j - pos_ref_j| (< skin/2 for j outside M); m is
@@ -296,27 +378,24 @@ def local_refresh(pos, radius, use, skin, refresh2, grid, bonds, marks, cand, di
     Why no contact is missed (the skin argument, per pair): a pair (i, j) left out when
     i's row was last built at time t_b had |x_i - x_j| >= r_i + r_j + skin + e_j(t_b).
     Until i or j is refreshed again, i moves less than skin/2 from x_i(t_b) and j less
-    than skin/2 + e_j(t_b) from x_j(t_b), so they stay apart. Rows only grow between
-    full builds (stale entries cost a distance test).
+    than skin/2 + e_j(t_b) from x_j(t_b), so they stay apart. (An element left out of M
+    with disp2 above refresh2 but below skin^2/4, as a sleeping one, is covered by the
+    same argument.) Rows only grow between full builds (stale entries cost a distance test).
     grid, bonds: as nbr_build's; cand = (counts, stride, nbr_idx) (bundles.Candidates).
+    binned: the elements the grid bins when it bins only part of the scene (grid_build_list),
+    ext (n,) scratch for their e_j; both empty: the grid bins every used element (e_j of all).
     Returns False when a row would overflow: the caller then rebuilds everything."""
     counts, stride, nbr_idx = cand
-    n = pos.shape[0]
-    nm = 0
-    for i in range(n):
-        if use[i] and not (disp2[i] <= refresh2):
-            nm += 1
-    moved = np.empty(nm, np.int64)
-    nm = 0
-    for i in range(n):
-        if use[i] and not (disp2[i] <= refresh2):
-            moved[nm] = i
-            nm += 1
+    nm = moved.shape[0]
     for m in moved:
         for c in range(3):
             pos_ref[m, c] = pos[m, c]
         disp2[m] = 0.0
-    ext = np.sqrt(disp2)
+    if ext.shape[0] == 0:
+        ext = np.sqrt(disp2)
+    else:
+        for j in binned:      # the search reads e_j of binned elements only
+            ext[j] = np.sqrt(disp2[j])
     found = np.empty(nm, np.int64)
     _refresh_rows(moved, pos, radius, skin, grid, bonds, marks, stride, nbr_idx, ext, found)
     for k in range(nm):

@@ -166,8 +166,8 @@ class EdemScratch:
     w_buf: np.ndarray           # (n,) W_I (J)
     frac_buf: np.ndarray        # (n,) uint8 fracture flags
     marks: np.ndarray           # (threads, n) uint8, all 0: bonded-pair marks of the list builds
-    lists_i: np.ndarray         # (5,) int64: lists valid, row width, grid dims
-    lists_f: np.ndarray         # (6,): grid lo (m), cell size (m), skin and h_min of the lists
+    lists_i: np.ndarray         # (6,) int64: lists valid, row width, grid dims, grid binning only near activity
+    lists_f: np.ndarray         # (12,): grid lo (m), cell size (m), skin and h_min of the lists, near box
     counts: np.ndarray          # (n,) int64 candidates per row
     nbr_idx: np.ndarray         # (width n + 1,) int64 candidate rows (replaced when they widen)
     pos_ref: np.ndarray         # (n, 3) where each row was built (m)
@@ -195,7 +195,7 @@ class EdemScratch:
             n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
             omega_o=np.empty((n, 3)), sp_row=aligned_rows(S), sp_stretch=_z(S), sp_angle=_z(S),
             sp_broke=_z(-(-S // 8) * 8, np.uint8), w_buf=_z(n), frac_buf=_z(n, np.uint8),
-            marks=_z((threads, n), np.uint8), lists_i=_z(5, np.int64), lists_f=_z(6), counts=_z(n, np.int64),
+            marks=_z((threads, n), np.uint8), lists_i=_z(6, np.int64), lists_f=_z(12), counts=_z(n, np.int64),
             nbr_idx=_z(17 * n + 1, np.int64), pos_ref=_z((n, 3)), disp2=_z(n), use=_z(n, np.uint8),
             intact_ref=_z(S, np.uint8), cell_start=_z(65, np.int64), cell_elems=_z(n, np.int64),
             elem_cell=_z(n, np.int64))
