@@ -21,8 +21,8 @@ from .neighbours import (REFRESH_FRACTION, _grid, _row_append, grid_build_list, 
                          nbr_build, verify_candidates)
 from .bundles import ActSprings, Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
-from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary, near_elements, settle_copies,
-                       sleep_check, sweep_wake, wake_near_breaks)
+from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary,
+                       near_elements, settle_copies, sleep_check, sweep_wake, wake_near_breaks)
 from .scheduler import FUSE_ELEMENTS
 
 
@@ -87,8 +87,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     contact missing from the lists (O(n^2)).
     The lists between calls (the caller keeps these arrays; all zeros: no lists yet):
     lists_i int64 (6,): valid, row width, grid dims, 1 when the grid bins only the elements
-    near activity (below); lists_f (12,): grid lo (m), cell size
-    (m), the skin and h_min they were built with, the box a near grid covers (lo, hi); counts (n,) int64 and nbr_idx (the rows;
+    near activity (below); lists_f (12,): grid lo (m), cell size (m), the skin and h_min
+    they were built with, the box a near grid covers (lo, hi); counts (n,) int64 and nbr_idx (the rows;
     replaced by a larger array when they widen, returned), pos_ref (n, 3) and disp2 (n,)
     (where each row was built, and the displacement since), use (n,) uint8 (the elements
     listed), intact_ref (S,) uint8 (the springs intact when the call ended), and the grid
@@ -109,8 +109,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     chunks are not the live counts'). While sleeping, the grid bins only the elements near
     activity (_near_grid: those within reach of the moved elements and of the large
     bodies, found chunk by chunk, activity.near_elements) while fewer than half the
-    element chunks are live, so a refresh costs what the awake part of the scene costs; the large pass re-bins when a body leaves the box the
-    grid covers. With act.settle == 0, act.awake all 1 and
+    element chunks are live, so a refresh costs what the awake part of the scene costs;
+    the large pass re-bins when a body leaves the box the grid covers. With act.settle == 0, act.awake all 1 and
     act.el_live, act.sp_live empty, the passes compute what they compute without it.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
     n_fused (substeps run by fused_pass), nbr_idx, cell_start) with status 0 ok, 1 non-finite state.
@@ -335,8 +335,9 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             detect = False
         n_moved = n_new
         if sleep and not _covers(gq, pos, radius, active, large_idx, reach_b):
-            ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, every, h_local, (large_idx, active, reach_b),
-                                                           act, sel, max_cells, (cell_start, cell_elems, elem_cell), gq)
+            ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, every, h_local,
+                                                           (large_idx, active, reach_b), act, sel, max_cells,
+                                                           (cell_start, cell_elems, elem_cell), gq)
             near = True
             if not ok:
                 status = 1

@@ -244,8 +244,9 @@ def _nbr_scan(i, pos, radius, skin, grid, bonds, mark, w, stride, nbr_idx, exten
     by ext[j] (m), see local_refresh_moved.
     mark (n,) uint8 must be 0 everywhere and is left so. The writes are unconditional
     (the slot index only advances on a hit, clamped to the row's last slot, which is
-    scratch): a branch on the distance test here cost as much as the whole scan. grid = (lo, h, dims, cell_start, cell_elems) (bundles.Grid),
-    bonds = (sp_ptr, sp_other, sp_idx, intact) (bundles.Bonds)."""
+    scratch): a branch on the distance test here cost as much as the whole scan.
+    grid = (lo, h, dims, cell_start, cell_elems) (bundles.Grid), bonds = (sp_ptr, sp_other,
+    sp_idx, intact) (bundles.Bonds)."""
     lo, h, dims, cell_start, cell_elems = grid
     sp_ptr, sp_other, sp_idx, intact = bonds
     d0 = dims[0]
