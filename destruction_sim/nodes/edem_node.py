@@ -230,7 +230,10 @@ class EdemNode(Node):
     def _on_spawn(self, req: SpawnImpactor.Request, resp: SpawnImpactor.Response):
         now = time.monotonic()
         key = _spawn_key(req)
-        if key in self._spawned and now - self._spawned[key][1] < SPAWN_REPEAT_WINDOW_S:
+        # forget the answers a repeat can no longer ask for (a long run spawning named objects
+        # must not keep every request)
+        self._spawned = {k: v for k, v in self._spawned.items() if now - v[1] < SPAWN_REPEAT_WINDOW_S}
+        if key in self._spawned:
             oid = self._spawned[key][0]
             self.accepted["spawn_repeat"] += 1
             self.get_logger().info(f"spawn request repeated (its answer lost?): object {oid} "
