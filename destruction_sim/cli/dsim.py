@@ -414,7 +414,7 @@ def parser() -> argparse.ArgumentParser:
                                    "topics are re-latched and /clock is published from the bag's times. "
                                    "Before the first message the player waits until each topic has "
                                    "matched every subscription discovery shows (held for 0.5 s, and at "
-                                   "least 3 s after it joined the graph; at most --match-timeout), so "
+                                   "least 5 s after it joined the graph; at most --match-timeout), so "
                                    "subscribers already running lose nothing.")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap) or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")

@@ -26,7 +26,7 @@ Contract
 * Before the first message (``wait_for_matched``, on by default) the player waits until
   each played topic's publisher has matched every QoS-compatible subscription that
   discovery shows on it and that view has held for ``match_settle_s`` (0.5 s), and at
-  least ``discovery_wait_s`` (3 s) have passed since the player joined the graph (an
+  least ``discovery_wait_s`` (5 s) have passed since the player joined the graph (an
   existing participant shows up in discovery only when it next announces itself), at most
   ``match_timeout_s`` (10 s; then it plays anyway and names what had not matched): a
   subscriber that was running before the player started receives the bag from its first
@@ -77,7 +77,7 @@ LOCKSTEP_SUBSCRIBER_WAIT_S = 10.0   # s, lockstep replay: longest wait for the c
 FRAME_LOOKAHEAD = 8                 # frames read ahead to put a lockstep replay in frame order (>= state depth)
 LOCKSTEP_MATCH_MARGIN_S = 0.5       # s, then this long for the far side of each match (as edem_node at start)
 MATCH_SETTLE_S = 0.5                # s the matched view must hold before the first message (wait_for_matched)
-DISCOVERY_WAIT_S = 3.0              # s after joining the graph before the first message (wait_for_matched)
+DISCOVERY_WAIT_S = 5.0              # s after joining the graph before the first message (wait_for_matched)
 
 
 def playback_qos(offers: list[dict], count: int, depth: int) -> QoSProfile:
@@ -134,7 +134,8 @@ class BagPlayer(Node):
         self.discovery_wait_s = declare(self, "discovery_wait_s", DISCOVERY_WAIT_S, "with wait_for_matched: "
                                         "play no message before this long after the player joined the "
                                         "graph (discovery shows an existing participant only once it "
-                                        "announces itself again: 2.3 s here for a C program on rcl)",
+                                        "announces itself again: 2.3-2.8 s here for a C program on rcl, over 3.4 s "
+                                        "on a loaded CI machine)",
                                         lo=0.0, hi=60.0, unit="s")
         self.match_timeout_s = declare(self, "match_timeout_s", 10.0, "longest wait for the matching; "
                                        "then play anyway, with a warning naming what had not matched",

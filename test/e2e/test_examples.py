@@ -105,6 +105,14 @@ def _close(a, b):
 
 
 def check_subscribers(out: Path, bag: Path) -> None:
+    """Both subscribers printed every event of ``bag``; a failure shows every log of the run."""
+    try:
+        _check_subscribers(out, bag)
+    except AssertionError as e:
+        raise AssertionError(f"{e}{_logs(out)}") from None
+
+
+def _check_subscribers(out: Path, bag: Path) -> None:
     want = bag_events(bag)
     assert want["fractures"] and want["breaks"], want                  # the bag has events to check
     py, c = (out / "summary.txt").read_text(), (out / "c.txt").read_text()
