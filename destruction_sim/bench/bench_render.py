@@ -4,7 +4,8 @@ EGL context gives (Mesa llvmpipe on the CPU here).
 Usage: python -m destruction_sim.bench.bench_render [--frames N] [--sizes 320x180,640x360,...] [--debris D]
                                     [--dust N] [--no-detail] [--json out.json] [--diff-dir DIR]
        python -m destruction_sim.bench.bench_render --bag RUN/bag [--sizes 640x360,1280x720]   (a recorded run)
-       python -m destruction_sim.bench.bench_render --topic-rates RUN/bag           (MB per simulated second per topic)
+       python -m destruction_sim.bench.bench_render --topic-rates RUN/bag [--json out.json]  (MB per simulated second:
+                                    the file, each topic as recorded, each field of the per-frame types)
 
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
@@ -23,13 +24,14 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
 from destruction_sim.bag.reader import BagReader
-from destruction_sim.cli.render_bag import render_params, scene_from_bag
+from destruction_sim.cli.render_bag import render_params, scene_frame_rate, scene_from_bag
 from destruction_sim.core.cells import compute_cells
 from destruction_sim.messages import conversions as cv
 from destruction_sim.messages.msg_frames import Drawer, settings
@@ -122,24 +124,102 @@ def bench_bag(bag, sizes, every=1):
     return rows
 
 
-def topic_rates(bag, frame_rate=60.0, chunk=768 * 1024):
-    """MB per simulated second of each topic of a recorded run: serialized, and zstd-compressed in
-    chunks as the recorder writes them (each topic's messages alone, so the shares add up)."""
+PER_FIELD = ("/edem/element_states", "/dust/grid", "/debris/states")   # --topic-rates: cost of each field
+
+
+def _field_bytes(msg) -> dict:
+    """{field: bytes} of a deserialized message's array fields (numpy, array.array, bytes)."""
+    out = {}
+    for f in msg.get_fields_and_field_types():
+        v = getattr(msg, f)
+        if hasattr(v, "tobytes"):
+            out[f] = v.tobytes()
+        elif isinstance(v, (bytes, bytearray)):
+            out[f] = bytes(v)
+        elif isinstance(v, list) and v and isinstance(v[0], bytes):   # uint8[] read as a list of bytes
+            out[f] = b"".join(v)
+    return out
+
+
+def topic_rates(bag, frame_rate=None, chunk=768 * 1024, level=3, frame_topic="/edem/element_states"):
+    """MB per simulated second of a recorded run (``dsim run``): the .mcap file itself, each topic
+    as the recorder stores it, and each array field of the per-frame types.
+
+    Topics: the messages, in file order, are cut into chunks the way the recorder cuts them (closed
+    after each ``frame_topic`` message, the flush before an offline ack, or once over ``chunk``
+    bytes), and each topic's part of each chunk is compressed alone with zstd at ``level`` (the
+    writer's), so the shares add up to about the file (the rest: MCAP records, indexes, summary).
+    Compressing a topic over many frames instead (as bench_render did before) underestimates the
+    file by ~15 %: JPEG frames and resting debris repeat across frames, but a chunk holds one frame.
+    Fields: each field's bytes of each message compressed alone (what each field costs within one
+    frame's chunk). Simulated seconds: ``frame_topic`` messages / the scene's ``frame_rate`` (the
+    scene stored in the bag; 60 Hz without one, or ``frame_rate``)."""
     import zstandard  # deferred: only --topic-rates needs it
-    data = {}
-    for m in BagReader(bag).messages():
-        data.setdefault(m.topic, []).append(bytes(m.data))
-    sim_s = len(data.get("/edem/element_states", [])) / frame_rate
-    if sim_s == 0:
-        raise ValueError(f"{bag}: no /edem/element_states, cannot tell the simulated time")
-    z = zstandard.ZstdCompressor()
-    rows = []
-    for t, msgs in data.items():
-        blob = b"".join(msgs)
-        packed = sum(len(z.compress(blob[i:i + chunk])) for i in range(0, len(blob), chunk))
-        rows.append({"topic": t, "messages": len(msgs), "raw_MB_per_s": len(blob) / sim_s / 1e6,
-                     "zstd_MB_per_s": packed / sim_s / 1e6})
-    return sim_s, sorted(rows, key=lambda r: -r["zstd_MB_per_s"])
+    from rclpy.serialization import deserialize_message  # deferred: rclpy takes ~1 s to import
+    from destruction_sim.nodes.bag_recorder import import_type  # deferred: as above
+
+    reader = BagReader(bag)
+    topics = reader.topics()
+    if frame_topic not in topics:
+        raise ValueError(f"{bag}: no {frame_topic} messages, cannot tell the simulated time")
+    if frame_rate is None:
+        scene = scene_from_bag(bag)
+        frame_rate = scene_frame_rate(scene) if scene else 60.0
+    if not frame_rate > 0:
+        raise ValueError(f"frame_rate must be > 0, got {frame_rate!r}")
+    z = zstandard.ZstdCompressor(level=level)
+    types = {t: import_type(topics[t].type) for t in PER_FIELD if t in topics}
+    raw, packed, count, fields = {}, {}, {}, {}
+    open_chunk: dict[str, list] = {}
+    size = 0
+
+    def close():
+        nonlocal size
+        for t, parts in open_chunk.items():
+            packed[t] = packed.get(t, 0) + len(z.compress(b"".join(parts)))
+        open_chunk.clear()
+        size = 0
+
+    for m in reader.messages():
+        data = bytes(m.data)
+        raw[m.topic] = raw.get(m.topic, 0) + len(data)
+        count[m.topic] = count.get(m.topic, 0) + 1
+        open_chunk.setdefault(m.topic, []).append(data)
+        size += len(data)
+        if m.topic in types:
+            for f, b in _field_bytes(deserialize_message(data, types[m.topic])).items():
+                r = fields.setdefault((m.topic, f), [0, 0])
+                r[0] += len(b)
+                r[1] += len(z.compress(b))
+        if m.topic == frame_topic or size > chunk:
+            close()
+    close()
+    sim_s = count[frame_topic] / float(frame_rate)
+    files = sorted(Path(bag).glob("*.mcap")) if Path(bag).is_dir() else [Path(bag)]
+    rows = [{"topic": t, "messages": count[t], "raw_MB_per_s": raw[t] / sim_s / 1e6,
+             "zstd_MB_per_s": packed[t] / sim_s / 1e6} for t in raw]
+    frows = [{"topic": t, "field": f, "raw_MB_per_s": r / sim_s / 1e6, "zstd_MB_per_s": c / sim_s / 1e6}
+             for (t, f), (r, c) in fields.items()]
+    return {"sim_s": sim_s, "frame_rate": float(frame_rate), "level": level,
+            "file_MB_per_s": sum(f.stat().st_size for f in files) / sim_s / 1e6,
+            "topics": sorted(rows, key=lambda r: -r["zstd_MB_per_s"]),
+            "fields": sorted(frows, key=lambda r: (r["topic"], -r["zstd_MB_per_s"]))}
+
+
+def print_topic_rates(bag, res) -> None:
+    print(f"{bag}: {res['sim_s']:.3f} s simulated ({res['frame_rate']:g} Hz frames); zstd level {res['level']}, "
+          "a chunk per frame as recorded")
+    for r in res["topics"]:
+        print(f"{r['topic']:28s} {r['messages']:5d} msgs  serialized {r['raw_MB_per_s']:8.2f} MB/s  "
+              f"zstd {r['zstd_MB_per_s']:7.2f} MB/s")
+    print(f"{'sum of topics':28s} {'':10s}  serialized {sum(r['raw_MB_per_s'] for r in res['topics']):8.2f} MB/s  "
+          f"zstd {sum(r['zstd_MB_per_s'] for r in res['topics']):7.2f} MB/s")
+    print(f"{'bag file (.mcap)':28s} {'':10s}  {'':20s}  file {res['file_MB_per_s']:7.2f} MB/s")
+    print("fields (each message's field compressed alone):")
+    for r in res["fields"]:
+        if r["zstd_MB_per_s"] >= 0.005:
+            print(f"  {r['topic']:24s} {r['field']:20s} serialized {r['raw_MB_per_s']:8.2f} MB/s  "
+                  f"zstd {r['zstd_MB_per_s']:7.2f} MB/s")
 
 
 def main(argv=None):
@@ -154,17 +234,15 @@ def main(argv=None):
     ap.add_argument("--diff-dir", help="write fast / full-detail images and their difference (x8) here")
     ap.add_argument("--bag", help="instead of the stress scene: re-draw this recorded run (dsim run) through "
                                   "render_node's drawing code, fast path and previous renderer in turn")
-    ap.add_argument("--topic-rates", metavar="BAG", help="only print MB per simulated second of each topic "
-                                                         "of a recorded run (60 Hz frames)")
+    ap.add_argument("--topic-rates", metavar="BAG", help="only print MB per simulated second of a recorded run: "
+                                                         "the file, each topic as recorded, each field")
     a = ap.parse_args(argv)
     if a.topic_rates:
-        sim_s, rows = topic_rates(a.topic_rates)
-        print(f"{a.topic_rates}: {sim_s:.3f} s simulated")
-        for r in rows:
-            print(f"{r['topic']:28s} {r['messages']:5d} msgs  serialized {r['raw_MB_per_s']:8.2f} MB/s  "
-                  f"zstd {r['zstd_MB_per_s']:7.2f} MB/s")
-        print(f"{'total':28s} {'':10s}  serialized {sum(r['raw_MB_per_s'] for r in rows):8.2f} MB/s  "
-              f"zstd {sum(r['zstd_MB_per_s'] for r in rows):7.2f} MB/s")
+        res = topic_rates(a.topic_rates)
+        print_topic_rates(a.topic_rates, res)
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"bag": a.topic_rates} | res, f, indent=1)
         return
     if a.bag:
         rows = bench_bag(a.bag, [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")])
