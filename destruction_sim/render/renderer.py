@@ -96,6 +96,7 @@ class RenderParams:
     dust_depth_tol: float = 0.02        # relative depth difference that counts as an edge
     dust_skip_empty: bool = True        # jump over empty bricks (exact: the samples are the same)
     dust_brick: int = 4                 # density cells per brick edge of the occupancy grid
+    dust_scissor: bool = True           # march and upsample only over the occupied box's projection (exact)
     detail_strength: float = 0.6        # 0: detail field ignored
     noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
     noise_size: int = 32
@@ -114,7 +115,7 @@ class RenderParams:
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
-                    dust_skip_empty=False)
+                    dust_skip_empty=False, dust_scissor=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -997,18 +998,52 @@ class Renderer:
         cs["u_light_dir"].value = tuple(self._light_dir())
         cs["u_sigma_cell"].value = self.params.dust_extinction * h
         cs["u_steps"].value = int(self.params.dust_light_steps)
+        brick = max(1, int(self.params.dust_brick))
+        self._dust_tex["occ"].use(1)
+        cs["u_occ"].value = 1
+        cs["u_brick"].value = brick
+        # exact only when an empty brick lies beyond the light texels a dusty sample reads
+        cs["u_skip"].value = int(bool(self.params.dust_skip_empty) and brick > 1 + down)
         cs.run(*[-(-d // 4) for d in lt.size])
         self.ctx.memory_barrier()
+
+    @staticmethod
+    def box_pixels(vp, lo, hi, width, height, margin=0):
+        """(x, y, w, h) pixel rectangle (GL: y up) holding the projection of the world box
+        [lo, hi] grown by ``margin`` pixels, clipped to the screen; the whole screen when a corner
+        is at or behind the eye plane (the projection is unbounded there); None when the box
+        projects outside the screen."""
+        c = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        clip = c @ np.asarray(vp, float).T
+        if np.any(clip[:, 3] <= 1e-9):
+            return (0, 0, int(width), int(height))
+        ndc = clip[:, :2] / clip[:, 3:4]
+        x0 = max(int(np.floor((ndc[:, 0].min() + 1) * 0.5 * width)) - margin, 0)
+        x1 = min(int(np.ceil((ndc[:, 0].max() + 1) * 0.5 * width)) + margin, int(width))
+        y0 = max(int(np.floor((ndc[:, 1].min() + 1) * 0.5 * height)) - margin, 0)
+        y1 = min(int(np.ceil((ndc[:, 1].max() + 1) * 0.5 * height)) + margin, int(height))
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return (x0, y0, x1 - x0, y1 - y0)
 
     def _dust_march(self, vp, eye):
         origin, h, dims, n_layers, w, box = self._dust_frame
         pr, p, mgl, ctx = self.params, self.prog_dust, self._mgl, self.ctx
         sc = pr.dust_scale(self.width)
+        # a ray or composite pixel off the occupied box's projection adds nothing (L = 0, T = 1 leave
+        # the frame as it is), so both passes are scissored to it; the 2-texel margin covers the
+        # pixel-centre rounding and the composite's bilinear neighbours (their ray-stop depths too)
+        lo_w, lo_h = -(-self.width // sc), -(-self.height // sc)
+        rect = self.box_pixels(vp, box[0], box[1], lo_w, lo_h, margin=2) if pr.dust_scissor else (0, 0, lo_w, lo_h)
+        self.last_dust_rays = 0 if rect is None else rect[2] * rect[3]
+        if rect is None:
+            return
         ctx.disable(mgl.DEPTH_TEST)
         if sc == 1:
             self.fbo_dust.use()
             ctx.enable(mgl.BLEND)
             ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
+            self.fbo_dust.scissor = rect
         else:
             lo_size = (-(-self.width // sc), -(-self.height // sc))
             if lo_size not in self._dust_lo_targets:      # kept per size (the bench alternates scales)
@@ -1024,7 +1059,9 @@ class Renderer:
             self._fbo_lo.use()
             ctx.viewport = (0, 0) + lo_size
             ctx.disable(mgl.BLEND)
+            self._fbo_lo.scissor = None
             self._fbo_lo.clear(0.0, 0.0, 0.0, 1.0)
+            self._fbo_lo.scissor = rect
         units = {"u_density": (self._dust_tex["density"], 0), "u_light_tr": (self._dust_tex["light"], 1),
                  "u_noise": (self._noise(), 2), "u_depth": (self.depth_tex, 3),
                  "u_occ": (self._dust_tex["occ"], 6)}
@@ -1053,8 +1090,11 @@ class Renderer:
         p["u_inv_vp"].write(np.linalg.inv(vp).T.astype("f4").tobytes())
         self.fullscreen_vao.render(mgl.TRIANGLES, vertices=3)
         if sc != 1:
+            self._fbo_lo.scissor = None
             self.fbo_dust.use()
             ctx.viewport = (0, 0, self.width, self.height)
+            x, y, rw, rh = rect
+            self.fbo_dust.scissor = (x * sc, y * sc, min(rw * sc, self.width - x * sc), min(rh * sc, self.height - y * sc))
             ctx.enable(mgl.BLEND)
             ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
             pc = self._prog_comp
@@ -1069,6 +1109,7 @@ class Renderer:
                 if k in pc:
                     pc[k].value = v
             self._comp_vao.render(mgl.TRIANGLES, vertices=3)
+        self.fbo_dust.scissor = None
         ctx.disable(mgl.BLEND)
         self.fbo.use()
 

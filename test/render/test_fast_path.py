@@ -152,6 +152,63 @@ def test_empty_space_skip_gives_the_same_image(ctx, scene, tmp_path):
                                                      inp | {"dust": None})[0]).max(axis=2) > 3).sum() > 100
 
 
+def _small_plume(inp):
+    """A plume in one corner of the 32^3 grid: most of the screen sees no dust."""
+    rho = np.zeros((32, 32, 32), np.float32)
+    rho[3:9, 12:18, 2:8] = 0.01
+    rho[5:7, 14:16, 4:6] = 0.03
+    return inp | {"dust": DustFrame(rho, origin=np.array([-0.2, -0.5, 0.0]), cell_size=0.8 / 32)}
+
+
+@pytest.mark.parametrize("scale", [1, 4])
+def test_dust_scissor_gives_the_same_image(ctx, scene, tmp_path, scale):
+    g, sp = scene
+    inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
+    imgs, rays = [], []
+    for on in (False, True):
+        img, r = render_with(ctx, g, sp, RenderParams(dust_resolution_scale=scale, dust_scissor=on), 320, 180, inp)
+        imgs.append(img)
+        rays.append(r.last_dust_rays)
+    assert np.array_equal(imgs[0], imgs[1])
+    w, h = -(-320 // scale), -(-180 // scale)
+    assert rays[0] == w * h and 0 < rays[1] < 0.5 * rays[0]     # the plume's rectangle only
+    no_dust, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": None})
+    assert (np.abs(imgs[1].astype(int) - no_dust).max(axis=2) > 3).sum() > 50   # there is dust to see
+
+
+def test_box_pixels():
+    from destruction_sim.render.camera import Camera
+    cam = Camera(np.array([0.0, -3.0, 0.5]), np.array([0.0, 0.0, 0.5]))
+    vp = cam.view_projection(2.0)
+    x, y, w, h = Renderer.box_pixels(vp, (-0.1, -0.1, 0.4), (0.1, 0.1, 0.6), 200, 100)
+    pts = cam.project(np.array([[sx, sy, sz] for sx in (-0.1, 0.1) for sy in (-0.1, 0.1) for sz in (0.4, 0.6)]),
+                      200, 100)
+    px, py = pts[:, 0], 100 - pts[:, 1]                         # GL rows count from the bottom
+    assert x <= px.min() and px.max() <= x + w and y <= py.min() and py.max() <= y + h
+    assert w < 40 and h < 40                                    # a small box stays small
+    assert Renderer.box_pixels(vp, (-0.1, -5.0, 0.4), (0.1, -4.0, 0.6), 200, 100) == (0, 0, 200, 100)  # behind
+    assert Renderer.box_pixels(vp, (5.0, -0.1, 0.4), (5.2, 0.1, 0.6), 200, 100) is None               # off screen
+
+
+def test_light_skip_changes_no_texel_the_march_reads(ctx, scene):
+    """Light cells in empty bricks are not marched; every texel a dusty sample can read (within
+    1 + downsample density cells of dust) is the full march's."""
+    g, sp = scene
+    inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
+    light = []
+    for skip in (False, True):
+        _, r = render_with(ctx, g, sp, RenderParams(dust_skip_empty=skip), 320, 180, inp)
+        lt = r._dust_tex["light"]
+        light.append(np.frombuffer(lt.read(), np.float32).reshape(lt.size[::-1]).copy())
+    rho = inp["dust"].density_xfast() > 0                       # (z, y, x)
+    down = RenderParams().dust_light_downsample
+    from scipy.ndimage import binary_dilation
+    near = binary_dilation(rho, np.ones((3 + 2 * down,) * 3, bool))   # within 1 + down cells
+    read = near.reshape(16, 2, 16, 2, 16, 2).any(axis=(1, 3, 5))
+    assert read.sum() > 0 and np.array_equal(light[0][read], light[1][read])
+    assert (light[0][~read] != light[1][~read]).any()            # the skip did skip something
+
+
 def test_depth_aware_upsample_beats_nearest_at_silhouettes(ctx, scene, tmp_path):
     g, sp = scene
     inp = frame_inputs(g, sp) | {"debris": None}

@@ -27,6 +27,14 @@ void main() {
     vec2 q = (vec2(px) + 0.5) / float(u_scale) - 0.5;
     ivec2 b = ivec2(floor(q));
     vec2 f = q - vec2(b);
+    vec4 s4[4];
+    bool clear_ = true;
+    for (int k = 0; k < 4; ++k) {
+        s4[k] = texelFetch(u_lo, clamp(b + ivec2(k & 1, k >> 1), ivec2(0), lo_max), 0);
+        clear_ = clear_ && s4[k] == vec4(0.0, 0.0, 0.0, 1.0);
+    }
+    // no dust in any of the 4: bilinear and nearest both give (0, 0, 0, 1), which blends to nothing
+    if (clear_) discard;
     float z = linear_depth(texelFetch(u_depth, px, 0).r);
     vec4 acc = vec4(0.0);
     float wsum = 0.0;
@@ -36,7 +44,7 @@ void main() {
     for (int k = 0; k < 4; ++k) {
         ivec2 o = ivec2(k & 1, k >> 1);
         ivec2 c = clamp(b + o, ivec2(0), lo_max);
-        vec4 s = texelFetch(u_lo, c, 0);
+        vec4 s = s4[k];
         float dz = abs(linear_depth(texelFetch(u_lo_depth, c, 0).r) - z) / z;
         float w = (o.x == 1 ? f.x : 1.0 - f.x) * (o.y == 1 ? f.y : 1.0 - f.y);
         acc += w * s;

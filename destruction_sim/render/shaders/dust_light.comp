@@ -10,6 +10,9 @@ uniform vec3 u_light_dir;      // towards the light, unit, grid axes = world axe
 uniform float u_sigma_cell;    // extinction per unit density over one cell length
 uniform int u_steps;           // max steps (light cells)
 uniform int u_down;            // density cells per light cell (1 or 2)
+uniform sampler3D u_occ;       // brick occupancy of the view march (1: the brick or a neighbour holds dust)
+uniform int u_brick;           // density cells per brick edge
+uniform int u_skip;            // 1: cells in empty bricks are not marched (the view march never reads them)
 
 void main() {
     ivec3 c = ivec3(gl_GlobalInvocationID);
@@ -19,6 +22,13 @@ void main() {
     vec3 inv = 1.0 / fine;
     float st = float(u_down);
     vec3 p = (vec3(c) + 0.5) * st;
+    // the view march reads this texture only where the trilinear density is > 0, i.e. within
+    // 1 + u_down density cells of a dusty cell; an empty brick is farther than that (renderer checks
+    // u_brick > 1 + u_down), so its value is never seen
+    if (u_skip != 0 && texelFetch(u_occ, min(ivec3(p) / u_brick, textureSize(u_occ, 0) - 1), 0).r < 0.5) {
+        imageStore(u_out, c, vec4(1.0));
+        return;
+    }
     float tau = 0.0;
     // start half a cell out so the cell's own density counts half
     for (int i = 0; i < u_steps; ++i) {
