@@ -3,8 +3,12 @@ are transformed again.
 
 Contract
 --------
-``VertexCache(renderer)`` owns a buffer of (V, 4) float32 (xyz, owner active) that the renderer's
-transform-feedback program (the same eq. (8) code as the mesh shader) fills.
+``VertexCache(renderer)`` owns a buffer of (V, 4) float32 (xyz, owner active) for the cached
+cells' draw. The vertices are computed on the CPU (``eq8_cpu.eq8_runs``: the float32 arithmetic of
+shaders/eq8.glsl in its order, which marks it ``precise``, so they equal the mesh shader's and the
+transform feedback's bit for bit) and only the redone runs are uploaded. llvmpipe runs vertex
+shaders on one thread: the transform feedback of wall_ball's 41 k vertices took ~6.5 ms, the loop
+~1.6 ms.
 ``update(positions, orientations, active, f_px, eye, fwd, tol_px)`` (poses already in the pose
 texture) marks an element *moved* when its centre moved, or its rotation swept a point at its
 radius, by more than ``tol_px`` pixels at its depth since the pose its vertices were last
@@ -55,6 +59,8 @@ class VertexCache:
     def __init__(self, renderer):
         self.r = renderer
         self.buffer = renderer.ctx.buffer(reserve=renderer._nv * 16)
+        self.cpu = np.zeros((renderer._nv, 4), np.float32)        # what the buffer holds
+        self._rel = np.ascontiguousarray(renderer._vertex_relative, dtype=np.float32)
         self.p_ref = None
         self.pending = np.zeros(0, dtype=np.int64)     # vertices whose weights changed
         self.last_transformed = 0
@@ -84,10 +90,18 @@ class VertexCache:
         else:
             self.p_ref[moved], self.q_ref[moved], self.act_ref[moved] = p[moved], q[moved], act[moved]
         self.pending = np.zeros(0, dtype=np.int64)
-        r._bind_eq8(r.prog_feedback, False)
-        for start, count in todo:
-            r._fb_vao.transform(self.buffer, mode=r._mgl.POINTS, vertices=count, first=start,
-                                buffer_offset=start * 16)
+        if todo:
+            from .eq8_cpu import eq8_runs  # deferred: numba takes ~1 s to load; viz_node imports the renderer, never draws
+            # float32 as the pose texture holds them (renderer._upload_poses)
+            p32 = np.ascontiguousarray(p, dtype=np.float32)
+            q32 = np.ascontiguousarray(q, dtype=np.float32)
+            a32 = act.astype(np.float32)
+            starts = np.array([a for a, _ in todo], np.int64)
+            counts = np.array([c for _, c in todo], np.int64)
+            eq8_runs(starts, counts, r._vertex_elements, r._owner_slot, self._rel, r._weights, p32, q32, a32,
+                     self.cpu)
+            for start, count in todo:
+                self.buffer.write(self.cpu[start:start + count].tobytes(), offset=start * 16)
         self.last_transformed = int(sum(c for _, c in todo))
         self.last_runs = len(todo)
         return self.last_transformed

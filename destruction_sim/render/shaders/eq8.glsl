@@ -13,8 +13,9 @@ uniform int u_naive;            // 1: draw each cell rigidly with its owner's po
 const uint NO_ELEMENT = 0xFFFFFFFFu;
 
 vec3 qrot(vec4 q, vec3 v) {
-    vec3 t = 2.0 * cross(q.xyz, v);
-    return v + q.w * t + cross(q.xyz, t);
+    precise vec3 t = 2.0 * cross(q.xyz, v);
+    precise vec3 r = v + q.w * t + cross(q.xyz, t);
+    return r;
 }
 
 vec4 pose_pos(uint e) {
@@ -35,7 +36,7 @@ vec4 eq8_position(uvec4 elems, int owner_slot, vec3 rel[4], int vid) {
         return vec4(po.xyz + qrot(pose_rot(owner), rel[owner_slot]), po.w);
     }
     vec4 w = texelFetch(u_weights, ivec2(vid % u_weight_width, vid / u_weight_width), 0);
-    vec3 acc = vec3(0.0);
+    precise vec3 acc = vec3(0.0);
     float ws = 0.0;
     for (int k = 0; k < 4; ++k) {
         uint e = elems[k];
@@ -45,5 +46,6 @@ vec4 eq8_position(uvec4 elems, int owner_slot, vec3 rel[4], int vid) {
         acc += pk.xyz + qrot(pose_rot(e), rel[k]);
         ws += 1.0;
     }
-    return vec4(acc / max(ws, 1.0), po.w);
+    precise vec3 p = acc / max(ws, 1.0);
+    return vec4(p, po.w);
 }
