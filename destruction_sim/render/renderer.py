@@ -107,6 +107,7 @@ class RenderParams:
     vertex_tolerance_px: float = 0.25   # ... by more than this many pixels
     sort_front_to_back: bool = True     # draw the cells nearest first (by rest centre; early depth test)
     floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
+    floor_cache: bool = True            # the floor's shaded colour kept while the camera stays (exact)
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
 
@@ -115,7 +116,7 @@ class RenderParams:
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
-                    dust_skip_empty=False, dust_scissor=False)
+                    dust_skip_empty=False, dust_scissor=False, floor_cache=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -388,8 +389,12 @@ class Renderer:
         self.prog_dust = ctx.program(vertex_shader=_shader("fullscreen.vert"), fragment_shader=_shader("dust.frag"))
         self.prog_feedback = ctx.program(vertex_shader=_shader("feedback.vert"), varyings=["out_pos"])
         self.cs_light = ctx.compute_shader(_shader("dust_light.comp"))
-        self.floor_vao = ctx.vertex_array(self.prog_floor, [(ctx.buffer(np.array(
-            [-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4").tobytes()), "2f", "in_xy")])
+        self._floor_quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4").tobytes())
+        self.floor_vao = ctx.vertex_array(self.prog_floor, [(self._floor_quad, "2f", "in_xy")])
+        self.prog_floor_cached = ctx.program(vertex_shader=_shader("floor.vert"),
+                                             fragment_shader=_shader("floor_cached.frag"))
+        self.floor_cached_vao = ctx.vertex_array(self.prog_floor_cached, [(self._floor_quad, "2f", "in_xy")])
+        self._floor_cache = None        # (key, colour texture, depth renderbuffer, framebuffer)
         self.fullscreen_vao = ctx.vertex_array(self.prog_dust, [])
         self._noise_tex = None
         self._dust_tex = {}
@@ -827,6 +832,42 @@ class Renderer:
         return img
 
     def _draw_floor(self, vp):
+        c, half = self._floor_extent()
+        if self.params.floor_cache:
+            p = self.prog_floor_cached
+            self._floor_color(vp).use(7)
+            p["u_floor_color"].value = 7
+            p["u_vp"].write(vp.T.astype("f4").tobytes())
+            p["u_floor_center"].value = c
+            p["u_floor_half"].value = half
+            self.floor_cached_vao.render(self._mgl.TRIANGLE_STRIP)
+            return
+        self._draw_floor_shaded(vp)
+
+    def _floor_color(self, vp):
+        """The floor's colour drawn alone (no depth test against anything else), redrawn when the
+        camera or a floor or light parameter changes: each pixel's floor colour depends on those only."""
+        pr = self.params
+        key = (np.asarray(vp, "f4").tobytes(), self._floor_extent(), pr.floor_tile, pr.floor_a, pr.floor_b,
+               pr.background, pr.light_dir, pr.light_color, pr.sky_color)
+        if self._floor_cache is not None and self._floor_cache[0] == key:
+            return self._floor_cache[1]
+        if self._floor_cache is None:
+            tex = self.ctx.texture((self.width, self.height), 4)
+            depth = self.ctx.depth_renderbuffer((self.width, self.height))
+            self._floor_cache = (None, tex, depth, self.ctx.framebuffer(color_attachments=[tex],
+                                                                        depth_attachment=depth))
+        _, tex, depth, fbo = self._floor_cache
+        fbo.use()
+        self.ctx.viewport = (0, 0, self.width, self.height)
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self._draw_floor_shaded(vp)
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, self.width, self.height)
+        self._floor_cache = (key, tex, depth, fbo)
+        return tex
+
+    def _draw_floor_shaded(self, vp):
         p, pr = self.prog_floor, self.params
         self._set_common(p, vp, self.camera.eye)
         c, half = self._floor_extent()
@@ -1122,7 +1163,12 @@ class Renderer:
             for obj in targets:
                 obj.release()
         self._dust_lo_targets = {}
+        if self._floor_cache is not None:
+            for obj in self._floor_cache[1:]:
+                obj.release()
+            self._floor_cache = None
         for obj in (self.prog_mesh, self.prog_cached, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
+                    self.prog_floor_cached, self.floor_cached_vao, self.floor_vao, self._floor_quad,
                     self.cs_light, self.fbo, self.fbo_dust, self.color_tex, self.depth_tex, self._noise_tex):
             if obj is not None:
                 obj.release()

@@ -190,6 +190,22 @@ def test_box_pixels():
     assert Renderer.box_pixels(vp, (5.0, -0.1, 0.4), (5.2, 0.1, 0.6), 200, 100) is None               # off screen
 
 
+def test_cached_floor_is_the_shaded_floor_and_follows_the_camera(ctx, scene):
+    from destruction_sim.render.camera import Camera
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"dust": None}
+    r = {on: Renderer(320, 180, params=RenderParams(floor_cache=on), ctx=ctx) for on in (False, True)}
+    for rr in r.values():
+        rr.set_geometry(g, sp)
+    for eye in ((0.3, -2.0, 0.9), (1.5, -1.5, 0.4)):           # the second view must redraw the cache
+        for rr in r.values():
+            rr.camera = Camera(np.array(eye), np.array([0.3, 0.0, 0.2]))
+        a, b = r[False].render(**inp), r[True].render(**inp)
+        assert np.array_equal(a, b), eye
+    for rr in r.values():
+        rr.release_geometry()
+
+
 def test_light_skip_changes_no_texel_the_march_reads(ctx, scene):
     """Light cells in empty bricks are not marched; every texel a dusty sample can read (within
     1 + downsample density cells of dust) is the full march's."""
