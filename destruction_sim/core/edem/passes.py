@@ -31,7 +31,9 @@ CANDIDATE_PREFETCH_AHEAD = 8
 def _spring_blocks(s_lo, s_hi, st, rows, brk, mark):
     """spring_pass on the springs s_lo <= s < s_hi, SPRING_LANES at a time from s_lo (each
     spring's row, flag and figures are its own: the grouping does not change them).
-    st: (pos, vel, quat, omega, obj); rows: bundles.SpringRows. With mark,
+    st: (pos, vel, quat, omega, obj, awake, sleep), sleep a constant of the caller's (True
+    or False, so that the awake test is compiled in only where elements sleep); rows:
+    bundles.SpringRows. With mark,
     brk[a] = brk[b] = 1 for the ends of every spring that breaks (fused_pass).
     Returns the number that break."""
     pos, vel, quat, omega, obj, awake, sleep = st
@@ -120,7 +122,10 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     sleep = sp_live.shape[0] > 0
     if sleep and (sp_live.shape[0] != nch or awake.shape[0] != pos.shape[0]):
         raise ValueError("spring_pass: sp_live needs one count per chunk of springs and awake one flag per element")
-    st = (pos, vel, quat, omega, obj, awake, sleep)
+    # two copies of the block loop, each with its sleep flag a constant: with nothing asleep
+    # the awake loads are not compiled in (they cost the reference path ~3 %)
+    st_sleep = (pos, vel, quat, omega, obj, awake, True)
+    st_all = (pos, vel, quat, omega, obj, awake, False)
     rows = (ends, geom, obj_const, intact, sp_row, stretch, angle, broke)    # as bundles.SpringRows
     for t in prange(nth):
         nb_t = 0
@@ -128,10 +133,13 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
-            if sleep and sp_live[ch] == 0:
-                continue
             s_lo = ch * BALANCE_SPRING_BLOCKS * SPRING_LANES
-            nb_t += _spring_blocks(s_lo, min(s_lo + BALANCE_SPRING_BLOCKS * SPRING_LANES, S), st, rows, broke, False)
+            s_hi = min(s_lo + BALANCE_SPRING_BLOCKS * SPRING_LANES, S)
+            if sleep:
+                if sp_live[ch] != 0:
+                    nb_t += _spring_blocks(s_lo, s_hi, st_sleep, rows, broke, False)
+            else:
+                nb_t += _spring_blocks(s_lo, s_hi, st_all, rows, broke, False)
         ctr[PART_STRIDE * t + 1] = nb_t
     return _share_sum(ctr, nth, 1)
 
@@ -195,11 +203,12 @@ def _wake_touched(i, si, elems, cand):
 
 
 @njit(cache=True, inline="always")
-def _candidate_contacts(i, si, ncand, elems, mat, cand):
+def _candidate_contacts(i, si, ncand, elems, mat, cand, sleep):
     """The contact forces and torques on element i from the first ncand entries of its
     candidate row, summed in row order into two sums: (f1, t1) from elements of its own
     object, (f2, t2) from other objects (element_pass adds them at their places in the
-    order of Sect. 4.1). si: i as a signed index."""
+    order of Sect. 4.1). si: i as a signed index. With sleep (a constant of the caller's),
+    each element touched that is not awake is asked to wake."""
     pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     nbr_cnt, nbr_stride, nbr_idx = cand
     oi = obj[i]
@@ -234,7 +243,7 @@ def _candidate_contacts(i, si, ncand, elems, mat, cand):
         r = _contact_spheres(i, j, pos, vel, omega, radius, k, en, et)
         if not r[0]:
             continue
-        if awake[j] != 1:
+        if sleep and awake[j] != 1:
             wake[j] = 1             # touched by an awake element: it wakes after the substep
         if oj == oi:
             f1x += r[1]
@@ -281,11 +290,13 @@ def _integrate_chunk(c0, nk, fb, dt, lin_damp, half_skin2, elems, outs):
 
 
 @njit(cache=True, inline="always")
-def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, springs, cand, bodies, polys, outs,
+def _element_chunk(c0, nk, fb, loads, half_skin2, detect, flags, elems, kin, springs, cand, bodies, polys, outs,
                    brk):
     """element_pass on the elements c0 <= i < c0 + nk (see there), with fb (>= nk, 8)
-    float64 scratch. With pending (fused_pass), the pairs of the springs that broke in this
-    substep are not in the candidate rows yet: an element with brk[i] set (cleared here)
+    float64 scratch. flags = (pending, sleep), constants of the caller's, so that each
+    caller compiles only its own path. With pending (fused_pass), the pairs of the
+    springs that broke in this substep are not in the candidate rows yet: an element with
+    brk[i] set (cleared here)
     puts the other end of each of its springs with sp_broke set, in CSR order, past the
     end of its row (slots counts[i] ... without counting them), as run_substeps's
     _row_append will after the pass: the same candidates in the same order, so the
@@ -293,7 +304,9 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
     does the pass again. The arrays come in the bundles of bundles.py (Loads, Elements,
     Kinematics, SpringSide, Candidates, Bodies, Polygons, ElementOut). Returns (nf,
     n_moved) of the chunk. The sums of one element stay in this loop body, in the order
-    of element_pass's docstring, so that they read in that order."""
+    of element_pass's docstring, so that they read in that order. Without sleep the awake
+    flags are not read (they are all 1 then: activity.py)."""
+    pending, sleep = flags
     dt, gx, gy, gz, lin_damp, ext_force, mat = loads
     pos, vel, quat, omega, radius, mass, inertia, obj, active, small, edem, awake, wake = elems
     kinematic = kin.kinematic
@@ -318,7 +331,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
             brk[i] = 0
         if not small[i]:
             continue  # large bodies: written by large_pass
-        if not active[i] or awake[i] != 1:
+        if not active[i] or (sleep and awake[i] != 1):
             # copied: a fractured element every substep, a sleeping one once (flag 2: it fell
             # asleep after the last substep; then both buffers hold it)
             if not active[i] or awake[i] == 2:
@@ -331,7 +344,8 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
             continue
         if kinematic[i]:
             moved += _kinematic_element(i, kin, outs, half_skin2)
-            _wake_touched(i, si, elems, cand)
+            if sleep:
+                _wake_touched(i, si, elems, cand)
             continue
         oi = obj[i]
         m = mass[i]
@@ -352,7 +366,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, pending, elems, kin, s
         if bk:
             ncand = _pending_pairs(si, ncand, nbr_stride, nbr_idx, sp_ptr, sp_code, sp_broke, sp_other)
         (f1x, f1y, f1z, t1x, t1y, t1z,
-         f2x, f2y, f2z, t2x, t2y, t2z) = _candidate_contacts(i, si, ncand, elems, mat, cand)
+         f2x, f2y, f2z, t2x, t2y, t2z) = _candidate_contacts(i, si, ncand, elems, mat, cand, sleep)
         fx += f1x
         fy += f1y
         fz += f1z
@@ -445,9 +459,10 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
     nth: the number of threads to share the elements among, as in spring_pass.
-    Sleeping (activity.py): an element with awake[i] != 1 is not integrated (flag 2: copied
-    once); a contact with one asks for its wake-up (wake[j] = 1). With el_live not empty
-    (one count per chunk of BALANCE_ELEMENTS elements) a chunk whose count is 0 is skipped.
+    Sleeping (activity.py), when el_live is not empty (one count per chunk of
+    BALANCE_ELEMENTS elements): a chunk whose count is 0 is skipped, an element with
+    awake[i] != 1 is not integrated (flag 2: copied once) and a contact with one asks for
+    its wake-up (wake[j] = 1). With el_live empty, awake is not read.
     The integration runs after the forces of a chunk's elements, four elements at a time
     (_integrate4, vector lanes; the chunk's last nk % 4 and any lane off the common
     quaternion path by the scalar code, bit for bit the same step).
@@ -471,11 +486,17 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
             ch = _claim(ctr, t, nth, nch)
             if ch < 0:
                 break
-            if skip and el_live[ch] == 0:
-                continue
             c0 = ch * BALANCE_ELEMENTS
-            nf_c, mv_c = _element_chunk(c0, min(BALANCE_ELEMENTS, n - c0), fb, loads, half_skin2, detect, False,
-                                        elems, kin, springs, cand, bodies, polys, outs, frac)
+            nk = min(BALANCE_ELEMENTS, n - c0)
+            # two copies of the chunk, each with its sleep flag a constant (see spring_pass)
+            if skip:
+                if el_live[ch] == 0:
+                    continue
+                nf_c, mv_c = _element_chunk(c0, nk, fb, loads, half_skin2, detect, (False, True), elems, kin,
+                                            springs, cand, bodies, polys, outs, frac)
+            else:
+                nf_c, mv_c = _element_chunk(c0, nk, fb, loads, half_skin2, detect, (False, False), elems, kin,
+                                            springs, cand, bodies, polys, outs, frac)
             nf_t += nf_c
             moved_t += mv_c
         ctr[PART_STRIDE * t + 1] = nf_t
@@ -572,7 +593,7 @@ def fused_pass(loads, elems, kin, springs, rows, cand, bodies, polys, outs, half
                     while _load_acquire(fz_state, nch + d) == 0:
                         pass
             c0 = ch * FUSE_ELEMENTS
-            nf_c, mv_c = _element_chunk(c0, min(FUSE_ELEMENTS, n - c0), fb, loads, half_skin2, detect, True,
+            nf_c, mv_c = _element_chunk(c0, min(FUSE_ELEMENTS, n - c0), fb, loads, half_skin2, detect, (True, False),
                                         elems, kin, springs, cand, bodies, polys, outs, brk)
             nf_t += nf_c
             moved_t += mv_c
