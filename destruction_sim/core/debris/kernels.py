@@ -8,10 +8,16 @@ from numba import njit, prange
 
 
 @njit(cache=True, parallel=True, fastmath=False)
-def step_particles(n, pos, vel, quat, omega, drag_lin, drag_quad, sleeping, rest_time, age,
-                   dt, gx, gy, gz, drag_on, floor_n, floor_d, restitution, friction,
-                   sleep_speed, sleep_time, contact_eps, spin_damping):
-    """Advance n live particles by dt (in place).
+def step_particles(n, parts, dt, world, floor):
+    """Advance n live particles by dt (s, in place).
+
+    parts = (pos, vel, quat, omega, drag_lin, drag_quad, sleeping, rest_time, age): the
+    particle arrays of state.DebrisState (pos, vel, omega (N, 3) m, m/s, rad/s; quat (N, 4)
+    x y z w; drag coefficients (N,) 1/s and 1/m; sleeping (N,) uint8; rest_time, age (N,)
+    s). world = (gx, gy, gz, drag_on, floor_n, floor_d): gravity (m/s^2), air drag on, the
+    floor planes n.x >= d (floor_n (P, 3) unit normals, floor_d (P,) m). floor =
+    (restitution, friction, sleep_speed, sleep_time, contact_eps, spin_damping), as
+    DebrisParams.
 
     Per particle, in order: gravity and air drag, semi-implicit in the drag
     (v' = (v + g dt) / (1 + (k_lin + k_quad |v|) dt): stable for any dt and exact
@@ -22,6 +28,9 @@ def step_particles(n, pos, vel, quat, omega, drag_lin, drag_quad, sleeping, rest
     orientation integrated from the angular velocity.  Sleeping particles are
     not moved (the floors are static, nothing wakes them).
     """
+    pos, vel, quat, omega, drag_lin, drag_quad, sleeping, rest_time, age = parts
+    gx, gy, gz, drag_on, floor_n, floor_d = world
+    restitution, friction, sleep_speed, sleep_time, contact_eps, spin_damping = floor
     g_abs = math.sqrt(gx * gx + gy * gy + gz * gz)
     rest_vn = 2.0 * g_abs * dt
     n_planes = floor_n.shape[0]

@@ -253,11 +253,11 @@ class DebrisSim:
         g = np.asarray(p.gravity, dtype=np.float64)
         if s.n:
             kernels.step_particles(
-                s.n, b["positions"], b["velocities"], b["orientations"], b["angular_velocities"],
-                b["drag_linear"], b["drag_quadratic"], b["sleeping"], b["rest_time"], b["age"],
-                float(dt), g[0], g[1], g[2], bool(p.air_drag), self._floor_n, self._floor_d,
-                float(p.restitution), float(p.friction), float(p.sleep_speed), float(p.sleep_time),
-                float(p.contact_eps), float(p.spin_damping))
+                s.n, (b["positions"], b["velocities"], b["orientations"], b["angular_velocities"],
+                      b["drag_linear"], b["drag_quadratic"], b["sleeping"], b["rest_time"], b["age"]),
+                float(dt), (g[0], g[1], g[2], bool(p.air_drag), self._floor_n, self._floor_d),
+                (float(p.restitution), float(p.friction), float(p.sleep_speed), float(p.sleep_time),
+                 float(p.contact_eps), float(p.spin_damping)))
         self.time += dt
         self._enforce_cap()
 
