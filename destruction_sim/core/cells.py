@@ -423,6 +423,111 @@ def _cell_volume(verts, faces, c):
 
 # ----------------------------------------------------------------------------- main
 
+def _drop_unpaired_faces(cell_verts, cell_faces, diag) -> int:
+    """Keep a face between cells i and j only where cell j has the face back (neighbour
+    relations made symmetric); a face without its partner must be a sliver (area up to
+    1e-6 diag^2), else the cells are inconsistent (RuntimeError). Returns how many were
+    dropped. cell_faces is changed in place."""
+    n = len(cell_faces)
+    pairs = {}
+    for i in range(n):
+        for k, (ids, _nn, lab) in enumerate(cell_faces[i]):
+            if lab >= 0:
+                pairs.setdefault((i, int(lab)), []).append(k)
+    dropped = 0
+    for i in range(n):
+        keep = []
+        for k, f in enumerate(cell_faces[i]):
+            lab = int(f[2])
+            if lab >= 0 and (lab, i) not in pairs:
+                area = np.linalg.norm(_newell(cell_verts[i][f[0]]))
+                if area > 1e-6 * diag ** 2:
+                    raise RuntimeError(f"face {i}->{lab} (area {area:.3g}) has no partner face")
+                dropped += 1
+                continue
+            keep.append(f)
+        cell_faces[i] = keep
+    return dropped
+
+
+def _vertex_sharing(c, world, owner, faces, share_tol):
+    """Eq. (8): each cell vertex (world (V, 3), owner (V,) its cell) is shared by the
+    elements whose centres c are no farther from it than its owner's, within share_tol
+    (m); up to three of them besides the owner, those across a face of the owner that
+    holds the vertex first, then by distance excess and id. faces = (fvi, flen, neigh):
+    the face vertex indices, their counts per face and the face neighbours. Returns
+    (vertex_elements (V, 4) uint32, vertex_relative (V, 4, 3) m, vertex_share_count (V,))."""
+    fvi, flen, neigh = faces
+    n = len(c)
+    tree = _spatial().cKDTree(c)
+    kq = min(n, 16)
+    dq, iq = tree.query(world, k=kq)
+    dq = dq.reshape(len(world), kq)
+    iq = iq.reshape(len(world), kq)
+    d_own = np.linalg.norm(world - c[owner], axis=1)
+    # (vertex, neighbour) pairs through faces of the owner that contain the vertex
+    face_nb_of_vertex = set()
+    fn_rep = np.repeat(np.asarray(neigh), flen)
+    for v_, j_ in zip(fvi[fn_rep >= 0], fn_rep[fn_rep >= 0]):
+        face_nb_of_vertex.add((int(v_), int(j_)))
+    vel = np.full((len(world), 4), NO_ELEMENT, dtype=np.uint32)
+    vrel = np.zeros((len(world), 4, 3))
+    share = np.ones(len(world), dtype=np.int32)
+    vel[:, 0] = owner
+    vrel[:, 0] = world - c[owner]
+    cand_mask = (dq <= d_own[:, None] + share_tol) & (iq != owner[:, None])
+    for v in np.nonzero(cand_mask.any(axis=1))[0]:
+        js = iq[v][cand_mask[v]]
+        ex = dq[v][cand_mask[v]] - d_own[v]
+        pri = np.array([0 if (int(v), int(j)) in face_nb_of_vertex else 1 for j in js])
+        order = np.lexsort((js, ex, pri))
+        share[v] = 1 + len(js)
+        for s, o in enumerate(order[:3]):
+            j = js[o]
+            vel[v, s + 1] = j
+            vrel[v, s + 1] = world[v] - c[j]
+    return vel, vrel, share
+
+
+def _clipped_cells(c, nbrs, surface, box, tol, area_tol):
+    """The cell of each centre: its Voronoi cell (bisector planes of its Delaunay
+    neighbours, nbrs = (nbr, noff) CSR) clipped to the surface = (convex, pn, pd, depth,
+    surf_manifold, surf_normals) as compute_cells sets it up; box = (box_n, box_d), the
+    padded bounding box. Returns (cell_verts, cell_faces), one entry per centre."""
+    nbr, noff = nbrs
+    convex, pn, pd, depth, surf_manifold, surf_normals = surface
+    box_n, box_d = box
+    n = len(c)
+    cell_verts, cell_faces = [], []
+    for i in range(n):
+        js = nbr[noff[i]:noff[i + 1]]
+        dvec = c[js] - c[i]
+        dl = np.linalg.norm(dvec, axis=1)
+        nb = dvec / dl[:, None]
+        mid = 0.5 * (c[js] + c[i])
+        bb = -np.einsum("ij,ij->i", nb, mid)
+        if convex and len(pn) > 12:
+            # many surface planes (a tessellated sphere): only those that cut the
+            # cell clipped to the bounding box can be faces; the others are redundant
+            bv, _ = _convex_cell(c[i], np.vstack([nb, box_n]), np.concatenate([bb, -box_d]),
+                                 np.zeros(len(nb) + 6, dtype=np.int64), tol, area_tol)
+            cut = np.nonzero((bv @ pn.T - pd).max(axis=0) > -tol)[0]
+            cn, cd = pn[cut], pd[cut]
+        else:
+            cn, cd = pn, pd
+        A = np.vstack([nb, cn])
+        b = np.concatenate([bb, -cd])
+        labels = np.concatenate([js, np.full(len(cn), -1 if convex else -2)])
+        verts, faces = _convex_cell(c[i], A, b, labels, tol, area_tol)
+        # a cell inside a ball that lies inside the surface needs no boolean
+        if not convex and not (depth is not None and
+                               depth[i] > np.linalg.norm(verts - c[i], axis=1).max() * (1 + 1e-9) + tol):
+            verts, faces = _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol)
+        cell_verts.append(verts)
+        cell_faces.append(faces)
+    return cell_verts, cell_faces
+
+
 def compute_cells(centres, surface_vertices, surface_triangles, springs=None, convex=None,
                   planes=None, share_tol=None, tol=None, skip_inside=True) -> CellGeometry:
     """Voronoi cells of ``centres`` clipped to a closed triangle surface.
@@ -494,53 +599,10 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
         for s, (a, b) in enumerate(np.asarray(springs, dtype=np.int64).reshape(-1, 2)):
             spring_of[(min(a, b), max(a, b))] = s
 
-    cell_verts, cell_faces = [], []
-    for i in range(n):
-        js = nbr[noff[i]:noff[i + 1]]
-        dvec = c[js] - c[i]
-        dl = np.linalg.norm(dvec, axis=1)
-        nb = dvec / dl[:, None]
-        mid = 0.5 * (c[js] + c[i])
-        bb = -np.einsum("ij,ij->i", nb, mid)
-        if convex and len(pn) > 12:
-            # many surface planes (a tessellated sphere): only those that cut the
-            # cell clipped to the bounding box can be faces; the others are redundant
-            bv, _ = _convex_cell(c[i], np.vstack([nb, box_n]), np.concatenate([bb, -box_d]),
-                                 np.zeros(len(nb) + 6, dtype=np.int64), tol, area_tol)
-            cut = np.nonzero((bv @ pn.T - pd).max(axis=0) > -tol)[0]
-            cn, cd = pn[cut], pd[cut]
-        else:
-            cn, cd = pn, pd
-        A = np.vstack([nb, cn])
-        b = np.concatenate([bb, -cd])
-        labels = np.concatenate([js, np.full(len(cn), -1 if convex else -2)])
-        verts, faces = _convex_cell(c[i], A, b, labels, tol, area_tol)
-        # a cell inside a ball that lies inside the surface needs no boolean
-        if not convex and not (depth is not None and
-                               depth[i] > np.linalg.norm(verts - c[i], axis=1).max() * (1 + 1e-9) + tol):
-            verts, faces = _clip_to_mesh(verts, faces, surf_manifold, surf_normals, tol, area_tol)
-        cell_verts.append(verts)
-        cell_faces.append(faces)
+    cell_verts, cell_faces = _clipped_cells(c, (nbr, noff), (convex, pn, pd, depth, surf_manifold, surf_normals),
+                                            (box_n, box_d), tol, area_tol)
 
-    # ---- symmetry of neighbour relations
-    pairs = {}
-    for i in range(n):
-        for k, (ids, _nn, lab) in enumerate(cell_faces[i]):
-            if lab >= 0:
-                pairs.setdefault((i, int(lab)), []).append(k)
-    dropped = 0
-    for i in range(n):
-        keep = []
-        for k, f in enumerate(cell_faces[i]):
-            lab = int(f[2])
-            if lab >= 0 and (lab, i) not in pairs:
-                area = np.linalg.norm(_newell(cell_verts[i][f[0]]))
-                if area > 1e-6 * diag ** 2:
-                    raise RuntimeError(f"face {i}->{lab} (area {area:.3g}) has no partner face")
-                dropped += 1
-                continue
-            keep.append(f)
-        cell_faces[i] = keep
+    dropped = _drop_unpaired_faces(cell_verts, cell_faces, diag)
 
     # ---- assemble struct of arrays
     nv = np.array([len(v) for v in cell_verts], dtype=np.int64)
@@ -565,34 +627,7 @@ def compute_cells(centres, surface_vertices, surface_triangles, springs=None, co
     fvi = np.concatenate(fv_list)
     face_owner = np.repeat(np.arange(n), nf)
 
-    # ---- vertex sharing (eq. 8)
-    tree = _spatial().cKDTree(c)
-    kq = min(n, 16)
-    dq, iq = tree.query(world, k=kq)
-    dq = dq.reshape(len(world), kq)
-    iq = iq.reshape(len(world), kq)
-    d_own = np.linalg.norm(world - c[owner], axis=1)
-    # (vertex, neighbour) pairs through faces of the owner that contain the vertex
-    face_nb_of_vertex = set()
-    fn_rep = np.repeat(np.asarray(neigh), flen)
-    for v_, j_ in zip(fvi[fn_rep >= 0], fn_rep[fn_rep >= 0]):
-        face_nb_of_vertex.add((int(v_), int(j_)))
-    vel = np.full((len(world), 4), NO_ELEMENT, dtype=np.uint32)
-    vrel = np.zeros((len(world), 4, 3))
-    share = np.ones(len(world), dtype=np.int32)
-    vel[:, 0] = owner
-    vrel[:, 0] = world - c[owner]
-    cand_mask = (dq <= d_own[:, None] + share_tol) & (iq != owner[:, None])
-    for v in np.nonzero(cand_mask.any(axis=1))[0]:
-        js = iq[v][cand_mask[v]]
-        ex = dq[v][cand_mask[v]] - d_own[v]
-        pri = np.array([0 if (int(v), int(j)) in face_nb_of_vertex else 1 for j in js])
-        order = np.lexsort((js, ex, pri))
-        share[v] = 1 + len(js)
-        for s, o in enumerate(order[:3]):
-            j = js[o]
-            vel[v, s + 1] = j
-            vrel[v, s + 1] = world[v] - c[j]
+    vel, vrel, share = _vertex_sharing(c, world, owner, (fvi, flen, neigh), share_tol)
 
     return CellGeometry(
         centres=c,
