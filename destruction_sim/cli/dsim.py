@@ -126,57 +126,14 @@ def scene_render_settings(scene_file: Path) -> dict:
     return settings(render_params(scene_file.read_text()))
 
 
-def cmd_run(args) -> int:
-    scene_file = resolve_scene(args.scene)
-    # Validate the scene before starting any process: a typo is reported here, in one line.
-    from destruction_sim.core import scene as scene_mod  # deferred: loads the numba kernels (seconds)
-    from destruction_sim.nodes.edem_node import NODE_PARAMS  # deferred: rclpy and the message types (~1 s)
-    try:
-        cfg = scene_mod.load_scene_file(scene_file, ignore=NODE_PARAMS)
-    except (ValueError, KeyError, OSError) as e:
-        raise CliError(f"{scene_file}: {e}") from None
-    frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
-    if not args.slow_motion > 0:
-        raise CliError(f"--slow-motion {args.slow_motion}: must be > 0 (1 = the simulated speed)")
-    if args.duration is not None:
-        frames = max(1, int(round(args.duration * frame_rate)))
-    else:
-        frames = args.frames if args.frames is not None else \
-            max(1, int(round(float(getattr(cfg, "duration", 2.0)) * frame_rate)))
-    out = Path(args.out or f"runs/{scene_file.stem}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
-    check_out_dir(out)
-    env = dict(os.environ)
-    if args.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(args.domain_id)
-    remote = None
-    if args.multi_host:
-        bad = [n for n in args.multi_host if n not in GRAPH_NODES]
-        if bad:
-            raise CliError(f"--multi-host {', '.join(bad)}: not a node of the graph ({', '.join(GRAPH_NODES)})")
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
-        print("dsim: multi-host mode: discovery opened to the subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET); "
-              f"{', '.join(args.multi_host)} run in their own network namespace", flush=True)
-        try:
-            remote = RemoteNamespace.create(str(os.getpid()))
-        except RuntimeError as e:
-            raise CliError(str(e)) from None
-    launcher = Launcher(out, env, multi_host=bool(args.multi_host))
-    reports = out / "reports"
-    reports.mkdir(exist_ok=True)
-    mode = args.mode
+def _add_nodes(launcher, args, paths, run, graph, where, topics):
+    """Add the recorder, the consumers, viz_node (--viz) and edem_node to ``launcher``;
+    paths = (scene_file, out, reports), run = (mode, frames, frame_rate), graph = (nodes,
+    consumers). Returns edem_node's process (its stdout is a pipe: the progress lines)."""
+    scene_file, out, reports = paths
+    mode, frames, frame_rate = run
+    nodes, consumers = graph
     pfile = ["--params-file", str(scene_file)]
-    nodes = ["debris_node", "dust_node"] + ([] if args.no_render else ["render_node"])
-    nodes = [n for n in nodes if n not in args.skip_node]
-    consumers = ["/bag_recorder"] + [f"/{n}" for n in nodes] + [f"/{n}" for n in args.extra_consumers]
-
-    def where(name):
-        return remote.name if (remote and name in args.multi_host) else None
-
-    print(f"dsim: scene {scene_file.stem} ({scene_file}), mode {mode}, {frames} frames "
-          f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
-    t_start = time.monotonic()
-    topics = recorded_topics(["edem_node"] + nodes + (["viz_node"] if args.viz else []),
-                             raw_images=bool(scene_render_settings(scene_file)["publish_raw"]))
     common = ["-p", f"mode:={mode}", "-p", "use_sim_time:=true"]
     launcher.add("bag_recorder", "bag_recorder", pfile + [
         "-p", f"output:={out / 'bag'}", "-p", f"scene_file:={scene_file}", "-p", f"stats_file:={reports / 'bag_recorder.json'}",
@@ -200,9 +157,15 @@ def cmd_run(args) -> int:
         "-p", "consumers:=[" + ",".join(f"'{c}'" for c in consumers) + "]",
         "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true"],
         stdout_pipe=True, netns=where("edem_node"))
-    os.set_blocking(edem.popen.stdout.fileno(), False)
-    (out / "launch.json").write_text(json.dumps({n: p.cmd for n, p in launcher.nodes.items()}, indent=2) + "\n")
+    return edem
 
+
+def _watch(launcher, edem, args, frames, paths, t_start, remote) -> dict:
+    """Follow the run until edem_node is done, a node dies (restarted with --restart) or
+    a signal comes; print progress, sample each node's memory once a second; then stop
+    every node (the recorder last). paths = (out, reports). Returns {failure, sig,
+    restarts, rss, t_first, codes}."""
+    out, reports = paths
     interrupted = {"sig": None}
 
     def on_sig(signum, _f):
@@ -284,20 +247,81 @@ def cmd_run(args) -> int:
         codes = launcher.stop_all(keep_last=("bag_recorder",))
         if remote is not None:
             remote.close()
+    return {"failure": failure, "sig": interrupted["sig"], "restarts": restarts, "rss": rss, "t_first": t_first,
+            "codes": codes}
+
+
+def cmd_run(args) -> int:
+    scene_file = resolve_scene(args.scene)
+    # Validate the scene before starting any process: a typo is reported here, in one line.
+    from destruction_sim.core import scene as scene_mod  # deferred: loads the numba kernels (seconds)
+    from destruction_sim.nodes.edem_node import NODE_PARAMS  # deferred: rclpy and the message types (~1 s)
+    try:
+        cfg = scene_mod.load_scene_file(scene_file, ignore=NODE_PARAMS)
+    except (ValueError, KeyError, OSError) as e:
+        raise CliError(f"{scene_file}: {e}") from None
+    frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
+    if not args.slow_motion > 0:
+        raise CliError(f"--slow-motion {args.slow_motion}: must be > 0 (1 = the simulated speed)")
+    if args.duration is not None:
+        frames = max(1, int(round(args.duration * frame_rate)))
+    else:
+        frames = args.frames if args.frames is not None else \
+            max(1, int(round(float(getattr(cfg, "duration", 2.0)) * frame_rate)))
+    out = Path(args.out or f"runs/{scene_file.stem}-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    check_out_dir(out)
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(args.domain_id)
+    remote = None
+    if args.multi_host:
+        bad = [n for n in args.multi_host if n not in GRAPH_NODES]
+        if bad:
+            raise CliError(f"--multi-host {', '.join(bad)}: not a node of the graph ({', '.join(GRAPH_NODES)})")
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+        print("dsim: multi-host mode: discovery opened to the subnet (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET); "
+              f"{', '.join(args.multi_host)} run in their own network namespace", flush=True)
+        try:
+            remote = RemoteNamespace.create(str(os.getpid()))
+        except RuntimeError as e:
+            raise CliError(str(e)) from None
+    launcher = Launcher(out, env, multi_host=bool(args.multi_host))
+    reports = out / "reports"
+    reports.mkdir(exist_ok=True)
+    mode = args.mode
+    nodes = ["debris_node", "dust_node"] + ([] if args.no_render else ["render_node"])
+    nodes = [n for n in nodes if n not in args.skip_node]
+    consumers = ["/bag_recorder"] + [f"/{n}" for n in nodes] + [f"/{n}" for n in args.extra_consumers]
+
+    def where(name):
+        return remote.name if (remote and name in args.multi_host) else None
+
+    print(f"dsim: scene {scene_file.stem} ({scene_file}), mode {mode}, {frames} frames "
+          f"({frames / frame_rate:.2f} s sim), output {out}", flush=True)
+    t_start = time.monotonic()
+    topics = recorded_topics(["edem_node"] + nodes + (["viz_node"] if args.viz else []),
+                             raw_images=bool(scene_render_settings(scene_file)["publish_raw"]))
+    edem = _add_nodes(launcher, args, (scene_file, out, reports), (mode, frames, frame_rate), (nodes, consumers),
+                      where, topics)
+    os.set_blocking(edem.popen.stdout.fileno(), False)
+    (out / "launch.json").write_text(json.dumps({n: p.cmd for n, p in launcher.nodes.items()}, indent=2) + "\n")
+
+    w = _watch(launcher, edem, args, frames, (out, reports), t_start, remote)
+    failure, codes = w["failure"], w["codes"]
     wall = time.monotonic() - t_start
     if failure:
         name = failure.split()[1]
         print(f"dsim: {failure}; last lines of its log ({launcher.nodes[name].log_path}):", file=sys.stderr)
         print(launcher.log_tail(name), file=sys.stderr)
-    summary = build_summary(out, scene_file.stem, mode, frames, wall, t_first, codes, failure,
-                            interrupted["sig"], restarts, rss)
+    summary = build_summary(out, scene_file.stem, mode, frames, wall, w["t_first"], codes, failure,
+                            w["sig"], w["restarts"], w["rss"])
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"dsim: {summary['frames']} frames, {summary['sim_time_s']:.3f} s simulated in {wall:.1f} s; "
           f"springs broken {summary['springs_broken']}, elements fractured {summary['elements_fractured']}; "
           f"bag {out / 'bag'}, summary {out / 'summary.json'}")
     if failure:
         return 1
-    if interrupted["sig"]:
+    if w["sig"]:
         return 130
     return 0
 
