@@ -32,12 +32,9 @@ def _f(x, nd=2):
     return str(x)
 
 
-def markdown(res):
-    m = res["machine"]
-    L = [f"# dsim bench{' (--quick: harness check, not a measurement)' if res['quick'] else ''}", "",
-         f"Machine: {m['cpu']}, {m['cores']} cores (load {m['load_1min_at_start']:.2f} at start), "
-         f"{m['date_utc']} UTC; numpy {m['numpy']}, numba {m['numba']}; total {res['total_s']:.0f} s.", ""]
-    t1 = res["sections"].get("table1", {})
+def _md_table1(t1) -> list:
+    """Lines of the report for section 'table1': Table 1 (wall_ball frame rates against the paper's)."""
+    L = []
     if "error" in t1:
         L += ["## Table 1", "", f"ERROR: {t1['error'].splitlines()[-1]}", ""]
     elif t1:
@@ -56,7 +53,12 @@ def markdown(res):
                          f"{r['substeps_per_frame']} | {p['edem']:.0f} | {p['debris']:.1f} | {p['dust']:.1f} | "
                          f"{p['render']:.1f} | {r['first_call_s']:.2f} |")
             L.append("")
-    y = res["sections"].get("edem_vs_yade", {})
+    return L
+
+
+def _md_edem_vs_yade(y) -> list:
+    """Lines of the report for section 'edem_vs_yade': EDEM against Yade on the same spheres."""
+    L = []
     L += ["## EDEM vs Yade (same spheres, dt, substeps)", ""]
     if "skipped" in y:
         L += [f"Skipped: {y['skipped']}.", ""]
@@ -87,11 +89,21 @@ def markdown(res):
                 L.append(f"| {b['case']} | {_f(b['ours_element_steps_per_s'])} ({b['ours_threads']}) | "
                          f"{_f(b['yade_element_steps_per_s'])} ({b['yade_threads']}) | {b['ratio']:.1f}x |")
             L.append("")
-    e = res["sections"].get("edem", {})
+    return L
+
+
+def _md_edem(e) -> list:
+    """Lines of the report for section 'edem': the one-line EDEM rate of the standing wall."""
+    L = []
     if "element_steps_per_s" in e:
         L += [f"EDEM, standing 2048-element wall, 1 thread: {_f(e['element_steps_per_s']['2048'])} "
               "element-substeps/s.", ""]
-    sc = res["sections"].get("scaling", {})
+    return L
+
+
+def _md_scaling(sc) -> list:
+    """Lines of the report for section 'scaling': cost per element-substep and memory by size; dust grid steps."""
+    L = []
     L += ["## Scaling", ""]
     if "error" in sc:
         L += [f"ERROR: {sc['error'].splitlines()[-1]}", ""]
@@ -112,7 +124,12 @@ def markdown(res):
               "| dust grid (default parameters, detail on; numba threads: all) | ms/step | ns/cell-step |", "|---|---|---|"]
         L += [f"| {d['n']}^3 | {d['step_ms']:.1f} | {d['ns_per_cell_step']:.1f} |" for d in sc["dust"]]
         L.append("")
-    g = res["sections"].get("graph", {})
+    return L
+
+
+def _md_graph(g) -> list:
+    """Lines of the report for section 'graph': the node graph against one process; transport and recorder rates."""
+    L = []
     L += ["## Node graph vs in-process (wall_ball)", ""]
     if "error" in g:
         L += [f"ERROR: {g['error'].splitlines()[-1]}", ""]
@@ -128,7 +145,12 @@ def markdown(res):
         r = g["recorder"]
         L += ["", f"Recorder: {r['messages']} messages, {r['bytes'] / 1e6:.1f} MB in {r['over_s']:.1f} s: "
               f"{r['messages_per_s']:.1f} msg/s, {r['MB_per_s']:.2f} MB/s (what the graph produced; not its limit).", ""]
-    s = res["sections"].get("startup", {})
+    return L
+
+
+def _md_startup(s) -> list:
+    """Lines of the report for section 'startup': start-up with a cold and a warm numba cache."""
+    L = []
     L += ["## Start-up (`dsim run wall_ball --frames 1`)", ""]
     if "error" in s:
         L += [f"ERROR: {s['error'].splitlines()[-1]}", ""]
@@ -136,7 +158,12 @@ def markdown(res):
         L += [f"Graph: {s['graph']}.", "", "| numba cache | to first frame s | 1-frame run s |", "|---|---|---|",
               f"| cold (empty) | {s['cold']['first_frame_s']:.1f} | {s['cold']['run_1_frame_s']:.1f} |",
               f"| warm | {s['warm']['first_frame_s']:.1f} | {s['warm']['run_1_frame_s']:.1f} |", ""]
-    a = res["sections"].get("activity", {})
+    return L
+
+
+def _md_activity(a) -> list:
+    """Lines of the report for section 'activity': sleeping elements against full integration."""
+    L = []
     if "error" in a:
         L += ["## Cost that follows activity (sleeping elements)", "", f"ERROR: {a['error'].splitlines()[-1]}", ""]
     elif a:
@@ -158,7 +185,12 @@ def markdown(res):
             L += ["", f"{name}: sleeping {r['sleep']['mean_ms']:.0f} ms / frame (awake {r['sleep']['awake_mean']:.0f}), "
                       f"reference {r['reference']['mean_ms']:.0f} ms: x{r['speedup']:.2f}"]
         L.append("")
-    o = res["sections"].get("outcome", {})
+    return L
+
+
+def _md_outcome(o) -> list:
+    """Lines of the report for section 'outcome': the destruction outcome ensembles."""
+    L = []
     if "error" in o:
         L += ["## Destruction outcome", "", f"ERROR: {o['error'].splitlines()[-1]}", ""]
     elif o:
@@ -171,6 +203,22 @@ def markdown(res):
                 L.append(f"| {r['metric']} | {r['ref_mean']:.4g} +- {r['ref_std']:.3g} | "
                          f"{r['var_mean']:.4g} +- {r['var_std']:.3g} | {test} | {'pass' if r['passed'] else 'FAIL'} |")
             L.append("")
+    return L
+
+def markdown(res):
+    """bench.json (res) as the markdown report: machine line, then one part per section."""
+    m = res["machine"]
+    L = [f"# dsim bench{' (--quick: harness check, not a measurement)' if res['quick'] else ''}", "",
+         f"Machine: {m['cpu']}, {m['cores']} cores (load {m['load_1min_at_start']:.2f} at start), "
+         f"{m['date_utc']} UTC; numpy {m['numpy']}, numba {m['numba']}; total {res['total_s']:.0f} s.", ""]
+    L += _md_table1(res["sections"].get("table1", {}))
+    L += _md_edem_vs_yade(res["sections"].get("edem_vs_yade", {}))
+    L += _md_edem(res["sections"].get("edem", {}))
+    L += _md_scaling(res["sections"].get("scaling", {}))
+    L += _md_graph(res["sections"].get("graph", {}))
+    L += _md_startup(res["sections"].get("startup", {}))
+    L += _md_activity(res["sections"].get("activity", {}))
+    L += _md_outcome(res["sections"].get("outcome", {}))
     if res["errors"]:
         L += ["## Errors", ""] + [f"- {k}: {v}" for k, v in res["errors"].items()] + [""]
     return "\n".join(L)
