@@ -114,13 +114,15 @@ def bench_bag(bag, sizes, every=1):
                 for b in f["breaks"]:
                     d.break_springs(cv.get(b, "springs"))
                 t0 = time.perf_counter()
-                d.draw(f["states"], d.intact, f.get("debris"), f.get("dust"))
+                with d.renderer.ctx:     # each Drawer has its own GL context: make it current (moderngl does not)
+                    d.draw(f["states"], d.intact, f.get("debris"), f.get("dust"))
                 times[name].append((time.perf_counter() - t0) * 1e3)
         for name, d in drawers.items():
             t = np.asarray(times[name][1:])      # the first frame compiles the shaders
             rows.append({"size": f"{w}x{h}", "path": name, "frames": len(t), "ms_median": float(np.median(t)),
                          "ms_p90": float(np.percentile(t, 90))})
-            d.release()
+            with d.renderer.ctx:
+                d.release()
     return rows
 
 
