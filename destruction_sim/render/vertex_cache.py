@@ -25,6 +25,8 @@ import numpy as np
 __all__ = ["VertexCache", "moved_elements", "dirty_vertices"]
 
 MAX_RUNS = 256   # more separate runs than this: one transform of every vertex instead
+ALL_MOVED = 0.5  # more of the elements moved than this: every vertex redone, without looking for runs
+                 # (finding them cost ~2 ms of wall_ball's frame, more than redoing all 41 k vertices)
 
 
 def moved_elements(p, q, act, p_ref, q_ref, act_ref, radii, tol_world) -> np.ndarray:
@@ -81,10 +83,12 @@ class VertexCache:
         else:
             depth = np.maximum((p - eye) @ fwd, 1e-3)
             moved = moved_elements(p, q, act, self.p_ref, self.q_ref, self.act_ref, r._radii, tol_px * depth / f_px)
-            ids = dirty_vertices(moved, r._vertex_elements, self.pending)
-            todo = runs(ids)
-            if len(todo) > MAX_RUNS:
+            if moved.mean() > ALL_MOVED:
                 todo, moved = [(0, nv)], np.ones(n, bool)
+            else:
+                todo = runs(dirty_vertices(moved, r._vertex_elements, self.pending))
+                if len(todo) > MAX_RUNS:
+                    todo, moved = [(0, nv)], np.ones(n, bool)
         if self.p_ref is None:
             self.p_ref, self.q_ref, self.act_ref = p.copy(), q.copy(), act.copy()
         else:
