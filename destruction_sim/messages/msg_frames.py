@@ -126,7 +126,8 @@ class Drawer:
             detail = None
             if len(g.detail):
                 nx, ny, nz = dims
-                c = np.frombuffer(bytes(g.detail), dtype="<f2").astype(np.float32).reshape(nz, ny, nx, 3)
+                # kept float16: the renderer uploads it as it is (the same texels as float32, half the bytes)
+                c = np.frombuffer(bytes(g.detail), dtype="<f2").reshape(nz, ny, nx, 3)
                 detail = np.transpose(c, (3, 2, 1, 0))
             dust = DustFrame(dens, np.asarray(g.origin), float(g.cell_size), detail=detail)
         if intact is None or len(intact) != len(self.springs):   # geometry re-sent (spawn) since

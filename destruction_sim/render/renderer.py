@@ -184,11 +184,12 @@ class DustFrame:
         return np.ascontiguousarray(d.reshape(nz, ny, nx))
 
     def detail_layers(self):
-        """List of (nz, ny, nx, 3) float32 arrays, and weights."""
+        """List of (nz, ny, nx, 3) float32 arrays (float16 when the detail is float16), and weights."""
         if self.detail is None:
             return [], []
         nx, ny, nz = self.grid_dims()
-        d = np.asarray(self.detail, dtype=np.float32)
+        d = np.asarray(self.detail)
+        d = d if d.dtype == np.float16 else d.astype(np.float32, copy=False)
         if d.ndim == 4:
             d = d[None]
         if d.shape[1:] != (3, nx, ny, nz):
@@ -958,12 +959,12 @@ class Renderer:
         self._proxy_inst.write(far.tobytes())
 
     # ------------------------------------------------------------------ dust
-    def _tex3d(self, key, dims, comps):
+    def _tex3d(self, key, dims, comps, dtype="f4"):
         t = self._dust_tex.get(key)
-        if t is None or t.size != dims or t.components != comps:
+        if t is None or t.size != dims or t.components != comps or t.dtype != dtype:
             if t is not None:
                 t.release()
-            t = self.ctx.texture3d(dims, comps, dtype="f4")
+            t = self.ctx.texture3d(dims, comps, dtype=dtype)
             t.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             t.repeat_x = t.repeat_y = t.repeat_z = False
             self._dust_tex[key] = t
@@ -999,7 +1000,8 @@ class Renderer:
         self._tex3d("light", tuple(-(-d // down) for d in dims), 1)
         layers, w = dust.detail_layers()
         for i, layer in enumerate(layers):
-            self._tex3d(f"detail{i}", dims, 3).write(layer.tobytes())
+            # half floats (the DustGrid message's) go up as they are: half the bytes, the same texels
+            self._tex3d(f"detail{i}", dims, 3, "f2" if layer.dtype == np.float16 else "f4").write(layer.tobytes())
         # occupied box (x y z index ranges, widened by one cell for the linear filter)
         occ = rho > 0
         rng_ = []

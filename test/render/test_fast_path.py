@@ -206,6 +206,22 @@ def test_cached_floor_is_the_shaded_floor_and_follows_the_camera(ctx, scene):
         rr.release_geometry()
 
 
+def test_half_float_detail_draws_as_float32(ctx, scene):
+    """Detail given as float16 (as DustGrid carries it) is uploaded as a half-float texture: the
+    image is the one of the same values in float32."""
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"debris": None}
+    d = inp["dust"]
+    half = d.detail.astype(np.float16)
+    imgs = []
+    for det in (half, half.astype(np.float32)):
+        frame = DustFrame(d.density, origin=d.origin, cell_size=d.cell_size, detail=det)
+        img, r = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": frame})
+        imgs.append(img)
+        assert r._dust_tex["detail0"].dtype == ("f2" if det.dtype == np.float16 else "f4")
+    assert np.array_equal(imgs[0], imgs[1])
+
+
 def test_light_skip_changes_no_texel_the_march_reads(ctx, scene):
     """Light cells in empty bricks are not marched; every texel a dusty sample can read (within
     1 + downsample density cells of dust) is the full march's."""
