@@ -297,9 +297,23 @@ def brick_occupancy(occupied: np.ndarray, brick: int) -> np.ndarray:
     an unmarked brick (it reads cells at most one beyond the brick) is exactly 0."""
     o = np.asarray(occupied, bool)
     pad = [(0, -(-n // brick) * brick - n) for n in o.shape]
-    o = np.pad(o, pad)
+    if any(p[1] for p in pad):
+        o = np.pad(o, pad)
     nb = [n // brick for n in o.shape]
-    b = o.reshape(nb[0], brick, nb[1], brick, nb[2], brick).any(axis=(1, 3, 5))
+    # or-ing the brick's slices axis by axis: numpy's any() over the three short axes at once took
+    # ~1.7 ms of a 64^3 frame, this ~0.2 ms
+    a = o.reshape(nb[0] * brick, nb[1] * brick, nb[2], brick)
+    b = a[..., 0].copy()
+    for k in range(1, brick):
+        b |= a[..., k]
+    a = b.reshape(nb[0] * brick, nb[1], brick, nb[2])
+    b = a[:, :, 0].copy()
+    for k in range(1, brick):
+        b |= a[:, :, k]
+    a = b.reshape(nb[0], brick, nb[1], nb[2])
+    b = a[:, 0].copy()
+    for k in range(1, brick):
+        b |= a[:, k]
     d = np.pad(b, 1)
     out = np.zeros_like(b)
     for dz in range(3):
