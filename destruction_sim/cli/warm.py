@@ -39,6 +39,9 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
     out = sys.stdout if out is None else out    # (at call time: sys.stdout may have been replaced)
     print(f"warm: EDEM kernel sources {EDEM_SOURCE_HASH} (the stamp of their cache entries)", file=out, flush=True)
     t0 = time.perf_counter()
+    warm_render_kernels()
+    print(f"warm: renderer's vertex-cache kernel in {time.perf_counter() - t0:.1f} s", file=out, flush=True)
+    t0 = time.perf_counter()
     cfg = scene_mod.load_scene_file(scene_mod.scene_path(scene))
     p = InProcess(cfg, dust_resolution=dust_resolution)
     print(f"warm: {scene} built (packing, springs) in {time.perf_counter() - t0:.1f} s", file=out, flush=True)
@@ -56,6 +59,18 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
             return frame + 1
     raise RuntimeError(f"warm: no element of {scene} fractured in {max_frames} frames: the debris kernels "
                        f"were not compiled (raise --max-frames)")
+
+
+def warm_render_kernels() -> None:
+    """Compile the renderer's CPU eq. (8) (render_node's first frame would pay for it otherwise);
+    no GL needed: it is called on a one-vertex cell."""
+    import numpy as np
+    from destruction_sim.render.eq8_cpu import eq8_runs  # deferred: numba, as above
+
+    out = np.zeros((1, 4), np.float32)
+    eq8_runs(np.zeros(1, np.int64), np.ones(1, np.int64), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32),
+             np.zeros(1, np.int32), np.zeros((1, 4, 3), np.float32), np.array([[1, 0, 0, 0]], np.uint8),
+             np.zeros((1, 3), np.float32), np.array([[0, 0, 0, 1]], np.float32), np.ones(1, np.float32), out)
 
 
 def add_arguments(parser):

@@ -51,6 +51,7 @@ def test_warm_runs_to_the_first_fracture_and_says_when_there_is_none(capsys):
     out = io.StringIO()
     frames = warm(max_frames=120, out=out)
     assert 1 < frames <= 121 and "elements fractured" in out.getvalue()
+    assert "renderer's vertex-cache kernel" in out.getvalue()      # render_node's first frame compiles nothing
     capsys.readouterr()
     assert dsim.main(["warm", "--max-frames", "1"]) == 2
     assert "no element of fragile_wall_ball fractured in 1 frames" in capsys.readouterr().err
