@@ -246,3 +246,24 @@ def test_the_grid_near_activity_misses_no_contact_and_bins_only_that(wall):
         assert set(reach.tolist()) <= binned, sorted(set(reach.tolist()) - binned)
     assert sim.springs_broken > 0 and sim.candidates_missed == 0
     assert near_binned and 0 < max(near_binned) <= 2 * n_wall < tiles * n_wall
+
+
+def test_apply_wakes_reads_the_asked_blocks_and_wakes_exactly_the_asked_elements():
+    """Wake requests through ask_wake (element flag and its block's flag): apply_wakes wakes
+    every element asked for and no other, in the last partial block too, and clears all
+    flags; a second call finds nothing."""
+    shape = Box([0, 0, 0.3], [0.3, 0.04, 0.3])
+    sim = _sim((shape, packing.fill(shape, 1300, R, seed=5)))
+    sim.advance_frame()
+    act, n = sim._act[0], sim.state.n_elements
+    assert sim.n_awake == 0 and n > 2 * A.WAKE_BLOCK and n % A.WAKE_BLOCK != 0
+    assert act.wake.shape[0] == A.wake_size(n) and A.wake_size(n) % 8 == 0
+    springs = sim._act_springs(sim._ensure_scratch())
+    rng = np.random.default_rng(7)
+    asked = np.unique(np.concatenate([rng.choice(n, 9, replace=False), [0, n - 1, A.WAKE_BLOCK, A.WAKE_BLOCK - 1]]))
+    for j in asked:
+        A.ask_wake(act.wake, n, j)
+    assert A.apply_wakes(act, springs, A.S_WAKE_CONTACT) == len(asked)
+    np.testing.assert_array_equal(np.flatnonzero(act.awake == 1), asked)
+    assert not act.wake.any()
+    assert A.apply_wakes(act, springs, A.S_WAKE_CONTACT) == 0

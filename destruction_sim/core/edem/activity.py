@@ -23,9 +23,9 @@ element's velocity and spin are set to zero (it is at rest from then on).
 
 Waking (any of):
 
-* a contact: an awake element or a large body touches it (the passes write ``wake``;
-  ``apply_wakes`` applies the requests between substeps, so no pass reads a flag that
-  another thread writes);
+* a contact: an awake element or a large body touches it (the passes write ``wake``
+  through ``ask_wake``; ``apply_wakes`` applies the requests between substeps, so no pass
+  reads a flag that another thread writes);
 * strain: a spring with one sleeping end, whose stretch |dx| moved by more than
   WAKE_FRACTION of its break stretch since it became half asleep (``check_boundary``, on
   the list ``bnd`` of such springs, kept as elements wake and sleep);
@@ -41,6 +41,11 @@ Cheap sleeping: the passes skip a chunk of elements (BALANCE_ELEMENTS) or of spr
 (BALANCE_SPRING_BLOCKS x SPRING_LANES) in one test when ``el_live`` / ``sp_live`` (the
 number of its elements not fully asleep / of awake spring ends) is 0; these counts are
 kept by ``set_awake`` / ``set_asleep``, the only places that change ``awake``.
+
+``wake`` (wake_size(n),) uint8: one request flag per element (n padded to a multiple of
+8), then one flag per WAKE_BLOCK elements saying that a request may be in that block, so
+that ``apply_wakes`` reads the blocks asked for, not n flags (at 1M elements the scan of
+every flag was ~0.4 ms a substep).
 
 ``stats`` (STATS,) int64, updated in place: see the S_* indices.
 """
@@ -63,6 +68,8 @@ WAKE_FRACTION = 0.02       # of the break stretch: the stretch change that wakes
 # a spring by less than this fraction of its break stretch (test_edem_sleep measures ~4 %)
 START_TOLERANCE = 0.06
 SPRING_CHUNK = BALANCE_SPRING_BLOCKS * SPRING_LANES
+WAKE_SHIFT = 9             # a block flag of wake per 2**WAKE_SHIFT elements
+WAKE_BLOCK = 1 << WAKE_SHIFT
 
 # stats indices
 S_NBND = 0        # springs in the boundary list
@@ -99,6 +106,21 @@ def _bnd_add(s, ends, obj, mat, sp_row, bnd, bnd_in, bnd_ref, stats):
     bnd[stats[S_NBND]] = s
     stats[S_NBND] += 1
     bnd_ref[s] = spring_stretch(s, ends, obj, mat, sp_row)
+
+
+@njit(cache=True)
+def wake_size(n):
+    """Length of the wake array for n elements: n flags padded to 8, then the block flags
+    padded to 8."""
+    blocks = -(-n // WAKE_BLOCK)
+    return -(-n // 8) * 8 + -(-blocks // 8) * 8
+
+
+@njit(cache=True, inline="always")
+def ask_wake(wake, n, j):
+    """Ask for the wake-up of element j (of n) after the substep: its flag and its block's."""
+    wake[j] = 1
+    wake[-(-n // 8) * 8 + (j >> WAKE_SHIFT)] = 1
 
 
 @njit(cache=True)
@@ -158,20 +180,26 @@ def settle_copies(act):
 
 @njit(cache=True)
 def apply_wakes(act, springs, cause):
-    """Wake the elements asked for in ``wake`` (cleared); count them in stats[cause].
-    Returns how many woke."""
+    """Wake the elements asked for in ``wake`` (cleared), reading only the blocks whose
+    flag is set; count them in stats[cause]. Returns how many woke."""
     settle, awake, wake, quiet, v_sleep, bnd, bnd_in, bnd_ref, el_live, sp_live, just, stats, ch_box, ch_ok = act
-    words = wake.view(np.uint64)
+    n = awake.shape[0]
+    pad = -(-n // 8) * 8
+    words = wake[:pad].view(np.uint64)
     nw = 0
-    for wi in range(words.shape[0]):
-        if words[wi] == 0:
+    for b in range(-(-n // WAKE_BLOCK)):
+        if wake[pad + b] == 0:
             continue
-        for i in range(8 * wi, 8 * wi + 8):
-            if wake[i]:
-                wake[i] = 0
-                if i < awake.shape[0] and awake[i] != 1:
-                    set_awake(i, act, springs)
-                    nw += 1
+        wake[pad + b] = 0
+        for wi in range(b * (WAKE_BLOCK // 8), min((b + 1) * (WAKE_BLOCK // 8), pad // 8)):
+            if words[wi] == 0:
+                continue
+            for i in range(8 * wi, 8 * wi + 8):
+                if wake[i]:
+                    wake[i] = 0
+                    if i < n and awake[i] != 1:
+                        set_awake(i, act, springs)
+                        nw += 1
     stats[cause] += nw
     return nw
 
@@ -198,7 +226,7 @@ def check_boundary(act, springs, geom):
         d = spring_stretch(s, ends, obj, mat, sp_row)
         if abs(d - bnd_ref[s]) > WAKE_FRACTION * np.sqrt(geom[s, 3]):
             bnd_in[s] = 0           # both ends awake from now on
-            wake[b if wa else a] = 1
+            ask_wake(wake, awake.shape[0], b if wa else a)
             n_req += 1
             continue
         bnd[k] = s

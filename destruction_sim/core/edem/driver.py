@@ -21,8 +21,9 @@ from .neighbours import (REFRESH_FRACTION, _grid, _row_append, grid_build_list, 
                          nbr_build, verify_candidates)
 from .bundles import ActSprings, Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
-from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, check_boundary,
-                       near_elements, settle_copies, sleep_check, sweep_wake, wake_near_breaks)
+from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, ask_wake,
+                       check_boundary, near_elements, settle_copies, sleep_check, sweep_wake, wake_near_breaks,
+                       wake_size)
 from .scheduler import FUSE_ELEMENTS
 
 
@@ -128,8 +129,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     n = pos.shape[0]
     sleep = act.settle > 0
     awake, wake = act.awake, act.wake
-    if awake.shape[0] != n or wake.shape[0] < n or wake.shape[0] % 8 != 0:
-        raise ValueError("run_substeps: act.awake needs one flag per element, act.wake as many padded to a multiple of 8")
+    if awake.shape[0] != n or wake.shape[0] < wake_size(n):
+        raise ValueError("run_substeps: act.awake needs one flag per element, act.wake activity.wake_size(n) flags")
     if lists_i.shape[0] < 6 or lists_f.shape[0] < 12:
         raise ValueError("run_substeps: lists_i needs 6 entries, lists_f 12")
     if sleep and fz_lo.shape[0] > 0:
@@ -139,7 +140,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     if sleep:
         for i in range(n):      # an applied force wakes (such elements do not sleep)
             if awake[i] != 1 and (ext_force[i, 0] != 0.0 or ext_force[i, 1] != 0.0 or ext_force[i, 2] != 0.0):
-                wake[i] = 1
+                ask_wake(wake, n, i)
         apply_wakes(act, aspr, S_WAKE_CONTACT)
     # (the sweeps run on the substep count, not per call, so that a run does not depend on
     # how its substeps are split into calls)

@@ -9,14 +9,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .activity import ask_wake
 from .contacts import (LARGE_BOX, LARGE_SPHERE, _box_corner_floor, _box_corners_in_box, _contact_large,
                        _contact_sphere_box, _contact_spheres, _polygons_on_sphere)
 from .intrinsics import _fetch_add, _gather_rows, _integrate4, _load_acquire, _prefetch, _spring_rows4, _store_release
 from .laws import _cross, _disp2, _integrate1, _mix, _qintegrate, _qrot, _qrot_inv, _rotate, fracture_radius
 from .materials import ETA_CN, ETA_CT, K_CN, C_B
 from .neighbours import _cell_of, _pending_pairs
-from .scheduler import (BALANCE_ELEMENTS, BALANCE_SPRING_BLOCKS, FUSE_ELEMENTS, PART_STRIDE, _claim, _share_sum,
-                        _shares)
+from .scheduler import (BALANCE_ELEMENTS, BALANCE_SPRING_BLOCKS, FUSE_ELEMENTS, PART_STRIDE, _claim, _live_list,
+                        _share_sum, _shares)
 from .springs import SPRING_LANES
 
 # element_pass: software prefetch of the candidate row of the element this many elements
@@ -118,10 +119,12 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     if nth < 1:
         raise ValueError("spring_pass: nth (the number of threads) must be at least 1")
     nch = (S + BALANCE_SPRING_BLOCKS * SPRING_LANES - 1) // (BALANCE_SPRING_BLOCKS * SPRING_LANES)
-    ctr = _shares(nch, nth)
     sleep = sp_live.shape[0] > 0
     if sleep and (sp_live.shape[0] != nch or awake.shape[0] != pos.shape[0]):
         raise ValueError("spring_pass: sp_live needs one count per chunk of springs and awake one flag per element")
+    live = _live_list(sp_live)         # sleeping: only the chunks with a spring to compute
+    nwork = live.shape[0] if sleep else nch
+    ctr = _shares(nwork, nth)
     # two copies of the block loop, each with its sleep flag a constant: with nothing asleep
     # the awake loads are not compiled in (they cost the reference path ~3 %)
     st_sleep = (pos, vel, quat, omega, obj, awake, True)
@@ -130,14 +133,14 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     for t in prange(nth):
         nb_t = 0
         while True:
-            ch = _claim(ctr, t, nth, nch)
-            if ch < 0:
+            k = _claim(ctr, t, nth, nwork)
+            if k < 0:
                 break
+            ch = live[k] if sleep else k
             s_lo = ch * BALANCE_SPRING_BLOCKS * SPRING_LANES
             s_hi = min(s_lo + BALANCE_SPRING_BLOCKS * SPRING_LANES, S)
             if sleep:
-                if sp_live[ch] != 0:
-                    nb_t += _spring_blocks(s_lo, s_hi, st_sleep, rows, broke, False)
+                nb_t += _spring_blocks(s_lo, s_hi, st_sleep, rows, broke, False)
             else:
                 nb_t += _spring_blocks(s_lo, s_hi, st_all, rows, broke, False)
         ctr[PART_STRIDE * t + 1] = nb_t
@@ -199,7 +202,7 @@ def _wake_touched(i, si, elems, cand):
         d2 = (pos[j, 0] - pos[i, 0]) ** 2 + (pos[j, 1] - pos[i, 1]) ** 2 + (pos[j, 2] - pos[i, 2]) ** 2
         rs = radius[i] + radius[j]
         if d2 < rs * rs:
-            wake[j] = 1
+            ask_wake(wake, pos.shape[0], j)
 
 
 @njit(cache=True, inline="always")
@@ -244,7 +247,7 @@ def _candidate_contacts(i, si, ncand, elems, mat, cand, sleep):
         if not r[0]:
             continue
         if sleep and awake[j] != 1:
-            wake[j] = 1             # touched by an awake element: it wakes after the substep
+            ask_wake(wake, pos.shape[0], j)     # touched by an awake element: it wakes after the substep
         if oj == oi:
             f1x += r[1]
             f1y += r[2]
@@ -462,7 +465,7 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
     Sleeping (activity.py), when el_live is not empty (one count per chunk of
     BALANCE_ELEMENTS elements): a chunk whose count is 0 is skipped, an element with
     awake[i] != 1 is not integrated (flag 2: copied once) and a contact with one asks for
-    its wake-up (wake[j] = 1). With el_live empty, awake is not read.
+    its wake-up (activity.ask_wake). With el_live empty, awake is not read.
     The integration runs after the forces of a chunk's elements, four elements at a time
     (_integrate4, vector lanes; the chunk's last nk % 4 and any lane off the common
     quaternion path by the scalar code, bit for bit the same step).
@@ -477,21 +480,22 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
     skip = el_live.shape[0] > 0
     if skip and el_live.shape[0] != nch:
         raise ValueError("element_pass: el_live needs one count per chunk of BALANCE_ELEMENTS elements")
-    ctr = _shares(nch, nth)
+    live = _live_list(el_live)         # sleeping: only the chunks with an awake element
+    nwork = live.shape[0] if skip else nch
+    ctr = _shares(nwork, nth)
     for t in prange(nth):
         nf_t = 0
         moved_t = 0
         fb = np.empty((BALANCE_ELEMENTS, 8))    # the chunk's forces and torques, column 7: integrate
         while True:
-            ch = _claim(ctr, t, nth, nch)
-            if ch < 0:
+            k = _claim(ctr, t, nth, nwork)
+            if k < 0:
                 break
+            ch = live[k] if skip else k
             c0 = ch * BALANCE_ELEMENTS
             nk = min(BALANCE_ELEMENTS, n - c0)
             # two copies of the chunk, each with its sleep flag a constant (see spring_pass)
             if skip:
-                if el_live[ch] == 0:
-                    continue
                 nf_c, mv_c = _element_chunk(c0, nk, fb, loads, half_skin2, detect, (False, True), elems, kin,
                                             springs, cand, bodies, polys, outs, frac)
             else:
@@ -635,7 +639,8 @@ def _large_from_elements(bb, j, elems, mat, grid, reach, bodies, f):
                                            omega, radius)
                         if r[0]:
                             if awake[i] != 1:
-                                wake[i] = 1     # touched by the body (the sweep should have woken it)
+                                ask_wake(wake, pos.shape[0], i)     # touched by the body (the sweep should
+                                                                    # have woken it)
                             fx -= r[1]
                             fy -= r[2]
                             fz -= r[3]

@@ -73,3 +73,21 @@ def _claim(ctr, t, nth, nchunks):
         if p == t:
             ctr[PART_STRIDE * t + 3] = p
             return -1
+
+
+@njit(cache=True)
+def _live_list(counts):
+    """The chunks whose count is not 0, in order: with elements asleep the passes hand out
+    only these (claiming each of a million elements' 32k chunks, to skip most, cost an
+    atomic add apiece: ~0.65 ms a substep)."""
+    k = 0
+    for c in counts:
+        if c != 0:
+            k += 1
+    out = np.empty(k, np.int64)
+    k = 0
+    for ch in range(counts.shape[0]):
+        if counts[ch] != 0:
+            out[k] = ch
+            k += 1
+    return out

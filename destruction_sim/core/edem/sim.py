@@ -624,7 +624,6 @@ class EdemSim:
         if a is not None and a[1][:3] == key[:3] and a[1][3] is key[3] and a[1][4] is key[4]:
             return a[0]
         old = a[0] if a is not None else None
-        pad = -(-max(n, 1) // 8) * 8
         awake = np.ones(n, np.uint8)
         if self.sleep:
             settle = max(1, int(math.ceil(A.SETTLE_TIME / self.dt)))
@@ -650,14 +649,14 @@ class EdemSim:
                 quiet = np.zeros(n, np.int64)
             nce = -(-n // K.BALANCE_ELEMENTS)
             ncs = -(-S // A.SPRING_CHUNK)    # 0 without springs: spring_pass then skips nothing
-            act = B.Activity(settle, awake, np.zeros(pad, np.uint8), quiet, v_sleep, np.zeros(max(S, 1), np.int64),
+            act = B.Activity(settle, awake, np.zeros(A.wake_size(max(n, 1)), np.uint8), quiet, v_sleep, np.zeros(max(S, 1), np.int64),
                              np.zeros(max(S, 1), np.uint8), np.zeros(max(S, 1)), np.zeros(nce, np.int64),
                              np.zeros(ncs, np.int64), np.zeros(max(n, 1), np.int64), np.zeros(A.STATS, np.int64),
                              np.zeros((nce, 6)), np.zeros(nce, np.uint8))
             K.rebuild_counts(act, self._act_springs(sc))
         else:
             e = np.zeros(0, np.int64)
-            act = B.Activity(0, awake, np.zeros(pad, np.uint8), np.zeros(n, np.int64), np.zeros(n), e,
+            act = B.Activity(0, awake, np.zeros(A.wake_size(max(n, 1)), np.uint8), np.zeros(n, np.int64), np.zeros(n), e,
                              np.zeros(0, np.uint8), np.zeros(0), e, e, e, np.zeros(A.STATS, np.int64),
                              np.zeros((0, 6)), np.zeros(0, np.uint8))
         self._act = (act, key)
