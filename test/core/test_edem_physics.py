@@ -945,7 +945,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     assert row.ctypes.data % 64 == 0
     stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
     broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
-    awake, live = np.ones(s.n_elements, np.uint8), np.zeros(0, np.int64)     # no sleeping
+    awake, live = np.ones(s.n_elements, np.uint8), (np.zeros(0, np.int64),) * 2     # no sleeping
     nb = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, row, stretch, angle,
                        broke, awake, live, 1)
     # shared among more threads (chunks of the springs claimed at run time; more shares
@@ -1018,7 +1018,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
                               B.Bodies(np.zeros(0, np.int64), np.zeros(0, np.int8), z3, z3),
                               B.Polygons(z3, np.zeros(0), np.zeros(1, np.int64), z3, z3),
                               B.ElementOut(po, vo, qo, oo, s.pos.copy(), np.zeros(n), w_out, frac), 1.0, False,
-                              np.zeros(0, np.int64), nth)
+                              (np.zeros(0, np.int64),) * 2, nth)
 
     element_pass(1, po, vo, qo, oo, w_out, frac)
     for nth in (2, 5):      # the elements shared among more threads: the same, bit for bit

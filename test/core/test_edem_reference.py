@@ -97,7 +97,7 @@ def test_spring_rows4_is_the_scalar_spring_law_bit_for_bit():
             stretch, angle = np.zeros(S), np.zeros(S)
             broke = np.zeros(-(-S // 8) * 8, np.uint8)
             nb = K.spring_pass(pos, vel, quat, omega, e, g, obj, obj_const, it, rows, stretch, angle, broke,
-                               np.ones(len(pos), np.uint8), np.zeros(0, np.int64), nth)   # all awake
+                               np.ones(len(pos), np.uint8), (np.zeros(0, np.int64),) * 2, nth)   # all awake
             np.testing.assert_array_equal(_bits(rows), _bits(ref))
             assert nb == np.count_nonzero(brk)
             np.testing.assert_array_equal(broke[:S] != 0, brk != 0)

@@ -37,10 +37,11 @@ Waking (any of):
 * the scene: an applied force (such elements never sleep), spawned elements (awake),
   ``EdemSim.wake_all``.
 
-Cheap sleeping: the passes skip a chunk of elements (BALANCE_ELEMENTS) or of springs
-(BALANCE_SPRING_BLOCKS x SPRING_LANES) in one test when ``el_live`` / ``sp_live`` (the
-number of its elements not fully asleep / of awake spring ends) is 0; these counts are
-kept by ``set_awake`` / ``set_asleep``, the only places that change ``awake``.
+Cheap sleeping: the passes run only the chunks of elements (BALANCE_ELEMENTS) or of
+springs (BALANCE_SPRING_BLOCKS x SPRING_LANES) whose ``el_live`` / ``sp_live`` (the
+number of its elements not fully asleep / of awake spring ends) is not 0, from lists
+run_substeps rebuilds when a count may have changed; these counts are kept by
+``set_awake`` / ``set_asleep`` / ``settle_copies``, the only places that change ``awake``.
 
 ``wake`` (wake_size(n),) uint8: one request flag per element (n padded to a multiple of
 8), then one flag per WAKE_BLOCK elements saying that a request may be in that block, so

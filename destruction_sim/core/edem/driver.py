@@ -21,10 +21,10 @@ from .neighbours import (REFRESH_FRACTION, _grid, _row_append, grid_build_list, 
                          nbr_build, verify_candidates)
 from .bundles import ActSprings, Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
-from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_WAKE_CONTACT, SLEEP_CHECK_STEPS, apply_wakes, ask_wake,
-                       check_boundary, near_elements, settle_copies, sleep_check, sweep_wake, wake_near_breaks,
-                       wake_size)
-from .scheduler import FUSE_ELEMENTS
+from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_NJUST, S_SLEEPS, S_WAKE_CONTACT, S_WAKEUPS, SLEEP_CHECK_STEPS,
+                       apply_wakes, ask_wake, check_boundary, near_elements, settle_copies, sleep_check, sweep_wake,
+                       wake_near_breaks, wake_size)
+from .scheduler import FUSE_ELEMENTS, _live_list
 
 
 # ------------------------------------------------------------------ driver
@@ -223,8 +223,21 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             gq[:3] = -np.inf
             gq[3:] = np.inf
     reach_b = rmax_small + 2.0 * skin  # of a large body's surface: what its pass may touch, and a skin of travel
+    # the chunks the passes run while elements sleep, rebuilt only when a count may have
+    # changed (a wake-up, a sleep, a settled copy): the same lists as a scan every substep
+    el_list = _live_list(act.el_live)
+    sp_list = _live_list(act.sp_live)
+    seen_w = act.stats[S_WAKEUPS]
+    seen_s = act.stats[S_SLEEPS]
+    counts_moved = False
     for st in range(nsteps):
         t = (step0 + st) * dt
+        if sleep and (counts_moved or act.stats[S_WAKEUPS] != seen_w or act.stats[S_SLEEPS] != seen_s):
+            el_list = _live_list(act.el_live)
+            sp_list = _live_list(act.sp_live)
+            seen_w = act.stats[S_WAKEUPS]
+            seen_s = act.stats[S_SLEEPS]
+            counts_moved = False
         large_ok = True
         for bb in range(large_idx.shape[0]):
             j = large_idx[bb]
@@ -249,7 +262,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         else:
             # pore springs: stretch, break, force, energy
             nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
-                             sp_angle, sp_broke, awake, act.sp_live, nth)
+                             sp_angle, sp_broke, awake, (act.sp_live, sp_list), nth)
         # springs broken by stretch/rotation: record and apply in one pass
         if nb > 0:
             nb_tot, rebuild, ev_b_int, ev_b_real = _apply_breaks(
@@ -266,7 +279,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             rebuild = True
         if n_moved > 0 and not rebuild:
             moved = moved_elements(use, disp2, refresh2, act.el_live if sleep else every)
-            if sleep and 2 * _live_chunks(act.el_live) < act.el_live.shape[0]:
+            if sleep and 2 * el_list.shape[0] < act.el_live.shape[0]:
                 ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, moved, h_local,
                                                                (large_idx, active, reach_b), act, sel, max_cells,
                                                                (cell_start, cell_elems, elem_cell), gq)
@@ -321,7 +334,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
                                          SpringSide(sp_ptr, sp_code, sp_row, sp_broke, sp_other),
                                          Candidates(counts, nbr_stride, nbr_idx), bodies, polys,
                                          ElementOut(pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_buf, frac_buf),
-                                         half_skin2, detect, act.el_live, nth)
+                                         half_skin2, detect, (act.el_live, el_list), nth)
             redo = True
             if nf == 0:
                 break
@@ -354,6 +367,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         kin_pose[:] = kin_next
         done += 1
         if sleep:
+            counts_moved = act.stats[S_NJUST] > 0     # settle_copies lowers chunk counts
             settle_copies(act)
             if nb_tot > nb_seen:
                 wake_near_breaks(act, aspr, ev_b_int, nb_seen, nb_tot)
@@ -414,14 +428,6 @@ def _near_grid(pos, radius, use, moved, reach_m, bodies, act, sel, max_cells, gr
     gq[:3] = lo
     gq[3:] = hi
     return True, glo, h, dims, cell_start, k
-
-
-@njit(cache=True)
-def _live_chunks(el_live):
-    k = 0
-    for c in el_live:
-        k += 1 if c > 0 else 0
-    return k
 
 
 @njit(cache=True)

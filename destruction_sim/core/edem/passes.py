@@ -16,7 +16,7 @@ from .intrinsics import _fetch_add, _gather_rows, _integrate4, _load_acquire, _p
 from .laws import _cross, _disp2, _integrate1, _mix, _qintegrate, _qrot, _qrot_inv, _rotate, fracture_radius
 from .materials import ETA_CN, ETA_CT, K_CN, C_B
 from .neighbours import _cell_of, _pending_pairs
-from .scheduler import (BALANCE_ELEMENTS, BALANCE_SPRING_BLOCKS, FUSE_ELEMENTS, PART_STRIDE, _claim, _live_list,
+from .scheduler import (BALANCE_ELEMENTS, BALANCE_SPRING_BLOCKS, FUSE_ELEMENTS, PART_STRIDE, _chunk_ids_ok, _claim,
                         _share_sum, _shares)
 from .springs import SPRING_LANES
 
@@ -74,7 +74,7 @@ def _spring_blocks(s_lo, s_hi, st, rows, brk, mark):
 
 @njit(cache=True, parallel=True)
 def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, stretch, angle, broke, awake,
-                sp_live, nth):
+                chunks, nth):
     """Per intact spring s = (a, b): co-rotated stretch, break test, force.
 
     dx = (x_b - x_a) - R_m d0, where d0 is the rest offset expressed in the pair's mean
@@ -101,10 +101,12 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     what one does.
     Arrays C-contiguous: pos, vel, omega (n, 3), quat (n, 4), obj (n,) int32 and, from
     spring_constants, ends (S, 2) int32, geom (S, 4), obj_const (n_objects, 4); intact (S,)
-    uint8, sp_row (S, 8). Sleeping (activity.py), when sp_live (one count per chunk of
-    activity.SPRING_CHUNK springs) is not empty: a chunk whose count is 0 is skipped, a
-    block of SPRING_LANES springs none of which has an awake end (awake[e] == 1) keeps
-    its rows; with sp_live empty, awake is not read. nth: the number of threads to share the springs among (the
+    uint8, sp_row (S, 8). chunks = (sp_live, live). Sleeping (activity.py), when sp_live
+    (one count per chunk of activity.SPRING_CHUNK springs) is not empty: only the chunks
+    in live are computed (scheduler._live_list(sp_live): those whose count is not 0; the
+    caller keeps it between substeps while the counts stay), and a block of SPRING_LANES
+    springs none of which has an awake end (awake[e] == 1) keeps its rows; with sp_live
+    empty, awake and live are not read. nth: the number of threads to share the springs among (the
     caller's numba.get_num_threads(); see "load balance" above: the results do not depend
     on it). Returns the number of springs that break."""
     if pos.shape[1] != 3 or vel.shape[1] != 3 or omega.shape[1] != 3 or quat.shape[1] != 4:
@@ -119,10 +121,11 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     if nth < 1:
         raise ValueError("spring_pass: nth (the number of threads) must be at least 1")
     nch = (S + BALANCE_SPRING_BLOCKS * SPRING_LANES - 1) // (BALANCE_SPRING_BLOCKS * SPRING_LANES)
+    sp_live, live = chunks
     sleep = sp_live.shape[0] > 0
-    if sleep and (sp_live.shape[0] != nch or awake.shape[0] != pos.shape[0]):
-        raise ValueError("spring_pass: sp_live needs one count per chunk of springs and awake one flag per element")
-    live = _live_list(sp_live)         # sleeping: only the chunks with a spring to compute
+    if sleep and (sp_live.shape[0] != nch or awake.shape[0] != pos.shape[0] or not _chunk_ids_ok(live, nch)):
+        raise ValueError("spring_pass: sp_live needs one count per chunk of springs, live chunk ids below that "
+                         "count and awake one flag per element")
     nwork = live.shape[0] if sleep else nch
     ctr = _shares(nwork, nth)
     # two copies of the block loop, each with its sleep flag a constant: with nothing asleep
@@ -429,7 +432,7 @@ def _element_chunk(c0, nk, fb, loads, half_skin2, detect, flags, elems, kin, spr
 
 
 @njit(cache=True, parallel=True)
-def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_skin2, detect, el_live, nth):
+def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_skin2, detect, chunks, nth):
     """Forces on every small (EDEM) element, then semi-implicit Euler:
     v' = v + dt F/m, x' = x + dt v', w' = w + dt T/I, q' = exp(dt w'/2) q.
     Forces are summed in the order of Sect. 4.1: gravity, contacts within the object,
@@ -462,10 +465,12 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
     this pass are discarded: it reads the start-of-step state only), so a fracturing
     element and its springs take no part in the step, as if tested before it.
     nth: the number of threads to share the elements among, as in spring_pass.
-    Sleeping (activity.py), when el_live is not empty (one count per chunk of
-    BALANCE_ELEMENTS elements): a chunk whose count is 0 is skipped, an element with
-    awake[i] != 1 is not integrated (flag 2: copied once) and a contact with one asks for
-    its wake-up (activity.ask_wake). With el_live empty, awake is not read.
+    chunks = (el_live, live). Sleeping (activity.py), when el_live is not empty (one count
+    per chunk of BALANCE_ELEMENTS elements): only the chunks in live are run (their count
+    is not 0: scheduler._live_list(el_live), kept by the caller while the counts stay), an
+    element with awake[i] != 1 is not integrated (flag 2: copied once) and a contact with
+    one asks for its wake-up (activity.ask_wake). With el_live empty, awake and live are
+    not read.
     The integration runs after the forces of a chunk's elements, four elements at a time
     (_integrate4, vector lanes; the chunk's last nk % 4 and any lane off the common
     quaternion path by the scalar code, bit for bit the same step).
@@ -477,10 +482,11 @@ def element_pass(loads, elems, kin, springs, cand, bodies, polys, outs, half_ski
         raise ValueError("element_pass: nth (the number of threads) must be at least 1")
     frac = outs.frac
     nch = (n + BALANCE_ELEMENTS - 1) // BALANCE_ELEMENTS
+    el_live, live = chunks
     skip = el_live.shape[0] > 0
-    if skip and el_live.shape[0] != nch:
-        raise ValueError("element_pass: el_live needs one count per chunk of BALANCE_ELEMENTS elements")
-    live = _live_list(el_live)         # sleeping: only the chunks with an awake element
+    if skip and (el_live.shape[0] != nch or not _chunk_ids_ok(live, nch)):
+        raise ValueError("element_pass: el_live needs one count per chunk of BALANCE_ELEMENTS elements, "
+                         "live chunk ids below that count")
     nwork = live.shape[0] if skip else nch
     ctr = _shares(nwork, nth)
     for t in prange(nth):

@@ -79,7 +79,8 @@ def _claim(ctr, t, nth, nchunks):
 def _live_list(counts):
     """The chunks whose count is not 0, in order: with elements asleep the passes hand out
     only these (claiming each of a million elements' 32k chunks, to skip most, cost an
-    atomic add apiece: ~0.65 ms a substep)."""
+    atomic add apiece: ~0.65 ms a substep), and run_substeps keeps the list while the
+    counts stay (scanning 32k + 44k counts each substep cost ~0.1 ms)."""
     k = 0
     for c in counts:
         if c != 0:
@@ -91,3 +92,12 @@ def _live_list(counts):
             out[k] = ch
             k += 1
     return out
+
+
+@njit(cache=True)
+def _chunk_ids_ok(ids, nchunks):
+    """Every id in ids is a chunk of nchunks (the passes index with them unchecked)."""
+    for c in ids:
+        if c < 0 or c >= nchunks:
+            return False
+    return True

@@ -908,7 +908,7 @@ class EdemSim:
         geom, ends, obj_const = self._spring_tables(sc)[:3]
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
                       sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke, np.ones(s.n_elements, np.uint8),
-                      np.zeros(0, np.int64), numba.get_num_threads())
+                      (np.zeros(0, np.int64), np.zeros(0, np.int64)), numba.get_num_threads())
         energy = sc.sp_row[:, 3]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
