@@ -23,6 +23,8 @@ import argparse
 import sys
 import time
 
+import numpy as np
+
 from destruction_sim.core.params import ConfigError
 
 DEFAULT_SCENE = "fragile_wall_ball"
@@ -64,7 +66,6 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
 def warm_render_kernels() -> None:
     """Compile the renderer's CPU eq. (8) (render_node's first frame would pay for it otherwise);
     no GL needed: it is called on a one-vertex cell."""
-    import numpy as np
     from destruction_sim.render.eq8_cpu import eq8_runs  # deferred: numba, as above
 
     out = np.zeros((1, 4), np.float32)
