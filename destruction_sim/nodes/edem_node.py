@@ -73,6 +73,7 @@ NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_
 # volatile, and with sleeping elements the frames before an impact cost next to nothing, so a
 # program started before the run lost the impact's events (test_examples' live-graph test)
 DISCOVERY_MIN_S = 1.5
+RECORDER = "/bag_recorder"          # a consumer that records the event topics (see _events_matched)
 EVENT_MATCH_SETTLE_S = 0.5
 EVENT_MATCH_LIMIT_S = 5.0
 
@@ -337,8 +338,11 @@ class EdemNode(Node):
                                     "/edem/element_fractures": self.pub_frac})
         if view != self._match_view:
             self._match_view, self._match_since = view, now
-        settled = (all(m >= seen for seen, m in view.values()) and now - self._match_since >= EVENT_MATCH_SETTLE_S
-                   and now - self.t_start >= DISCOVERY_MIN_S)
+        # the recorder subscribes to a topic only once it has seen its publisher (to take its
+        # QoS): until then discovery shows nothing to wait for (a CI soak lost frames 1-5)
+        need = 1 if RECORDER in self.consumers else 0
+        settled = (all(m >= max(seen, need) for seen, m in view.values())
+                   and now - self._match_since >= EVENT_MATCH_SETTLE_S and now - self.t_start >= DISCOVERY_MIN_S)
         if not settled and now - self.t_ready > EVENT_MATCH_LIMIT_S:
             self.get_logger().warning(f"event topics not matched by every subscription {EVENT_MATCH_LIMIT_S:g} s "
                                       f"after the consumers were ready ({view}); frame 0 goes out anyway")
