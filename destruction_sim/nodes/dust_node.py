@@ -49,6 +49,11 @@ class DustNode(Node):
                                     "advection's cost grows with the step, so it would fall further behind)",
                                     1e-4, 10.0)
         self.publish_detail = declare(self, "publish_detail", True, "publish the advected detail coordinates")
+        # wall_ball: detail 1.9 -> 1.25 MB per simulated second of the bag; its 640x360 frames move by at
+        # most 3 levels of 255 on 0.16 % of the pixels (the JPEG q90 image: > 3 levels on 14 %)
+        self.detail_cutoff = declare(self, "detail_cutoff", 1e-3, "1, detail is sent only within a cell of "
+                                     "cells denser than this fraction of the grid's densest (0: of any dust)",
+                                     0.0, 1.0)
         self.params = DustParams(
             boundary=declare(self, "boundary", d.boundary, "open or closed box", choices=["open", "closed"]),
             advection=declare(self, "advection", d.advection, "semi_lagrangian or maccormack",
@@ -146,13 +151,13 @@ class DustNode(Node):
         m.header.frame_id = "world"
         m.origin = np.asarray(g.origin, dtype=np.float64)
         m.dims = np.asarray(g.dims, dtype=np.uint32)
-        enc, scale, data = self.sim.encode(self.encoding)
+        enc, scale, data = encoded = self.sim.encode(self.encoding)
         m.encoding, m.scale = int(enc), float(scale)
         cv.put(m, "data", data)
         m.total_mass = float(self.sim.total_mass())
         m.max_divergence = float(self.sim.max_divergence)
         if self.publish_detail and self.params.detail:
-            cv.put(m, "detail", self.sim.encode_detail(self.encoding))
+            cv.put(m, "detail", self.sim.encode_detail(self.encoding, self.detail_cutoff, encoded))
         return m
 
     def report(self) -> dict:

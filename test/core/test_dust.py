@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from destruction_sim.core.dust import DustParams, DustSim, Grid
-from destruction_sim.core.dust.sim import ENCODING_FLOAT16, ENCODING_FLOAT32, ENCODING_UINT8, decode
+from destruction_sim.core.dust.sim import ENCODING_FLOAT16, ENCODING_FLOAT32, ENCODING_UINT8, decode, to_float16
 
 N = 24
 
@@ -282,6 +282,21 @@ def test_sources_go_into_the_nearest_cell_and_set_its_velocity():
     assert sim.total_mass() == pytest.approx(0.75, rel=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast")
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_to_float16_is_numpys_cast_bit_for_bit(dtype):
+    """The fast half conversion against numpy's astype: every half value, the midpoints
+    between neighbours (ties: round half to even), points just beside them, both signs,
+    values below the smallest subnormal, overflow, inf and NaN."""
+    h = np.arange(0x7C00, dtype=np.uint16).view(np.float16).astype(np.float64)   # every finite half >= 0
+    mid = 0.5 * (h[1:] + h[:-1])
+    x = np.concatenate([h, mid, np.nextafter(mid, 0), np.nextafter(mid, 1e9), [2.0 ** -26, 1e-30, 65519.0,
+                        65520.0, 1e6, np.inf, np.nan]])
+    x = np.concatenate([x, -x]).astype(dtype)
+    assert np.array_equal(to_float16(x).view(np.uint16), x.astype("<f2").view(np.uint16))
+    assert to_float16(x.reshape(2, -1)).shape == (2, x.size // 2)
+
+
 def test_encodings_round_trip():
     sim = DustSim(grid(8), DustParams(detail=False))
     rng = np.random.default_rng(0)
@@ -348,3 +363,25 @@ def test_detail_is_zeroed_only_where_no_trilinear_sample_sees_dust(encoding):
     assert 0 < near.mean() < 0.5
     np.testing.assert_array_equal(kept[near], full[near])
     assert not kept[~near].any() and full[~near].any()
+
+
+def test_detail_cutoff_keeps_the_coordinates_around_the_dense_dust_only():
+    """encode_detail(encoding, cutoff) keeps the coordinates within one cell of the cells
+    denser than cutoff x the densest and zeroes those of the faint halo beyond."""
+    from scipy.ndimage import binary_dilation
+    sim = DustSim(grid(), DustParams(boundary="open", buoyancy=0.0, vorticity=0.0, detail=True))
+    rho = sim._fields[0]
+    rho[:] = 0.0
+    rho[4:12, 8:14, 2:16] = 5e-7      # the halo, 2.5e-4 x the plume
+    rho[6:9, 10:12, 4:12] = 2e-3      # the plume
+    sim.u[:] = 0.3
+    sim.step(1 / 60)
+    full = np.frombuffer(sim.encode_detail().tobytes(), "<f2").reshape(N, N, N, 3)
+    kept = np.frombuffer(sim.encode_detail("float16", 1e-3).tobytes(), "<f2").reshape(N, N, N, 3)
+    enc, scale, data = sim.encode("float16")
+    d = decode(enc, scale, data, (N, N, N)).T
+    near = binary_dilation(d > 1e-3 * d.max(), structure=np.ones((3, 3, 3), bool))
+    halo = (d > 0) & ~near
+    assert near.any() and halo.sum() > near.sum()
+    np.testing.assert_array_equal(kept[near], full[near])
+    assert not kept[~near].any() and full[halo].any()

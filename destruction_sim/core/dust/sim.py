@@ -536,7 +536,7 @@ class DustSim:
         if enc == ENCODING_FLOAT32:
             return enc, 1.0, np.frombuffer(rho.astype("<f4").tobytes(), dtype=np.uint8)
         if enc == ENCODING_FLOAT16:
-            return enc, 1.0, np.frombuffer(np.minimum(rho, 65504.0).astype("<f2").tobytes(), dtype=np.uint8)
+            return enc, 1.0, np.frombuffer(to_float16(np.minimum(rho, 65504.0)).tobytes(), dtype=np.uint8)
         if enc == ENCODING_UINT8:
             mx = float(rho.max())
             scale = mx / 255.0 if mx > 0 else 0.0
@@ -544,27 +544,50 @@ class DustSim:
             return enc, scale, q.reshape(-1)
         raise ValueError(f"unknown encoding {encoding!r}")
 
-    def encode_detail(self, encoding=None):
+    def encode_detail(self, encoding=None, cutoff: float = 0.0, encoded=None):
         """Detail coordinates of the layer with the larger weight as float16 bytes,
         u v w per cell, x fastest (DustGrid.msg ``detail``); empty without detail.
 
         With ``encoding`` (the density's, as ``encode`` sends it), the coordinates are 0 in
         every cell farther than one cell (26-neighbourhood) from a cell whose encoded density
-        is > 0. A renderer reads the detail only where the trilinear density is > 0, which
-        takes the same 8 cells as the trilinear detail, so the image is unchanged; the grid is
-        mostly empty and the zeros compress to nothing (wall_ball: ~0.36 -> ~0.01 MB per frame
-        after zstd)."""
+        is > ``cutoff`` x the grid's largest. A renderer reads the detail only where the
+        trilinear density is > 0, which takes the same 8 cells as the trilinear detail, so
+        with ``cutoff`` 0 the image is unchanged; the grid is mostly empty and the zeros
+        compress to nothing. A cutoff > 0 also drops the texture of the faint halo that
+        diffusion spreads around a plume: there the detail's factor (1 +- strength) acts on
+        a density below cutoff x the largest, and the density itself is still sent.
+        ``encoded``: ``encode(encoding)``'s result when the caller has it (not redone)."""
         if not self.params.detail:
             return np.zeros(0, np.uint8)
         layer = int(np.argmax(self.detail_weights))
         c = self.detail_coords[layer]            # (3, nz, ny, nx)
-        inter = np.ascontiguousarray(np.moveaxis(c, 0, -1)).astype("<f2")   # (nz, ny, nx, 3)
-        if encoding is not None:
+        if encoding is None:
+            inter = to_float16(np.ascontiguousarray(np.moveaxis(c, 0, -1)))   # (nz, ny, nx, 3)
+        else:
             nx, ny, nz = self.grid.dims
-            enc, scale, data = self.encode(encoding)
-            seen = decode(enc, scale, data, (nx, ny, nz)).T > 0            # (nz, ny, nx)
-            inter[~dilate26(seen)] = 0
+            enc, scale, data = encoded if encoded is not None else self.encode(encoding)
+            rho = decode(enc, scale, data, (nx, ny, nz)).T                  # (nz, ny, nx)
+            keep = dilate26(rho > cutoff * float(rho.max(initial=0.0)))
+            # only the kept cells are gathered and converted (a plume fills a few % of the grid)
+            inter = np.zeros((nz, ny, nx, 3), "<f2")
+            inter[keep] = to_float16(c[:, keep].T)
         return np.frombuffer(inter.tobytes(), dtype=np.uint8)
+
+
+def to_float16(x):
+    """``x`` as little-endian IEEE half, bit for bit ``x.astype("<f2")`` (round to nearest
+    even, overflow to inf), without numpy's slow path for results below the smallest normal
+    half 2**-14: ~20x slower per value, and a dust plume that diffuses fills the grid with
+    them (the soak's dust_node encode grew from 3 to 11 ms a frame). Those are done here as
+    integers: a subnormal half's bits are round(|x| / 2**-24), 1024 being 2**-14 itself."""
+    x = np.asarray(x)
+    small = np.abs(x) < 2.0 ** -14                      # NaN compares False: the normal path
+    out = np.where(small, 0.0, x).astype("<f2")
+    if small.any():
+        xs = x[small]
+        bits = np.rint(np.abs(xs) * 2.0 ** 24).astype(np.uint16)  # exact: power-of-two scale, rint is half-even
+        out.view(np.uint16)[small] = bits | (np.signbit(xs).astype(np.uint16) << 15)
+    return out
 
 
 def dilate26(mask):
