@@ -253,8 +253,9 @@ class SceneConfig:
     linear_damping: float = 0.0     # 1/s, global drag on element velocity (0 = none)
     seed: int = 0
     dt_policy: str = "refuse"       # refuse | substep: what to do when dt exceeds the stability limit
-    stability_safety: float = 0.6   # 1, fraction of the stiffest spring's critical step allowed
-    threads: int = 0                # numba threads for the EDEM kernels (0 = auto, see EdemSim)
+    stability_safety: float = 0.6   # 1, fraction of the critical step allowed
+    stability_check: str = "measured"   # measured | bound: the critical step measured on the network, or pair formulas
+    threads: int = 0                # numba threads for the EDEM kernels (0 = chosen per frame, see EdemSim.threads)
     sleep: bool = True              # sleeping elements (core/edem/activity.py); False: integrate all (reference)
     floor: FloorParams = field(default_factory=FloorParams)
     packing: PackingParams = field(default_factory=PackingParams)
@@ -268,6 +269,7 @@ _SCENE_SCALARS = {
     "duration": ("num", dict(positive=True)), "gravity": ("vec", dict(bound=MAX_GRAVITY)),
     "linear_damping": ("num", dict(nonneg=True)),
     "seed": ("num", dict(integer=True, nonneg=True)), "dt_policy": ("choice", ("refuse", "substep")),
+    "stability_check": ("choice", ("measured", "bound")),
     "stability_safety": ("num", dict(positive=True, hi=1.0)), "threads": ("num", dict(integer=True, nonneg=True)),
     "sleep": ("bool", {}),
 }

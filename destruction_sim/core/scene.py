@@ -111,7 +111,8 @@ def _shape_state(shape) -> dict:
 def build(cfg: SceneConfig) -> EdemSim:
     """Pack every EDEM object, create rigid impactors and the floor, check dt."""
     sim = EdemSim(dt=cfg.dt, frame_rate=cfg.frame_rate, gravity=cfg.gravity, linear_damping=cfg.linear_damping,
-                  dt_policy=cfg.dt_policy, stability_safety=cfg.stability_safety, threads=cfg.threads)
+                  dt_policy=cfg.dt_policy, stability_safety=cfg.stability_safety, threads=cfg.threads,
+                  stability_check=cfg.stability_check)
     sim.scene = cfg
     sim.sleep = bool(cfg.sleep)
     if cfg.floor.enabled:

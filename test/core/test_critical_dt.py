@@ -4,14 +4,15 @@ the simulation itself: a packed block just below the measured step stays bounded
 above it blows up."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from destruction_sim.core import packing, params
 from destruction_sim.core.edem.critical_dt import (amplification_radius, critical_dt, discrete_dt_limit,
-                                                    linearise)
-from destruction_sim.core.edem.sim import EdemSim, oscillator_dt_limit
+                                                    linearise, oscillator_dt_limit)
+from destruction_sim.core.edem.sim import EdemSim
 from destruction_sim.core.packing import PackResult
 from destruction_sim.core.shapes import Box
 
@@ -133,3 +134,80 @@ def test_kinematic_and_fractured_elements_have_no_freedom():
     assert cs.n_dof == 12 and cs.n_springs == 1
     with pytest.raises(ValueError, match="modes must be >= 1"):
         critical_dt(sim, modes=0)
+
+
+# ---------------------------------------------------------------- EdemSim's dt check uses it
+
+def _wall_without_ball(**kw):
+    from destruction_sim.core.scene import build, load_scene_file   # deferred: the module's other tests build by hand
+    cfg = load_scene_file(Path(__file__).resolve().parents[2] / "config" / "wall_ball.yaml")
+    cfg.objects = [o for o in cfg.objects if o.name == "wall"]
+    cfg.sleep = False
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg, build
+
+
+def _springs_broken_at(cfg, build, dt, steps=2000):
+    """The wall at rest with 1 cm/s of noise, run at ``dt`` past the check: springs broken."""
+    sim = build(cfg)
+    sim.state.vel[:] += np.random.default_rng(0).normal(0, 0.01, sim.state.vel.shape)
+    sim.dt = dt
+    sim._dirty = False
+    for _ in range(steps // 50):
+        sim._run(50)
+    return sim.springs_broken
+
+
+def test_the_dt_check_uses_the_measured_step_where_the_pair_formula_is_above_it():
+    # wall_ball's wall: the pair formula (the "bound" check) puts the limit 11 % above the
+    # network's real critical step. Run there, the resting wall shakes itself apart; 3 %
+    # below the measured step it stays intact. With safety 1 the measured check refuses that
+    # dt, the pair formula would let it through.
+    cfg, build = _wall_without_ball(stability_safety=1.0)
+    sim = build(cfg)
+    measured = critical_dt(sim).dt_bound
+    pair, what = sim.stability_limit()
+    assert "pore spring" in what and pair > 1.05 * measured
+    assert sim.dt_limit == pytest.approx(measured, rel=1e-9)
+    assert "measured critical step of the spring network" in sim.dt_limit_source
+    assert _springs_broken_at(cfg, build, 0.97 * measured) == 0
+    assert _springs_broken_at(cfg, build, pair, steps=1000) > 100
+    cfg.dt = 0.5 * (measured + pair)
+    with pytest.raises(ValueError, match=r"measured critical step of the spring network .* allows dt <="):
+        build(cfg)
+    cfg.stability_check = "bound"
+    assert build(cfg).dt_limit == pytest.approx(pair, rel=1e-9)
+
+
+def test_the_network_is_measured_again_only_for_a_new_bonded_object(block, monkeypatch):
+    from destruction_sim.core.edem import critical_dt as cd
+    calls = []
+    real = cd.critical_dt
+    monkeypatch.setattr(cd, "critical_dt", lambda s, *a, **k: calls.append(1) or real(s, *a, **k))
+    shape, pr = block
+    sim = EdemSim(dt=1e-5, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat())
+    sim.advance_frame()
+    assert len(calls) == 1
+    sim.spawn_rigid_sphere([0, -0.5, 0.3], 0.05, mass=1.0, velocity=[0, 5, 0])   # contacts: pair formulas
+    sim.advance_frame()
+    assert len(calls) == 1
+    sim.add_edem_object("second", Box([0, 0, 1.3], [0.12, 0.06, 0.12]), PackResult(
+        pr.positions + [0, 0, 1.0], pr.springs, pr.radius, {}), _mat())
+    sim.advance_frame()
+    assert len(calls) == 2
+
+
+def test_above_the_measured_size_the_pair_formulas_decide_and_say_so(block, monkeypatch):
+    from destruction_sim.core.edem import sim as edem_sim
+    monkeypatch.setattr(edem_sim, "MEASURE_MAX_ELEMENTS", 100)
+    shape, pr = block
+    sim = EdemSim(dt=1e-5, gravity=(0, 0, 0))
+    sim.add_edem_object("block", shape, pr, _mat())
+    sim.advance_frame()
+    lim, what = sim.stability_limit()
+    assert sim.dt_limit == pytest.approx(0.6 * lim) and "pore spring" in sim.dt_limit_source
+    assert f"{len(pr.positions)} elements, more than the 100 measured" in sim.dt_limit_source
+    with pytest.raises(ValueError, match="stability_check must be one of"):
+        EdemSim(stability_check="exact")

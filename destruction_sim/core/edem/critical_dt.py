@@ -10,7 +10,7 @@ rotation of every active, non-kinematic body, and returns a ``CriticalStep``:
 - ``omega_max`` (rad/s): sqrt of the largest eigenvalue of M^-1 K, found with
   scipy.sparse.linalg.eigsh on the mass-symmetrised operator M^-1/2 K M^-1/2;
 - ``dt_undamped = 2 / omega_max``: the semi-implicit Euler limit without dashpots;
-- ``dt_crit``: the damped limit, the oscillator formula of ``sim.oscillator_dt_limit``
+- ``dt_crit``: the damped limit, the oscillator formula of ``oscillator_dt_limit``
   applied to each of the top ``modes`` eigenmodes with its modal damping
   phi^T M^-1/2 C M^-1/2 phi, the smallest of them. Exact when the damping is
   proportional to the stiffness (one material's pore springs: C = (eta_p / k_p) K,
@@ -46,6 +46,7 @@ freedom (infinite mass); a spring or contact to a kinematic body still loads the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,9 +55,24 @@ from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
 from . import kernels as K
-from .sim import oscillator_dt_limit
 
-__all__ = ["CriticalStep", "LinearOperator", "amplification_radius", "critical_dt", "discrete_dt_limit", "linearise"]
+__all__ = ["CriticalStep", "LinearOperator", "amplification_radius", "critical_dt", "discrete_dt_limit", "linearise",
+           "oscillator_dt_limit"]
+
+
+def oscillator_dt_limit(k: float, c: float, inv_mu: float) -> float:
+    """Largest stable semi-implicit Euler step of a spring k (N/m) and dashpot c (N s/m) on
+    a coordinate with inverse effective mass inv_mu (1/kg):
+    dt < (2/w) (sqrt(1 + z^2) - z), w = sqrt(k inv_mu), z = c inv_mu / (2 w); a pure dashpot
+    needs dt < 2 / (c inv_mu)."""
+    if k <= 0 and c <= 0:
+        return math.inf
+    if k <= 0:
+        return 2.0 / (c * inv_mu)
+    w = math.sqrt(k * inv_mu)
+    z = c * inv_mu / (2.0 * w)
+    return (2.0 / w) * (math.sqrt(1.0 + z * z) - z)
+
 
 
 @dataclass

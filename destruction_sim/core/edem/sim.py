@@ -30,17 +30,22 @@ Decisions where the paper is open (each is tested in test/core/test_edem_*.py):
   other objects, polygons; then v' = v + dt F/m, x' = x + dt v' (and the same for
   rotation). Repeating the neighbour search after each partial move would cost 5x for no
   gain in order of accuracy.
-- Time step: ``dt`` is checked against the stability limit of the stiffest spring
-  (pore springs, contacts, dashpots; see ``stability_limit``). dt_policy "refuse"
-  raises ValueError with the limit; "substep" divides dt and says so once (warning and
+- Time step: ``dt`` is checked against ``stability_safety`` x the stability limit.
+  stability_check "measured" (default): the pore-spring network's critical step as
+  measured on its linearised forces (``critical_dt``, the springs with the contacts
+  present), and the pair formulas of ``stability_limit`` for the contacts that may form;
+  "bound": the pair formulas alone, springs too (cheaper; "measured" falls back to them,
+  with a note, above ``MEASURE_MAX_ELEMENTS`` bonded elements). dt_policy "refuse" raises
+  ValueError with the limit; "substep" divides dt and says so once (warning and
   ``notes``). The frame period 1/frame_rate is split into an integer number of substeps.
 """
 
 from __future__ import annotations
 
 import math
+import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numba
 import numpy as np
@@ -48,10 +53,14 @@ import numpy as np
 from . import bundles as B
 from . import kernels as K
 from ..params import make_material
-from ..threads import auto_threads
+from ..threads import ThreadChooser, auto_threads
 from .state import EdemScratch, EdemState
 
 FPS_DEFAULT = 60.0
+STABILITY_CHECKS = ("measured", "bound")
+# most bonded elements whose network _check_dt measures (eigsh: ~0.3 s for 2048 elements,
+# about linear); above it the pair formulas, with a note in the refusal
+MEASURE_MAX_ELEMENTS = 50_000
 CONTACT_COORD = 6.0  # 1, coordination factor for contacts inside an object (half of ~12 neighbours)
 
 
@@ -168,18 +177,12 @@ def _mat_row(m) -> np.ndarray:
     return r
 
 
-def oscillator_dt_limit(k: float, c: float, inv_mu: float) -> float:
-    """Largest stable semi-implicit Euler step of a spring k (N/m) and dashpot c (N s/m) on
-    a coordinate with inverse effective mass inv_mu (1/kg):
-    dt < (2/w) (sqrt(1 + z^2) - z), w = sqrt(k inv_mu), z = c inv_mu / (2 w); a pure dashpot
-    needs dt < 2 / (c inv_mu)."""
-    if k <= 0 and c <= 0:
-        return math.inf
-    if k <= 0:
-        return 2.0 / (c * inv_mu)
-    w = math.sqrt(k * inv_mu)
-    z = c * inv_mu / (2.0 * w)
-    return (2.0 / w) * (math.sqrt(1.0 + z * z) - z)
+def _concat(parts):
+    """One SpringBreaks / ElementFractures of several calls' (rows in call order)."""
+    if len(parts) == 1:
+        return parts[0]
+    return type(parts[0])(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                             for f in fields(parts[0])})
 
 
 class EdemSim:
@@ -189,16 +192,17 @@ class EdemSim:
 
     def __init__(self, dt: float = 1e-4, frame_rate: float = FPS_DEFAULT, gravity=(0.0, 0.0, -9.81),
                  linear_damping: float = 0.0, dt_policy: str = "refuse", stability_safety: float = 0.6,
-                 threads: int = 0):
+                 threads: int = 0, stability_check: str = "measured"):
         dt = float(_finite(dt, "dt", positive=True))
         frame_rate = float(_finite(frame_rate, "frame_rate", positive=True))
         if dt_policy not in ("refuse", "substep"):
             raise ValueError(f"dt_policy must be 'refuse' or 'substep', got {dt_policy!r}")
         if not (0 < stability_safety <= 1):
             raise ValueError(f"stability_safety must be in (0, 1], got {stability_safety!r}")
-        # numba threads used by step()/advance_frame(): core.threads.auto_threads (0 = auto:
-        # 1 on machines with < 4 cores). Results are identical for any value.
-        self.threads = auto_threads(threads)
+        if stability_check not in STABILITY_CHECKS:
+            raise ValueError(f"stability_check must be one of {STABILITY_CHECKS}, got {stability_check!r}")
+        # numba threads used by step()/advance_frame(); results are identical for any value
+        self.threads = threads
         self.requested_dt = dt
         self.frame_rate = frame_rate
         self.gravity = _finite(gravity, "gravity", 3)
@@ -207,6 +211,9 @@ class EdemSim:
             raise ValueError("linear_damping must be >= 0")
         self.dt_policy = dt_policy
         self.stability_safety = float(stability_safety)
+        self.stability_check = stability_check
+        self.dt_limit_source = ""       # what sets dt_limit: the measured network or a pair formula
+        self._measured = None           # (springs key, limit s, description): the spring network's measurement
         self.state = EdemState.empty()
         self.objects: list[ObjectInfo] = []
         self._mat = np.zeros((0, K.N_MAT))
@@ -253,8 +260,14 @@ class EdemSim:
         self.substeps_per_frame = n
         self.dt = period / n
 
-    def _append_elements(self, pos, vel, quat, omega, radius, mass, inertia, oid, small, edem, kinematic,
-                         kin_row=-1, kin_local=None):
+    def _append_elements(self, motion, body, tags, kin=(-1, None)):
+        """Append n elements: motion = (pos, vel, quat, omega) arrays, body = (radius, mass,
+        inertia) arrays, tags = (object id, small, edem, kinematic) flags for all n,
+        kin = (kinematic body row, local offsets (n, 3) or None)."""
+        pos, vel, quat, omega = motion
+        radius, mass, inertia = body
+        oid, small, edem, kinematic = tags
+        kin_row, kin_local = kin
         s = self.state
         n = len(pos)
         s.kin_body = np.concatenate([s.kin_body, np.full(n, kin_row, np.int64)])
@@ -309,9 +322,9 @@ class EdemSim:
             kin_local = pos - c
             s.kin_pose = np.ascontiguousarray(np.vstack([s.kin_pose, np.concatenate([c, [0, 0, 0, 1.0], vel,
                                                                                       [0, 0, 0]])[None]]))
-        self._append_elements(pos, np.tile(vel, (n, 1)), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3)),
-                              np.full(n, r), np.full(n, m), np.full(n, 0.4 * m * r * r), oid, 1, 1,
-                              1 if kinematic else 0, kin_row, kin_local)
+        self._append_elements((pos, np.tile(vel, (n, 1)), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3))),
+                              (np.full(n, r), np.full(n, m), np.full(n, 0.4 * m * r * r)),
+                              (oid, 1, 1, 1 if kinematic else 0), (kin_row, kin_local))
         sp = np.asarray(pack.springs, dtype=np.int64).reshape(-1, 2)
         if kinematic:
             sp = sp[:0]
@@ -328,8 +341,13 @@ class EdemSim:
         return self._add_object(ObjectInfo(name, "edem", material, shape, first, n, dict(pack.stats),
                                            bool(kinematic), kin_row), material)
 
-    def _spawn_rigid(self, kind, name, center, radius, mass, density, velocity, angular_velocity, orientation,
-                     material, kinematic, half, inertia_b, volume):
+    def _spawn_rigid(self, name, shape, motion, body):
+        """One large element: shape = (kind, bounding radius, half extents, inertia per kg
+        (3,), volume), motion = (center, velocity, angular_velocity, orientation), body =
+        (mass, density, material, kinematic), checked here."""
+        kind, radius, half, inertia_b, volume = shape
+        center, velocity, angular_velocity, orientation = motion
+        mass, density, material, kinematic = body
         c = _finite(center, f"{name}: center", 3, mag=MAX_RIGID_POSITION, unit=" m")
         v = _finite(velocity, f"{name}: velocity", 3, mag=MAX_RIGID_SPEED, unit=" m/s")
         w = _finite(angular_velocity, f"{name}: angular_velocity", 3, mag=MAX_RIGID_ANGULAR_SPEED, unit=" rad/s")
@@ -358,8 +376,9 @@ class EdemSim:
                              "zero or not finite")
         oid = len(self.objects)
         idx = self.state.n_elements
-        self._append_elements(c[None], v[None], q[None], w[None], np.array([radius]), np.array([mass]),
-                              np.array([0.4 * mass * radius * radius]), oid, 0, 0, 1 if kinematic else 0)
+        self._append_elements((c[None], v[None], q[None], w[None]),
+                              (np.array([radius]), np.array([mass]), np.array([0.4 * mass * radius * radius])),
+                              (oid, 0, 0, 1 if kinematic else 0))
         s = self.state
         s.sp_ptr = np.concatenate([s.sp_ptr, [s.sp_ptr[-1]]]).astype(np.int64)
         s.large_idx = np.concatenate([s.large_idx, [idx]]).astype(np.int64)
@@ -378,9 +397,9 @@ class EdemSim:
         MAX_RIGID_MASS, MAX_RIGID_DENSITY (module constants)."""
         name = name or f"rigid_sphere_{len(self.objects)}"
         r = float(_finite(radius, f"{name}: radius", positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE))
-        return self._spawn_rigid(K.LARGE_SPHERE, name, center, r, mass, density, velocity, angular_velocity,
-                                 (0, 0, 0, 1), material, kinematic, np.zeros(3), np.full(3, 0.4 * r * r),
-                                 4.0 / 3.0 * math.pi * r ** 3)
+        return self._spawn_rigid(name, (K.LARGE_SPHERE, r, np.zeros(3), np.full(3, 0.4 * r * r),
+                                        4.0 / 3.0 * math.pi * r ** 3),
+                                 (center, velocity, angular_velocity, (0, 0, 0, 1)), (mass, density, material, kinematic))
 
     def spawn_rigid_box(self, center, half_extents, orientation=(0.0, 0.0, 0.0, 1.0), mass=None, density=None,
                         velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0), material=None, name=None,
@@ -391,8 +410,8 @@ class EdemSim:
         name = name or f"rigid_box_{len(self.objects)}"
         h = _finite(half_extents, f"{name}: half_extents", 3, positive=True, lo=MIN_RIGID_SIZE, hi=MAX_RIGID_SIZE)
         ib = np.array([h[1] ** 2 + h[2] ** 2, h[0] ** 2 + h[2] ** 2, h[0] ** 2 + h[1] ** 2]) / 3.0
-        return self._spawn_rigid(K.LARGE_BOX, name, center, float(np.linalg.norm(h)), mass, density, velocity,
-                                 angular_velocity, orientation, material, kinematic, h, ib, 8.0 * float(np.prod(h)))
+        return self._spawn_rigid(name, (K.LARGE_BOX, float(np.linalg.norm(h)), h, ib, 8.0 * float(np.prod(h))),
+                                 (center, velocity, angular_velocity, orientation), (mass, density, material, kinematic))
 
     def add_polygon(self, vertices, k_n: float = 1.0e6, eta_n: float = 100.0, eta_t: float = 20.0) -> int:
         """Static convex planar polygon, vertices (M, 3) counter-clockwise seen from the side
@@ -438,9 +457,31 @@ class EdemSim:
         a = float(_finite(half_size, "floor half_size", positive=True))
         return self.add_polygon([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]], k_n, eta_n, eta_t)
 
+    @property
+    def threads(self) -> int:
+        """numba threads of the next call. Set k > 0 for k threads (capped at numba's);
+        0 (the default) = chosen per frame by ``advance_frame`` between 1 and all of
+        numba's threads (``core.threads.ThreadChooser``: the one that ran the substeps
+        faster, which follows the awake set and the load), starting from
+        ``core.threads.auto_threads(0)``; ``step()`` uses the current choice."""
+        return self._chooser.current if self._chooser is not None else self._threads
+
+    @threads.setter
+    def threads(self, value: int) -> None:
+        self._threads = auto_threads(value)
+        top = numba.config.NUMBA_NUM_THREADS
+        self._chooser = ThreadChooser((1, top), start=self._threads) if int(value) == 0 and top > 1 else None
+
+    @property
+    def thread_switches(self) -> int:
+        """Times ``advance_frame`` changed the thread count (threads = 0)."""
+        return self._chooser.switches if self._chooser is not None else 0
+
     # ------------------------------------------------------------ stability
-    def stability_limit(self):
+    def stability_limit(self, pore_springs: bool = True):
         """(dt_limit s, description) of the stiffest oscillator, before the safety factor.
+        ``pore_springs=False``: contacts and dashpots only (``_check_dt`` measures the
+        spring network instead).
 
         Checked: every object's pore spring (k_p, eta_p) and contact (k_cn, eta_cn, eta_ct)
         on its lightest element, floor contacts, and contacts between every pair of objects
@@ -451,7 +492,10 @@ class EdemSim:
         comes from measurement: on a 256-element packed box (10.5 springs per element,
         at most 17) the critical dt of the spring network was 2.8x below the pair formula
         for k_p (7.7x in inverse mass) and 7.6x below it for a pure pore dashpot; n_max/2 =
-        8.5 covers both."""
+        8.5 covers both there, but not everywhere: on the paper's 2048-element walls the
+        formula is 5-11 % above the measured critical step (test_critical_dt), which is why
+        ``_check_dt`` measures the spring network by default."""
+        from .critical_dt import oscillator_dt_limit   # deferred: scipy.sparse.linalg, ~0.5 s to import
         s = self.state
         best = (math.inf, "no springs")
         info = []
@@ -474,9 +518,10 @@ class EdemSim:
                 ptr = s.sp_ptr[ob.first:ob.first + ob.count + 1]
                 nmax = int(np.max(np.diff(ptr))) if ob.count else 0
                 coord = max(1.0, 0.5 * nmax)
-                consider(oscillator_dt_limit(mat[oid, K.K_P], mat[oid, K.ETA_P], 2 * inv_t * coord),
-                         f"pore spring of '{ob.name}' (k_p={mat[oid, K.K_P]:g} N/m, eta_p={mat[oid, K.ETA_P]:g} N s/m, "
-                         f"element mass {m:.4g} kg, up to {nmax} springs per element)")
+                if pore_springs:
+                    consider(oscillator_dt_limit(mat[oid, K.K_P], mat[oid, K.ETA_P], 2 * inv_t * coord),
+                             f"pore spring of '{ob.name}' (k_p={mat[oid, K.K_P]:g} N/m, eta_p={mat[oid, K.ETA_P]:g} "
+                             f"N s/m, element mass {m:.4g} kg, up to {nmax} springs per element)")
                 consider(oscillator_dt_limit(mat[oid, K.K_CN], mat[oid, K.ETA_CN], 2 * inv_n * CONTACT_COORD),
                          f"contact spring inside '{ob.name}' (k_cn={mat[oid, K.K_CN]:g} N/m)")
                 consider(oscillator_dt_limit(0.0, mat[oid, K.ETA_CT], 2 * inv_t * CONTACT_COORD),
@@ -500,19 +545,41 @@ class EdemSim:
                 consider(oscillator_dt_limit(0.0, et, inv_t), f"tangential dashpot {nm}")
         return best
 
+    def _stability(self):
+        """(limit s, description) for ``_check_dt``: see the module docstring's time step."""
+        if self.stability_check == "bound":
+            return self.stability_limit()
+        s = self.state
+        n_el = int(np.count_nonzero(s.edem))
+        if n_el > MEASURE_MAX_ELEMENTS:
+            lim, what = self.stability_limit()
+            return lim, f"{what} (pair formula: {n_el} elements, more than the {MEASURE_MAX_ELEMENTS} measured)"
+        # the springs only break after this: a spawned rigid body brings contacts, which the
+        # pair formulas cover, so the measurement is redone only for a new bonded object
+        key = (n_el, s.n_springs, len(s.poly_d))
+        if self._measured is None or self._measured[0] != key:
+            from .critical_dt import critical_dt    # deferred: scipy.sparse.linalg, ~0.5 s to import
+            cs = critical_dt(self)
+            self._measured = (key, cs.dt_bound, f"the measured critical step of the spring network ({cs.n_springs} "
+                              f"springs, {cs.n_contacts} contacts, {cs.n_dof} degrees of freedom; core/edem/"
+                              f"critical_dt.py)")
+        lim, what = self.stability_limit(pore_springs=False)
+        return (self._measured[1], self._measured[2]) if self._measured[1] <= lim else (lim, what)
+
     def _check_dt(self):
         if not self._dirty:
             return
         self._dirty = False
-        lim, what = self.stability_limit()
+        lim, what = self._stability()
         allowed = self.stability_safety * lim
         self.dt_limit = allowed
+        self.dt_limit_source = what
         self._set_frame_split(self.requested_dt)
         if self.dt <= allowed:
             return
         if self.dt_policy == "refuse":
             raise ValueError(
-                f"dt={self.dt:.6g} s is unstable: the stiffest spring, {what}, allows dt <= {lim:.6g} s "
+                f"dt={self.dt:.6g} s is unstable: {what} allows dt <= {lim:.6g} s "
                 f"(x safety {self.stability_safety} = {allowed:.6g} s). Lower dt or the stiffness, "
                 f"or set dt_policy: substep")
         n = int(math.ceil(self.dt / allowed))
@@ -579,7 +646,7 @@ class EdemSim:
             self._ext = ext
         return self._ext
 
-    def _run(self, nsteps):
+    def _run(self, nsteps, threads: int | None = None):
         self._check_dt()
         s = self.state
         sc = self._ensure_scratch()
@@ -593,7 +660,7 @@ class EdemSim:
         evfi = np.empty((16, 1), np.int64)
         evfr = np.empty((16, 16))
         old_threads = numba.get_num_threads()
-        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(self.threads if threads is None else threads, numba.config.NUMBA_NUM_THREADS))
         st = self._activity(sc).stats
         w0, s0 = int(st[1]), int(st[2])          # activity.S_WAKEUPS, S_SLEEPS
         try:
@@ -744,7 +811,20 @@ class EdemSim:
     def advance_frame(self) -> FrameEvents:
         """All substeps of one frame (1/frame_rate s). Returns the frame's events."""
         self._check_dt()
-        done, b, f = self._run(self.substeps_per_frame)
+        ch, n = self._chooser, self.substeps_per_frame
+        if ch is None:
+            done, b, f = self._run(n)
+        else:                        # a probe: the other count, the same count with this one, the rest
+            timed, runs, acts = [], [], []
+            for th, k in ch.plan(n):
+                t0 = time.perf_counter()
+                runs.append(self._run(k, th))
+                timed.append((th, k, time.perf_counter() - t0))
+                acts.append(self._last_activity)
+            ch.report(timed)
+            done = sum(r[0] for r in runs)
+            b, f = (_concat([r[i] for r in runs]) for i in (1, 2))
+            self._last_activity = tuple(int(sum(a[i] for a in acts)) for i in (0, 1))
         self.frames += 1
         return self._frame_events(done, b, f)
 
