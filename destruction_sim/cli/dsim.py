@@ -1,7 +1,7 @@
 """dsim: run scenes through the node graph, replay and inspect bags.
 
     dsim run [SCENE|FILE.yaml] [--out DIR] [--mode offline|realtime] [--frames N | --duration S]
-             [--no-render] [--viz] [--domain-id D] [--slow-motion FACTOR]
+             [--no-render] [--viz] [--domain-id D] [--slow-motion FACTOR] [--element-velocities]
     dsim play BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--remap FROM:=TO ...]
     dsim info BAG
     dsim render BAG [--out DIR] [--scene FILE.yaml] [--png-every N] [--compare]
@@ -155,7 +155,8 @@ def _add_nodes(launcher, args, paths, run, graph, where, topics):
     edem = launcher.add("edem_node", "edem_node", pfile + [
         "-p", f"mode:={mode}", "-p", f"frames:={frames}",
         "-p", "consumers:=[" + ",".join(f"'{c}'" for c in consumers) + "]",
-        "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true"],
+        "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true",
+        "-p", f"publish_velocities:={str(args.element_velocities).lower()}"],
         stdout_pipe=True, netns=where("edem_node"))
     return edem
 
@@ -372,6 +373,7 @@ def build_summary(out: Path, scene: str, mode: str, frames_asked: int, wall: flo
         # sleeping elements (scene key sleep): per frame the awake EDEM elements, wake-ups, sleeps
         "sleep": edem.get("sleep", False),
         "activity": _activity_summary(edem.get("activity", {})),
+        "edem_threads": edem.get("threads", {}),
         "debris_spawned": debris.get("debris_spawned", 0),
         "dust_mass_injected": dust.get("dust_mass_injected", debris.get("dust_mass_emitted", 0.0)),
         "sim_time_s": edem.get("sim_time_s", 0.0),
@@ -425,6 +427,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--slow-motion", type=float, default=1.0, metavar="FACTOR",
                    help="run.mp4 plays 1 s of simulation in FACTOR s (default 1: the simulated speed); "
                         "written into the file's metadata and summary.json")
+    r.add_argument("--element-velocities", action="store_true",
+                   help="fill /edem/element_states' velocity arrays (edem_node publish_velocities; empty "
+                        "by default: +2.7 MB per simulated second of a wall_ball bag)")
     r.add_argument("--multi-host", action="append", default=[], metavar="NODE",
                    help="run NODE in its own network namespace joined by a veth pair (a second host on "
                         "this machine; needs root); opens discovery to the subnet")

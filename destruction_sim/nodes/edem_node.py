@@ -19,6 +19,9 @@ waited for and each one that joined. After the last frame
 the node waits for the final acks, writes ``report_file`` and exits 0.
 ``realtime``: frames are paced to the wall clock (frame k at t0 + k / frame_rate); a
 consumer that falls behind drops state frames (best effort), never events.
+In both modes frame 0 also waits until the event publishers matched the subscriptions
+discovery shows, and, with ``/bag_recorder`` among ``consumers``, until the recorder has
+subscribed to the event topics (``_events_matched``).
 
 Scene: the node's parameters other than those declared below are the scene (ROS params
 file keyed ``edem_node``, e.g. ``config/wall_ball.yaml``); or ``scene`` names a built-in
@@ -55,7 +58,7 @@ from destruction_sim.core.params import ConfigError, flatten
 from destruction_sim.core.scene_files import resolve_scene
 from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
-from .lockstep import Lockstep, matching_view
+from .lockstep import Lockstep, matching_view, topics_without
 from .params import ParameterError, declare, overrides
 from .repeated_impact import PARAMS as REPEATED_IMPACT_PARAMS
 from .repeated_impact import RepeatedImpact
@@ -64,7 +67,7 @@ from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
                "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin",
-               "use_sim_time") + REPEATED_IMPACT_PARAMS
+               "publish_velocities", "use_sim_time") + REPEATED_IMPACT_PARAMS
 
 
 # frame 0 waits until discovery has had DISCOVERY_MIN_S to find the programs already subscribed
@@ -130,6 +133,10 @@ class EdemNode(Node):
                                  "fastest impactor a request may ask for", 0.0, 1e5, unit="m/s")
         self.max_spin = declare(self, "max_impactor_spin", 100.0, "fastest rotation taken from "
                                 "successive impactor poses (clamped above)", 0.0, 1e5, unit="rad/s")
+        # empty by default, as sensor_msgs/JointState leaves velocity empty: nothing in the graph
+        # reads them and they were 2.7 of a wall_ball bag's 13.1 MB per simulated second
+        self.publish_velocities = declare(self, "publish_velocities", False, "fill ElementStates' "
+                                          "linear_velocities and angular_velocities (empty otherwise)")
         self.repeated = RepeatedImpact(self)
         scene_ref = declare(self, "scene", "", "built-in scene name or params file; empty: this node's "
                             "own scene parameters", unit="name or path")
@@ -151,7 +158,9 @@ class EdemNode(Node):
         self.sim = scene_mod.build(cfg)
         self.frame_rate = float(self.sim.frame_rate)
         self.get_logger().info(f"scene built in {time.monotonic() - t0:.2f} s: {self.sim.state.n_elements} elements, "
-                               f"{len(self.sim.springs)} pore springs, {self.sim.substeps_per_frame} substeps/frame")
+                               f"{len(self.sim.springs)} pore springs, {self.sim.substeps_per_frame} substeps/frame "
+                               f"(dt {self.sim.dt:.4g} s; allowed {self.sim.dt_limit:.4g} s: "
+                               f"{self.sim.stability_safety:g} x {self.sim.dt_limit_source})")
         self.counts = {t: 0 for t in ("/clock", "/edem/element_states", "/edem/element_geometry",
                                       "/edem/spring_breaks", "/edem/element_fractures", "/tf_static",
                                       "/edem/broken_springs")}
@@ -331,19 +340,26 @@ class EdemNode(Node):
 
     # ------------------------------------------------------------------ frames
     def _events_matched(self, now: float) -> bool:
-        """Frame 0 only: DISCOVERY_MIN_S since the start, and the event publishers matched
-        every subscription discovery shows, unchanged for EVENT_MATCH_SETTLE_S (at most
-        EVENT_MATCH_LIMIT_S after the consumers were ready, then with a warning)?"""
-        view = matching_view(self, {"/edem/spring_breaks": self.pub_breaks,
-                                    "/edem/element_fractures": self.pub_frac})
+        """Frame 0 only: DISCOVERY_MIN_S since the start, the recorder (when it is a consumer)
+        subscribed to the event topics, and the event publishers matched every subscription
+        discovery shows, unchanged for EVENT_MATCH_SETTLE_S. Other subscribers are waited
+        for at most EVENT_MATCH_LIMIT_S after the consumers were ready (then a warning), the
+        recorder up to startup_timeout_s (then an error: a bag without the events is not a
+        record of the run)."""
+        pubs = {"/edem/spring_breaks": self.pub_breaks, "/edem/element_fractures": self.pub_frac}
+        view = matching_view(self, pubs)
+        # the recorder subscribes to a topic only once it has seen its publisher (to take its
+        # QoS): until then discovery does not show it, and counting matches is not enough when
+        # render_node and debris_node already subscribe (a realtime CI soak lost frames 0-3)
+        unrecorded = topics_without(self, pubs, RECORDER) if RECORDER in self.consumers else []
         if view != self._match_view:
             self._match_view, self._match_since = view, now
-        # the recorder subscribes to a topic only once it has seen its publisher (to take its
-        # QoS): until then discovery shows nothing to wait for (a CI soak lost frames 1-5)
-        need = 1 if RECORDER in self.consumers else 0
-        settled = (all(m >= max(seen, need) for seen, m in view.values())
+        settled = (not unrecorded and all(m >= seen for seen, m in view.values())
                    and now - self._match_since >= EVENT_MATCH_SETTLE_S and now - self.t_start >= DISCOVERY_MIN_S)
-        if not settled and now - self.t_ready > EVENT_MATCH_LIMIT_S:
+        if unrecorded and now - self.t_ready > self.startup_timeout:
+            raise RuntimeError(f"{RECORDER} has not subscribed to {', '.join(unrecorded)} "
+                               f"{self.startup_timeout:g} s after the other consumers were ready")
+        if not settled and not unrecorded and now - self.t_ready > EVENT_MATCH_LIMIT_S:
             self.get_logger().warning(f"event topics not matched by every subscription {EVENT_MATCH_LIMIT_S:g} s "
                                       f"after the consumers were ready ({view}); frame 0 goes out anyway")
             settled = True
@@ -436,7 +452,7 @@ class EdemNode(Node):
                 self.counts["/edem/element_fractures"] += 1
         self.pub_clock.publish(Clock(clock=stamp))
         self.counts["/clock"] += 1
-        self.pub_states.publish(states_msg(self.sim, k, stamp, nb, nf))
+        self.pub_states.publish(states_msg(self.sim, k, stamp, (nb, nf), self.publish_velocities))
         self.counts["/edem/element_states"] += 1
         self.lockstep.published = k
         self.frame += 1
@@ -483,9 +499,12 @@ class EdemNode(Node):
                 "springs_broken": st["springs_broken"], "elements_fractured": st["elements_fractured"],
                 "sim_time_s": st["sim_time"], "wall_time_s": st["wall"],
                 "realtime_factor": st["rtf"], "substeps_per_frame": int(self.sim.substeps_per_frame),
+                "dt_s": float(self.sim.dt), "dt_limit_s": float(self.sim.dt_limit),
+                "dt_limit_source": self.sim.dt_limit_source,
                 "published": dict(self.counts), "accepted": dict(self.accepted),
                 "frame_wall_s": self.frame_walls,
                 "sleep": bool(self.sim.sleep), "activity": self.activity,
+                "threads": {"last": int(self.sim.threads), "switches": int(self.sim.thread_switches)},
                 "rejected": dict(self.rejected), "mode": self.mode,
                 "rejoins": list(self.lockstep.rejoins), "start_unmatched": list(self.lockstep.start_unmatched),
                 "start_match_wait_s": round(self.lockstep.start_match_wait_s, 3),
@@ -523,18 +542,21 @@ def element_geometry_msg(g, object_ids, radii, masses, initial_positions, names,
     return msg
 
 
-def states_msg(sim, frame: int, stamp, n_breaks: int = 0, n_fractures: int = 0) -> ElementStates:
+def states_msg(sim, frame: int, stamp, events=(0, 0), velocities: bool = True) -> ElementStates:
+    """The frame's ElementStates; events = (spring breaks, fractures) published for it;
+    without ``velocities`` the two velocity arrays are left empty."""
     n = sim.state.n_elements
-    m = ElementStates(frame=int(frame), count=n, spring_breaks_in_frame=n_breaks,
-                      fractures_in_frame=n_fractures)
+    m = ElementStates(frame=int(frame), count=n, spring_breaks_in_frame=events[0],
+                      fractures_in_frame=events[1])
     m.header.stamp = stamp
     m.header.frame_id = "world"
     cv.put(m, "ids", np.arange(n, dtype=np.uint32))
     cv.put(m, "object_ids", sim.object_id)
     cv.put(m, "positions", sim.positions)
     cv.put(m, "orientations", sim.orientations)
-    cv.put(m, "linear_velocities", sim.velocities)
-    cv.put(m, "angular_velocities", sim.angular_velocities)
+    if velocities:
+        cv.put(m, "linear_velocities", sim.velocities)
+        cv.put(m, "angular_velocities", sim.angular_velocities)
     cv.put(m, "radii", sim.element_radius)
     cv.put(m, "active", sim.active)
     return m

@@ -28,7 +28,7 @@ from destruction_sim_msgs.msg import FrameAck
 from .qos import TOPICS, qos_for
 
 __all__ = ["ACK_TOPIC", "FrameAcker", "Lockstep", "FrameGate", "match_report", "parse_match_report",
-           "steady_clock", "DELIVERY_WAIT_S", "REJOIN_MARGIN_S", "REJOIN_MATCH_LIMIT_S", "REJOIN_STALL_S"]
+           "steady_clock", "matching_view", "topics_without", "DELIVERY_WAIT_S", "REJOIN_MARGIN_S", "REJOIN_MATCH_LIMIT_S", "REJOIN_STALL_S"]
 
 ACK_TOPIC = "/pipeline/ack"
 
@@ -513,3 +513,11 @@ def matching_view(node: Node, publishers: dict) -> dict[str, tuple[int, int]]:
                    and qos_compatible(pub.qos_profile, i.qos_profile))
         view[name] = (seen, pub.get_subscription_count())
     return view
+
+
+def topics_without(node: Node, publishers: dict, subscriber: str) -> list[str]:
+    """Names of ``publishers`` {name: rclpy publisher} on whose topic discovery shows no
+    subscription of node ``subscriber`` (fully qualified, e.g. ``/bag_recorder``)."""
+    return [name for name, pub in publishers.items()
+            if not any(f"{i.node_namespace.rstrip('/')}/{i.node_name}" == subscriber
+                       for i in node.get_subscriptions_info_by_topic(pub.topic_name))]

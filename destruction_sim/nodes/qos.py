@@ -48,7 +48,7 @@ TOPICS: dict[str, Topic] = {
     "/tf_static": Topic("tf2_msgs/msg/TFMessage", "latched", "once", "edem_node",
                         "identity `world` -> `destruction_sim` frame"),
     "/edem/element_states": Topic("destruction_sim_msgs/msg/ElementStates", "state", "per frame",
-                                  "edem_node", "pose, velocity, radius, active flag of every element"),
+                                  "edem_node", "pose, radius, active flag of every element (velocities: publish_velocities)"),
     "/edem/element_geometry": Topic("destruction_sim_msgs/msg/ElementGeometry", "latched", "once",
                                     "edem_node", "Voronoi cells, vertex sharing (eq. 8), pore springs"),
     "/edem/spring_breaks": Topic("destruction_sim_msgs/msg/SpringBreaks", "event",

@@ -14,7 +14,7 @@ uint32[] ids                    # N, element id (index into ElementGeometry arra
 uint32[] object_ids             # N, id of the object (wall, ball, ...) the element belongs to
 float32[] positions             # 3N, m, element centre in world
 float32[] orientations          # 4N, unit quaternion x y z w, element frame -> world
-float32[] linear_velocities     # 3N, m/s, world
-float32[] angular_velocities    # 3N, rad/s, world axes
+float32[] linear_velocities     # 3N, m/s, world; or empty (edem_node publish_velocities false, the default)
+float32[] angular_velocities    # 3N, rad/s, world axes; or empty, as linear_velocities
 float32[] radii                 # N, m, sphere radius
 uint8[] active                  # N, 1 = simulated by EDEM, 0 = fractured into debris/dust (left EDEM)

@@ -183,7 +183,8 @@ def test_spawn_and_impactor_path_against_a_live_graph(examples, ros_domain, tmp_
         f'"{lib}/edem_node" --ros-args --params-file "{HERE / "small_wall.yaml"}" -p mode:=realtime '
         f'-p report_file:="{o}/edem.json" > "{o}/edem.log" 2>&1 & E=$!',
         f'{py}/spawn_impactor" --ros-args -p object_name:=thrown_ball > "{o}/spawn.txt" 2>&1; echo "SPAWN_RC=$?"',
-        f'{py}/impactor_path" --ros-args -p speed:=1.0 -p hold_s:=0.5 > "{o}/path.txt" 2>&1; echo "PATH_RC=$?"',
+        f'{py}/impactor_path" --ros-args -p speed:=1.0 -p hold_s:=0.5 -p min_subscribers:=2 '
+            f'> "{o}/path.txt" 2>&1; echo "PATH_RC=$?"',
         "sleep 1; stop EDEM $E; stop REC $R",
     ])
     res = run_in_netns(script, timeout=300, env={"ROS_DOMAIN_ID": str(ros_domain)})

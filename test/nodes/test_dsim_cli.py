@@ -83,3 +83,20 @@ def test_play_options_reach_the_player():
                                      "--match-timeout", "3", "--wait-for-all-acked", "7"])
     assert (args.delay, args.wait_for_match, args.match_timeout, args.wait_for_all_acked) == (1.5, False, 3.0, 7.0)
     assert dsim.parser().parse_args(["play", "b"]).wait_for_match is True
+
+
+@pytest.mark.parametrize("flag, value", [([], "false"), (["--element-velocities"], "true")])
+def test_element_velocities_flag_reaches_edem_node(tmp_path, flag, value):
+    class Launcher:                                 # records the command lines, starts nothing
+        def __init__(self):
+            self.cmds = {}
+
+        def add(self, name, executable, ros_args=None, netns=None, stdout_pipe=False):
+            self.cmds[name] = list(ros_args or [])
+            return name
+
+    args = dsim.parser().parse_args(["run", *flag])
+    la = Launcher()
+    dsim._add_nodes(la, args, (tmp_path / "s.yaml", tmp_path, tmp_path), ("offline", 3, 60.0),
+                    (["debris_node"], ["/debris_node"]), lambda n: None, ["/edem/element_states"])
+    assert f"publish_velocities:={value}" in la.cmds["edem_node"]

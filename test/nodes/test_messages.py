@@ -95,3 +95,29 @@ def test_readme_topic_table_is_the_code_table():
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     for line in markdown_table().splitlines():
         assert line in readme, f"README topic table is out of date: {line}"
+
+
+def test_element_velocities_are_empty_unless_asked_for():
+    """edem_node leaves ElementStates' velocity arrays empty by default (publish_velocities);
+    the rest of the message, and the count check a consumer makes, do not depend on them."""
+    from destruction_sim.core import packing, params
+    from destruction_sim.core.edem.sim import EdemSim
+    from destruction_sim.core.shapes import Box
+    from destruction_sim.nodes.edem_node import states_msg, stamp_of
+    from destruction_sim_msgs.msg import ElementStates
+
+    shape = Box([0, 0, 0.1], [0.08, 0.04, 0.08])
+    sim = EdemSim(dt=1 / 30000)
+    sim.add_floor(0.0)
+    sim.add_edem_object("wall", shape, packing.fill(shape, 30, 0.017, seed=2), params.make_material("concrete"))
+    sim.velocities[:] = [0.0, 0.5, -0.25]
+    n = sim.state.n_elements
+    full, bare = (deserialize_message(serialize_message(states_msg(sim, 3, stamp_of(0.1), (1, 2), v)), ElementStates)
+                  for v in (True, False))
+    assert np.allclose(cv.get(full, "linear_velocities", (n, 3)), [0.0, 0.5, -0.25])
+    assert len(full.angular_velocities) == 3 * n
+    assert len(bare.linear_velocities) == 0 and len(bare.angular_velocities) == 0
+    for f in ("ids", "object_ids", "positions", "orientations", "radii", "active"):
+        assert np.array_equal(cv.get(bare, f), cv.get(full, f)), f
+    assert (bare.frame, bare.count, bare.spring_breaks_in_frame, bare.fractures_in_frame) == (3, n, 1, 2)
+    assert cv.check_count(bare, {"positions": 3, "orientations": 4, "active": 1}) == n

@@ -5,7 +5,8 @@
 Publishes geometry_msgs/PoseStamped on /edem/impactor_pose at 100 Hz along a straight
 line from `start` to `end` (m, frame `world`) at `speed` m/s, then holds the end pose.
 edem_node moves its kinematic object (or spawns a ball of `impactor_radius` on the first
-pose) there and takes its velocity from successive poses. Prints each pose it sends:
+pose) there and takes its velocity from successive poses. It starts once `min_subscribers`
+(default 1: edem_node) subscriptions have matched. Prints each pose it sends:
 
     POSE i=0 t=0.000 x=0.0000 y=-0.3000 z=0.2000
 """
@@ -27,6 +28,9 @@ class ImpactorPath(Node):
         self.end = [float(v) for v in self.declare_parameter("end", [0.0, 0.3, 0.2]).value]
         self.speed = float(self.declare_parameter("speed", 2.0).value)           # m/s
         self.hold_s = float(self.declare_parameter("hold_s", 1.0).value)          # s at the end, then exit
+        # subscriptions to wait for before moving: edem_node's; 2 when a recorder should have the
+        # whole path (it subscribes once discovery shows it this publisher, ~0.1-2 s)
+        self.min_subscribers = int(self.declare_parameter("min_subscribers", 1).value)
         length = sum((b - a) ** 2 for a, b in zip(self.start, self.end)) ** 0.5
         self.duration = length / self.speed
         # edem_node takes the newest pose only (best effort, keep_last(1)): no need to queue
@@ -38,9 +42,9 @@ class ImpactorPath(Node):
         self.timer = self.create_timer(1.0 / RATE_HZ, self.step)
 
     def step(self):
-        # wait for edem_node's subscription, or the first poses go nowhere
+        # wait for edem_node's subscription (and min_subscribers in all), or the first poses go nowhere
         if self.t0 is None:
-            if self.pub.get_subscription_count() == 0:
+            if self.pub.get_subscription_count() < max(1, self.min_subscribers):
                 return
             self.t0 = time.monotonic()
         t = time.monotonic() - self.t0
