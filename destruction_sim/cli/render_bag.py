@@ -76,6 +76,115 @@ def _stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
+class _Replay:
+    """render_node's frame assembly over a bag's messages, in the bag's order: frame k is
+    drawn once its states (and debris, dust, breaks as the settings need) are in; older
+    incomplete frames are skipped. Collects the video, the contact sheet and the stats."""
+
+    def __init__(self, drawer, st, out, need, ref_jpeg, options):
+        self.drawer, self.st, self.out = drawer, st, out
+        self.need_debris, self.need_dust = need
+        self.ref_jpeg = ref_jpeg                  # None: no comparison; else the bag's images are JPEG
+        self.png_every, self.video_fps, self.progress = options
+        self.breaks: dict[int, list] = {}         # frame -> springs broken in it, not yet applied
+        self.parts: dict[int, dict] = {}
+        self.recorded: dict[int, bytes] = {}      # stamp -> digest of the bag's image (see compare)
+        self.drawn: dict[int, bytes] = {}         # stamp -> digest of our image
+        self.writer = None
+        self.keep, self.times = [], []
+        self.stats = {"frames_drawn": 0, "frames_skipped": 0, "compared": 0, "mismatched": 0}
+        self.done = -1
+
+    def complete(self, k: int) -> bool:
+        p = self.parts[k]
+        return "states" in p and (not self.need_debris or "debris" in p) and (not self.need_dust or "dust" in p) \
+            and (int(p["states"].spring_breaks_in_frame) == 0 or k in self.breaks)
+
+    def try_frame(self, k: int) -> None:
+        if k not in self.parts or not self.complete(k):
+            return
+        for j in [j for j in self.parts if j < k]:
+            del self.parts[j]
+            self.stats["frames_skipped"] += 1
+        p = self.parts.pop(k)
+        for f in sorted(x for x in self.breaks if x <= k):
+            self.drawer.break_springs(np.concatenate(self.breaks.pop(f)))
+        self.done = k
+        if k % int(self.st["every_n_frames"]):
+            return
+        if self.drawer.geometry_lag(p["states"]) != 0:
+            self.stats["frames_skipped"] += 1   # recorded across a spawn, on the other side of its geometry
+            return
+        self.draw(k, p)
+
+    def draw(self, k: int, p: dict) -> None:
+        t0 = time.perf_counter()
+        img = self.drawer.draw(p["states"], self.drawer.intact, p.get("debris"), p.get("dust"))
+        self.times.append(time.perf_counter() - t0)
+        self.stats["frames_drawn"] += 1
+        if self.writer is None:
+            self.writer = VideoWriter(self.out / "render.mp4", fps=self.video_fps)
+        self.writer.write(img)
+        self.keep.append(img[::2, ::2].copy())
+        if len(self.keep) > 64:
+            self.keep[:] = self.keep[::2]
+        if self.png_every and (self.stats["frames_drawn"] - 1) % self.png_every == 0:
+            write_png(self.out / "frames" / f"{k:06d}.png", img)
+        if self.ref_jpeg is not None:
+            mine = encode(img, "jpeg", int(self.st["jpeg_quality"]))[1] if self.ref_jpeg else img.tobytes()
+            self.drawn[_stamp_ns(p["states"].header)] = _digest(mine)
+        if self.progress and self.stats["frames_drawn"] % 50 == 0:
+            self.progress(f"  rendered {self.stats['frames_drawn']} frames (frame {k})")
+
+    def take(self, topic: str, msg) -> None:
+        """One message of the bag, in its order."""
+        if topic == "/edem/element_geometry":
+            self.drawer.set_geometry(msg)
+        elif topic == "/edem/broken_springs":
+            self.drawer.break_springs(cv.get(msg, "springs"))
+        elif topic == "/edem/spring_breaks":
+            if int(msg.frame) > self.done:
+                self.breaks.setdefault(int(msg.frame), []).append(np.asarray(cv.get(msg, "springs"), np.int64))
+        elif topic == RAW:
+            self.recorded[_stamp_ns(msg.header)] = _digest(msg.data)
+        elif topic == COMPRESSED:
+            self.recorded[_stamp_ns(msg.header)] = _digest(msg.data) if "jpeg" in msg.format.lower() else \
+                _digest(decode(msg.format, bytes(msg.data)).tobytes())
+        else:
+            k = int(msg.frame)
+            if k <= self.done:
+                return
+            key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust"}[topic]
+            self.parts.setdefault(k, {})[key] = msg
+            if self.drawer.renderer is not None:
+                for j in sorted(self.parts):
+                    self.try_frame(j)
+
+    def finish(self, ref_topic: str | None) -> dict:
+        """Draw what is complete, close the video, write the contact sheet; the stats."""
+        for j in sorted(self.parts):
+            self.try_frame(j)
+        stats, st = self.stats, self.st
+        stats["frames_skipped"] += len(self.parts)
+        if ref_topic is not None:
+            stats["compared_with"] = ref_topic
+            both = set(self.drawn) & set(self.recorded)
+            stats["compared"] = len(both)
+            stats["mismatched"] = sum(self.drawn[t] != self.recorded[t] for t in both)
+            stats["recorded_images"] = len(self.recorded)
+        if self.writer is not None:
+            self.writer.close()
+        if self.keep:
+            idx = key_frame_indices(len(self.keep), 8)
+            write_png(self.out / "contact_sheet.png", contact_sheet([self.keep[i] for i in idx], columns=4))
+        stats.update(width=int(st["width"]), height=int(st["height"]), gl_renderer=self.drawer.gl_renderer,
+                     render_ms_median=float(np.median(self.times) * 1e3) if self.times else None,
+                     video=str(self.out / "render.mp4") if self.writer is not None else None)
+        self.drawer.release()
+        (self.out / "render.json").write_text(json.dumps(stats, indent=2) + "\n")
+        return stats
+
+
 def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, compare: bool = False,
                video_fps: float | None = None, progress=print) -> dict:
     # deferred: rclpy and the message types take ~1 s to import; other dsim commands start without them
@@ -97,115 +206,25 @@ def render_bag(bag, out_dir, scene_yaml: str | None = None, png_every: int = 0, 
     topics = reader.topics()
     if "/edem/element_geometry" not in topics or "/edem/element_states" not in topics:
         raise ValueError(f"{bag}: needs /edem/element_geometry and /edem/element_states to render")
-    need_debris = bool(st["with_debris"]) and "/debris/states" in topics
-    need_dust = bool(st["with_dust"]) and "/dust/grid" in topics
+    need = (bool(st["with_debris"]) and "/debris/states" in topics, bool(st["with_dust"]) and "/dust/grid" in topics)
     types = {"/edem/element_geometry": ElementGeometry, "/edem/element_states": ElementStates,
              "/edem/spring_breaks": SpringBreaks, "/edem/broken_springs": SpringBreaks,
              "/debris/states": DebrisStates, "/dust/grid": DustGrid, COMPRESSED: CompressedImage, RAW: Image}
     # the images compared: the compressed ones when the bag has them, else the raw ones
     ref_topic = COMPRESSED if COMPRESSED in topics else RAW
-    ref_jpeg = [False]
+    ref_jpeg = False
     if compare and ref_topic == COMPRESSED:       # the format of the first image tells how to compare
         for m in reader.messages(topics=[COMPRESSED]):
-            ref_jpeg[0] = "jpeg" in deserialize_message(m.data, CompressedImage).format.lower()
+            ref_jpeg = "jpeg" in deserialize_message(m.data, CompressedImage).format.lower()
             break
     out.mkdir(parents=True, exist_ok=True)
     if png_every:
         (out / "frames").mkdir(exist_ok=True)
-    drawer = Drawer(st)
-    breaks: dict[int, list] = {}          # frame -> springs broken in it, not yet applied
-    parts: dict[int, dict] = {}
-    recorded: dict[int, bytes] = {}       # stamp -> digest of the bag's image (see compare)
-    drawn: dict[int, bytes] = {}          # stamp -> digest of our image
-    writer = None
-    keep, times = [], []
-    stats = {"frames_drawn": 0, "frames_skipped": 0, "compared": 0, "mismatched": 0}
-    done = -1
-
-    def complete(k: int) -> bool:
-        p = parts[k]
-        return "states" in p and (not need_debris or "debris" in p) and (not need_dust or "dust" in p) \
-            and (int(p["states"].spring_breaks_in_frame) == 0 or k in breaks)
-
-    def try_frame(k: int) -> None:
-        """As render_node: frame k is drawn once complete; older incomplete frames are skipped."""
-        nonlocal writer, done
-        if k not in parts or not complete(k):
-            return
-        for j in [j for j in parts if j < k]:
-            del parts[j]
-            stats["frames_skipped"] += 1
-        p = parts.pop(k)
-        for f in sorted(x for x in breaks if x <= k):
-            drawer.break_springs(np.concatenate(breaks.pop(f)))
-        done = k
-        if k % int(st["every_n_frames"]):
-            return
-        if drawer.geometry_lag(p["states"]) != 0:
-            stats["frames_skipped"] += 1   # recorded across a spawn, on the other side of its geometry
-            return
-        t0 = time.perf_counter()
-        img = drawer.draw(p["states"], drawer.intact, p.get("debris"), p.get("dust"))
-        times.append(time.perf_counter() - t0)
-        stats["frames_drawn"] += 1
-        if writer is None:
-            writer = VideoWriter(out / "render.mp4", fps=video_fps)
-        writer.write(img)
-        keep.append(img[::2, ::2].copy())
-        if len(keep) > 64:
-            keep[:] = keep[::2]
-        if png_every and (stats["frames_drawn"] - 1) % png_every == 0:
-            write_png(out / "frames" / f"{k:06d}.png", img)
-        if compare:
-            mine = encode(img, "jpeg", int(st["jpeg_quality"]))[1] if ref_jpeg[0] else img.tobytes()
-            drawn[_stamp_ns(p["states"].header)] = _digest(mine)
-        if progress and stats["frames_drawn"] % 50 == 0:
-            progress(f"  rendered {stats['frames_drawn']} frames (frame {k})")
-
+    rep = _Replay(Drawer(st), st, out, need, ref_jpeg if compare else None, (png_every, video_fps, progress))
     want = [t for t in TOPICS if t in topics and ((compare and t == ref_topic) or t not in (COMPRESSED, RAW))]
     for m in reader.messages(topics=want):
-        msg = deserialize_message(m.data, types[m.topic])
-        if m.topic == "/edem/element_geometry":
-            drawer.set_geometry(msg)
-        elif m.topic == "/edem/broken_springs":
-            drawer.break_springs(cv.get(msg, "springs"))
-        elif m.topic == "/edem/spring_breaks":
-            if int(msg.frame) > done:
-                breaks.setdefault(int(msg.frame), []).append(np.asarray(cv.get(msg, "springs"), np.int64))
-        elif m.topic == RAW:
-            recorded[_stamp_ns(msg.header)] = _digest(msg.data)
-        elif m.topic == COMPRESSED:
-            recorded[_stamp_ns(msg.header)] = _digest(msg.data) if "jpeg" in msg.format.lower() else \
-                _digest(decode(msg.format, bytes(msg.data)).tobytes())
-        else:
-            k = int(msg.frame)
-            if k <= done:
-                continue
-            key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust"}[m.topic]
-            parts.setdefault(k, {})[key] = msg
-            if drawer.renderer is not None:
-                for j in sorted(parts):
-                    try_frame(j)
-    for j in sorted(parts):
-        try_frame(j)
-    stats["frames_skipped"] += len(parts)
-    if compare:
-        stats["compared_with"] = ref_topic
-        both = set(drawn) & set(recorded)
-        stats["compared"] = len(both)
-        stats["mismatched"] = sum(drawn[t] != recorded[t] for t in both)
-        stats["recorded_images"] = len(recorded)
-    if writer is not None:
-        writer.close()
-    if keep:
-        idx = key_frame_indices(len(keep), 8)
-        write_png(out / "contact_sheet.png", contact_sheet([keep[i] for i in idx], columns=4))
-    stats.update(width=int(st["width"]), height=int(st["height"]), gl_renderer=drawer.gl_renderer,
-                 render_ms_median=float(np.median(times) * 1e3) if times else None,
-                 video=str(out / "render.mp4") if writer is not None else None)
-    drawer.release()
-    (out / "render.json").write_text(json.dumps(stats, indent=2) + "\n")
-    return stats
+        rep.take(m.topic, deserialize_message(m.data, types[m.topic]))
+    return rep.finish(ref_topic if compare else None)
 
 
 def cmd_render(args) -> int:

@@ -64,14 +64,19 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
 
 
 def warm_render_kernels() -> None:
-    """Compile the renderer's CPU eq. (8) (render_node's first frame would pay for it otherwise);
-    no GL needed: it is called on a one-vertex cell."""
+    """Compile the renderer's CPU eq. (8) and its face sealing (render_node's first frame would pay
+    for them otherwise); no GL needed: they are called on a one-vertex cell."""
     from destruction_sim.render.eq8_cpu import eq8_runs  # deferred: numba, as above
 
     out = np.zeros((1, 4), np.float32)
     eq8_runs(np.zeros(1, np.int64), np.ones(1, np.int64), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32),
              np.zeros(1, np.int32), np.zeros((1, 4, 3), np.float32), np.array([[1, 0, 0, 0]], np.uint8),
              np.zeros((1, 3), np.float32), np.array([[0, 0, 0, 1]], np.float32), np.ones(1, np.float32), out)
+    from destruction_sim.render.sealing import sealed_within  # deferred: numba, as above
+
+    i1 = np.zeros(1, np.int64)
+    sealed_within(out, i1, 1, np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32), np.ones(1, bool),
+                  (np.zeros(3), np.array([0.0, 1.0, 0.0]), 100.0, 0.25), (i1, i1, np.ones(1, np.int64), i1, -1 - i1))
 
 
 def add_arguments(parser):

@@ -37,6 +37,7 @@ RENDER_DEFAULTS = {
     "jpeg_quality": 90,                  # 1..95, with image_format jpeg
     "publish_raw": False,                # also publish the uncompressed /render/image (rgb8)
     "vertex_tolerance_px": 0.25,         # cell vertices kept while their element moved less (0: none kept)
+    "seal_tolerance_px": 0.25,           # interior faces closed to within this are not drawn (0: exact rule)
 }
 
 
@@ -82,6 +83,7 @@ class Drawer:
             tol = float(st["vertex_tolerance_px"])
             self.renderer.params.cache_vertices = tol > 0
             self.renderer.params.vertex_tolerance_px = tol
+            self.renderer.params.seal_tolerance_px = float(st["seal_tolerance_px"])
         old = self.intact
         self.springs = springs
         self.intact = np.ones(len(springs), bool)

@@ -66,6 +66,10 @@ class RenderNode(Node):
         self.vertex_tolerance_px = declare(self, "vertex_tolerance_px", D["vertex_tolerance_px"],
                                            "pixels, cell vertices of an element that moved less are kept from the "
                                            "frame before (0: every frame drawn from its own message alone)", 0.0, 100.0)
+        self.seal_tolerance_px = declare(self, "seal_tolerance_px", D["seal_tolerance_px"],
+                                         "pixels, interior cell faces whose vertex copies agree to within this "
+                                         "are not drawn (with vertex_tolerance_px > 0; 0: only exactly sealed faces)",
+                                         0.0, 100.0)
         self.video = declare(self, "video", "", "write an MP4 here (empty: none)")
         self.frame_rate = declare(self, "frame_rate", 60.0, "simulated frames per second (the scene's)", 1.0, 10_000.0)
         self.slow_motion = declare(self, "slow_motion", 1.0, "MP4 slow-motion factor: 1 s simulated plays "
@@ -82,7 +86,7 @@ class RenderNode(Node):
             ("camera_elevation_deg", "elevation"), ("camera_eye", "eye"), ("camera_target", "target"),
             ("with_debris", "with_debris"), ("with_dust", "with_dust"), ("every_n_frames", "every"),
             ("image_format", "image_format"), ("jpeg_quality", "jpeg_quality"), ("publish_raw", "publish_raw"),
-            ("vertex_tolerance_px", "vertex_tolerance_px"))})
+            ("vertex_tolerance_px", "vertex_tolerance_px"), ("seal_tolerance_px", "seal_tolerance_px"))})
         self.frames_drawn = 0
         self.frames_seen = 0
         self.frames_skipped = 0         # older than the geometry (see _draw)

@@ -110,13 +110,16 @@ class RenderParams:
     floor_cache: bool = True            # the floor's shaded colour kept while the camera stays (exact)
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
+    seal_tolerance_px: float = 0.25     # interior faces whose vertex copies all agree within this many
+                                        # pixels are culled as sealed (sealing.py); 0: only faces whose
+                                        # copies coincide by their weights (exact)
 
     @classmethod
     def previous(cls, **kw) -> "RenderParams":
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
-                    dust_skip_empty=False, dust_scissor=False, floor_cache=False)
+                    dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0)
         return cls(**(base | kw))
 
     @classmethod
@@ -431,7 +434,24 @@ class Renderer:
         element_colors: optional (N, 3) colours in [0, 1].
         """
         g = geometry
-        ctx = self.ctx
+        n = int(g.n_elements)
+        nv, owners, slots = self._vertex_tables(g, spring_elements)
+        self._spring_vertices(g, nv)
+        tris, interior = self._triangle_tables(g, n)
+        self._colours_and_radii(g, n, radii, element_colors)
+        self._upload_geometry(g, (n, nv, owners), slots, (tris, interior))
+        self.geometry = g
+        self._n = n
+        self._nv = nv
+        lo = g.world_vertices().min(axis=0)
+        hi = g.world_vertices().max(axis=0)
+        self.scene_bounds = (lo, hi)
+        if self.camera is None:
+            self.camera = Camera.frame_bounds(lo, hi, aspect=self.width / self.height)
+
+    def _vertex_tables(self, g, spring_elements):
+        """Per-vertex sharing slots sorted by element, their eq. (8) springs and weights.
+        Returns (vertex count, owner of each vertex, (slot elements, slot offsets, owner slot))."""
         n = int(g.n_elements)
         off = np.asarray(g.cell_vertex_offsets, dtype=np.int64)
         nv = int(off[-1])
@@ -446,6 +466,8 @@ class Renderer:
         # canonical relative coordinates: every copy of a geometric vertex takes, for each of
         # its sharing elements, the offset stored with one representative copy
         rel, self._cluster = self.canonical_relative(g, ve, rel, owners)
+        self._cluster = np.ascontiguousarray(self._cluster, dtype=np.int64)
+        self._n_clusters = int(self._cluster.max()) + 1 if len(self._cluster) else 0
         # sort slots by element id (NO_ELEMENT = max sorts last)
         order = np.argsort(ve, axis=1, kind="stable")
         ve_s = np.take_along_axis(ve, order, axis=1)
@@ -459,9 +481,12 @@ class Renderer:
         self._vertex_relative = rel_s
         self._owner_slot = owner_slot
         self._owners = owners
+        return nv, owners, (ve_s, rel_s, owner_slot)
 
-        # spring -> vertices of the faces across it (CSR), plus any vertex whose slot references
-        # the spring without lying on those faces (none in general position; counted in stats)
+    def _spring_vertices(self, g, nv):
+        """spring -> vertices of the faces across it (CSR), plus any vertex whose slot references
+        the spring without lying on those faces (none in general position; counted in stats)."""
+        n_springs = len(self._intact)
         fo = np.asarray(g.face_vertex_offsets, dtype=np.int64)
         fvi = np.asarray(g.face_vertex_indices, dtype=np.int64)
         fs = np.asarray(g.face_springs, dtype=np.int64)
@@ -478,11 +503,13 @@ class Renderer:
         sp_ids, v_ids = pairs // max(nv, 1), pairs % max(nv, 1)
         self._spring_vptr = np.searchsorted(sp_ids, np.arange(n_springs + 1))
         self._spring_verts = v_ids
-        self.stats = {"vertices": nv, "elements": n, "springs": n_springs,
+        self.stats = {"vertices": nv, "elements": int(g.n_elements), "springs": n_springs,
                       "weight_vertices_off_face": int(len(np.unique(extra % max(nv, 1)))),
                       "springs_without_face": int(n_springs - len(np.unique(sp_of_idx[m])))}
 
-        # triangles (fans of the CCW polygons), grouped by element (faces are ordered by element)
+    def _triangle_tables(self, g, n):
+        """Triangles (fans of the CCW polygons), grouped by element (faces are ordered by
+        element), and the face tables culling reads. Returns (triangles, interior flags)."""
         tris, t_face, tri_off = triangulate_faces(g)
         self._elem_index_first = (3 * tri_off[:-1]).astype(np.uint32)
         self._elem_index_count = (3 * np.diff(tri_off)).astype(np.uint32)
@@ -495,22 +522,31 @@ class Renderer:
         self._face_nonempty = np.diff(fo_) > 0
         self._face_owner = np.repeat(np.arange(n), np.diff(np.asarray(g.cell_face_offsets, dtype=np.int64)))
         self._face_neighbor = np.asarray(g.face_neighbors, dtype=np.int64)
-        self._cull_key = None
+        self._face_table = (self._face_vertex_indices, self._face_starts, np.diff(fo_), self._face_owner,
+                            self._face_neighbor)      # sealing.sealed_within's faces
+        self._cull_key = self._seal_in = None
+        return tris, interior
 
-        # colours
+    def _colours_and_radii(self, g, n, radii, element_colors):
         if element_colors is None:
             base_c = np.asarray(self.params.mesh_color, dtype=np.float64)
             h = (np.arange(n, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(1 << 32)
             jitter = (h.astype(np.float64) / 2.0 ** 32 - 0.5) * 2.0 * self.params.color_variation
             element_colors = np.clip(base_c[None, :] * (1.0 + jitter[:, None]), 0, 1)
         self._element_colors = np.asarray(element_colors, dtype=np.float32).reshape(n, 3)
-
         # radii for debris
         if radii is None:
             radii = np.cbrt(3.0 * np.asarray(g.cell_volumes, dtype=np.float64) / (4.0 * np.pi))
         self._radii = np.asarray(radii, dtype=np.float64).reshape(n)
 
-        # --- GPU buffers
+    def _upload_geometry(self, g, sizes, slots, triangles):
+        """GPU buffers, vertex arrays and textures of the geometry; sizes = (elements,
+        vertices, vertex owners), slots as _vertex_tables gives them, triangles =
+        (triangles, interior flags)."""
+        n, nv, owners = sizes
+        ve_s, rel_s, owner_slot = slots
+        tris, interior = triangles
+        ctx = self.ctx
         self._release_geometry()
         vdata = np.zeros(nv, dtype=[("elems", "<u4", 4), ("owner", "<i4"), ("rel", "<f4", (4, 3)),
                                     ("color", "<f4", 3)])
@@ -558,14 +594,6 @@ class Renderer:
         tk[:len(tris)] = interior
         self._tri_kind_tex = ctx.texture((TRI_KIND_WIDTH, th), 1, tk.tobytes(), dtype="f1")
         self._tri_kind_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
-        self.geometry = g
-        self._n = n
-        self._nv = nv
-        lo = g.world_vertices().min(axis=0)
-        hi = g.world_vertices().max(axis=0)
-        self.scene_bounds = (lo, hi)
-        if self.camera is None:
-            self.camera = Camera.frame_bounds(lo, hi, aspect=self.width / self.height)
 
     @staticmethod
     def canonical_relative(g, ve, rel, owners):
@@ -657,21 +685,36 @@ class Renderer:
         self.last_weight_texels = verts
         return int(len(verts))
 
-    def _update_culling(self, active, naive=False):
+    def _update_culling(self, active, naive=False, vertices=None):
         """Drop interior faces that cannot be seen: both cells active and every copy of every
         vertex of the face fully connected (all slots weight 1 and active), so all copies of
         those vertices coincide bit for bit (see module doc) and the face is sealed inside the
-        solid.  91% of a wall's triangles are interior; at rest they are all culled."""
+        solid.  91% of a wall's triangles are interior; at rest they are all culled.  With the
+        cached ``vertices`` (V, 4) and ``seal_tolerance_px`` > 0, a face is sealed when those
+        copies agree within that many pixels instead (sealing.py): the faces inside a piece
+        that moves as one stay culled after a spring near them broke."""
         act = np.ones(self._n, bool) if active is None else np.asarray(active, bool).reshape(self._n)
         cull = bool(self.params.cull_hidden_faces) and not naive   # rigid cells do not seal
-        key = (self._intact.tobytes(), act.tobytes(), cull, bool(self.params.sort_front_to_back),
-               None if self.camera is None else tuple(np.r_[self.camera.eye, self.camera.target]))
+        view = (bool(self.params.sort_front_to_back),
+                None if self.camera is None else tuple(np.r_[self.camera.eye, self.camera.target]))
+        tol = float(self.params.seal_tolerance_px)
+        keep_face = None
+        if cull and tol > 0 and vertices is not None and self.camera is not None:
+            seal_in = (act.tobytes(), tol) + view
+            if self._vcache.last_transformed == 0 and seal_in == self._seal_in:
+                return                            # no vertex redone, same flags and view: same faces
+            self._seal_in = seal_in
+            keep_face = ~self._sealed_within(vertices, act, tol)
+            key = (keep_face.tobytes(),) + view
+        else:
+            self._seal_in = None
+            key = (self._intact.tobytes(), act.tobytes(), cull) + view
         if key == self._cull_key:
             return
         self._cull_key = key
-        if not cull:
+        if keep_face is None and not cull:
             keep_face = np.ones(len(self._face_owner), bool)
-        else:
+        elif keep_face is None:
             keep_face = ~sealed_faces(self._weights, self._vertex_elements, act, self._cluster,
                                       self._face_vertex_indices, self._face_starts, self._face_nonempty,
                                       self._face_owner, self._face_neighbor)
@@ -687,6 +730,20 @@ class Renderer:
         tk[:len(tris)] = self._tri_interior[keep]
         self._tri_kind_tex.write(tk.tobytes())
         self.n_drawn_triangles = int(len(tris))
+
+    def _focal_px(self) -> float:
+        """The camera's focal length in pixels (pixels per metre at 1 m depth)."""
+        return self.height / (2.0 * np.tan(np.radians(self.camera.fov_y_deg) / 2.0))
+
+    def _sealed_within(self, vertices, act, tol_px) -> np.ndarray:
+        from .sealing import sealed_within  # deferred: numba takes ~1 s to load; viz_node imports the renderer, never draws
+
+        cam = self.camera
+        eye = np.asarray(cam.eye, np.float64)
+        fwd = np.asarray(cam.target, np.float64) - eye
+        f_px = self._focal_px()
+        return sealed_within(vertices, self._cluster, self._n_clusters, self._vertex_elements, act,
+                             (eye, fwd / np.linalg.norm(fwd), float(f_px), float(tol_px)), self._face_table)
 
     def _element_depth(self) -> np.ndarray:
         """(N,) view depth of each element's rest centre (the draw order of the cells)."""
@@ -797,7 +854,7 @@ class Renderer:
         cached = bool(pr.cache_vertices) and not naive
         if cached:
             fwd = np.asarray(cam.target, float) - np.asarray(cam.eye, float)
-            f_px = self.height / (2.0 * np.tan(np.radians(cam.fov_y_deg) / 2.0))
+            f_px = self._focal_px()
             self.last_vertices_transformed = self._vcache.update(
                 positions, orientations, active, f_px, np.asarray(cam.eye, float), fwd / np.linalg.norm(fwd),
                 float(pr.vertex_tolerance_px))
@@ -809,7 +866,7 @@ class Renderer:
         p["u_tri_kind"].value = 2
         p["u_tri_kind_width"].value = TRI_KIND_WIDTH
         p["u_use_tri_kind"].value = 1
-        self._update_culling(active, naive)
+        self._update_culling(active, naive, self._vcache.cpu if cached else None)
         if self.n_drawn_triangles:
             (self._cached_vao if cached else self._mesh_vao).render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
         lap("meshes")
@@ -900,7 +957,7 @@ class Renderer:
         fwd = np.asarray(cam.target, float) - np.asarray(cam.eye, float)
         fwd /= np.linalg.norm(fwd)
         z = (np.asarray(positions, float).reshape(-1, 3) - np.asarray(cam.eye, float)) @ fwd
-        f_px = self.height / (2.0 * np.tan(np.radians(cam.fov_y_deg) / 2.0))
+        f_px = self._focal_px()
         with np.errstate(divide="ignore"):
             return np.where(z > 1e-9, np.asarray(sizes, float).reshape(-1) * f_px / np.maximum(z, 1e-9), np.inf)
 

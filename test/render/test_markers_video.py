@@ -95,10 +95,11 @@ def test_cdr_marker_array_is_the_message_rclpy_would_send(scene, cull):
 
 
 def test_visible_triangles_are_the_renderers_culled_set(scene):
-    """MeshState.visible_triangles (CPU, no GL) keeps exactly the triangles the renderer draws."""
+    """MeshState.visible_triangles (CPU, no GL) keeps exactly the triangles the renderer draws by
+    the exact rule (seal_tolerance_px 0: the tolerance rule judges the vertices as drawn)."""
     moderngl = pytest.importorskip("moderngl")
     from destruction_sim.render.markers import MeshState
-    from destruction_sim.render.renderer import Renderer
+    from destruction_sim.render.renderer import Renderer, RenderParams
     try:
         ctx = moderngl.create_standalone_context(backend="egl")
     except Exception as e:  # noqa: BLE001
@@ -106,7 +107,7 @@ def test_visible_triangles_are_the_renderers_culled_set(scene):
     g, sp = scene
     ms = MeshState(g, sp)
     p, q, intact, act = _broken_state(g, sp)
-    r = Renderer(64, 48, ctx=ctx)
+    r = Renderer(64, 48, params=RenderParams(seal_tolerance_px=0.0), ctx=ctx)
     try:
         r.set_geometry(g, sp)
         for i, a in ((np.ones(len(sp), bool), np.ones(g.n_elements, bool)), (intact, act)):

@@ -426,3 +426,22 @@ def test_detail_zeroed_away_from_dust_leaves_the_image_unchanged(flat, scene):
     assert 0 < near.mean() < 0.6
     d.detail = np.where(near[None], d.detail, 0.0).astype(np.float32)
     assert np.array_equal(flat.render(p, q, dust=d), full)
+
+
+def test_detail_cutoff_changes_the_image_by_at_most_a_level(flat, scene):
+    """dust_node's detail_cutoff (1e-3) drops the detail of dust fainter than 1e-3 x the
+    densest cell: a plume in a wide halo of such dust draws within one level of 255 of the
+    full-detail image."""
+    from destruction_sim.core.dust.sim import dilate26
+    g, _ = scene
+    p, q = rest(g)
+    d = dust_block((-0.05, -0.35, -0.05), (0.4, 0.0, 0.4), value=0.004 * 9e-4)
+    d.density = np.maximum(d.density, dust_block((0.0, -0.3, 0.0), (0.3, -0.05, 0.3)).density)
+    n = d.density.shape[0]
+    d.detail = np.indices((n, n, n)).astype(np.float32) * 1.3 + 0.4
+    full = flat.render(p, q, dust=d)
+    near = dilate26(d.density > 1e-3 * d.density.max())
+    assert (d.density > 0).sum() > 1.5 * near.sum()
+    d.detail = np.where(near[None], d.detail, 0.0).astype(np.float32)
+    diff = np.abs(flat.render(p, q, dust=d).astype(int) - full.astype(int))
+    assert diff.max() <= 1
