@@ -41,8 +41,27 @@ def _desc(node) -> str:
     return node.value if isinstance(node, ast.Constant) and isinstance(node.value, str) else ast.unparse(node)
 
 
+def _shared_defaults() -> dict[str, ast.expr]:
+    """render_node declares its parameters with ``D["name"]``, D = messages/msg_frames.py's
+    RENDER_DEFAULTS (shared with ``dsim render``): the value expressions of that dict."""
+    tree = ast.parse((ROOT / "destruction_sim" / "messages" / "msg_frames.py").read_text())
+    for n in tree.body:
+        target = n.targets[0] if isinstance(n, ast.Assign) else getattr(n, "target", None)
+        if isinstance(target, ast.Name) and target.id == "RENDER_DEFAULTS" and isinstance(n.value, ast.Dict):
+            return {k.value: v for k, v in zip(n.value.keys, n.value.values)}
+    raise LookupError("RENDER_DEFAULTS not found in messages/msg_frames.py")
+
+
+def _default(node, shared: dict) -> str:
+    if (isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == "D"
+            and isinstance(node.slice, ast.Constant) and node.slice.value in shared):
+        return ast.unparse(shared[node.slice.value])
+    return ast.unparse(node)
+
+
 def declarations(module: str) -> list[tuple[str, str, str, str, str]]:
     tree = ast.parse((ROOT / "destruction_sim" / "nodes" / f"{module}.py").read_text())
+    shared = _shared_defaults()
     rows = []
     for n in ast.walk(tree):
         if not isinstance(n, ast.Call) or not isinstance(n.func, ast.Name):
@@ -55,7 +74,7 @@ def declarations(module: str) -> list[tuple[str, str, str, str, str]]:
             continue
         kw = {k.arg: k.value for k in n.keywords}
         name = n.args[1].value
-        default = ast.unparse(n.args[2])
+        default = _default(n.args[2], shared)
         desc = _desc(n.args[3])
         lo = n.args[4] if len(n.args) > 4 else kw.get("lo")
         hi = n.args[5] if len(n.args) > 5 else kw.get("hi")
