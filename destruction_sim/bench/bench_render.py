@@ -88,8 +88,11 @@ def bench_bag(bag, sizes, every=1):
     for m in BagReader(bag).messages(topics=list(types)):
         msg = deserialize_message(m.data, types[m.topic])
         if m.topic == "/edem/element_geometry":
+            # a spawn republishes it with more elements: the frames after it are drawn with it
             geometry = msg
             continue
+        if m.topic == "/edem/element_states" and geometry is not None:
+            frames.setdefault(int(msg.frame), {"breaks": []})["geometry"] = geometry
         key = {"/edem/element_states": "states", "/debris/states": "debris", "/dust/grid": "dust",
                "/edem/spring_breaks": "breaks"}[m.topic]
         f = frames.setdefault(int(msg.frame), {"breaks": []})
@@ -97,17 +100,24 @@ def bench_bag(bag, sizes, every=1):
     base = settings(render_params(scene_from_bag(bag) or ""))
     rows = []
     for w, h in sizes:
-        drawers = {}
-        for name, prm in (("fast", RenderParams()), ("previous", RenderParams.previous())):
-            d = Drawer(base | {"width": w, "height": h})
-            d.set_geometry(geometry)
-            d.renderer.params = prm
-            drawers[name] = d
+        drawers = {name: Drawer(base | {"width": w, "height": h}) for name in ("fast", "previous")}
+        params = {"fast": RenderParams(), "previous": RenderParams.previous()}
         times = {k: [] for k in drawers}
+        passes = {k: [] for k in drawers}
+        shown = None
         for i, k in enumerate(sorted(frames)[::every]):
             f = frames[k]
-            if "states" not in f:
+            if "states" not in f or "geometry" not in f:
                 continue
+            if f["geometry"] is not shown:
+                shown = f["geometry"]
+                for name, d in drawers.items():
+                    if d.renderer is None:
+                        d.set_geometry(shown)
+                        d.renderer.params = params[name]
+                    else:
+                        with d.renderer.ctx:
+                            d.set_geometry(shown)
             order = list(drawers) if i % 2 == 0 else list(drawers)[::-1]
             for name in order:
                 d = drawers[name]
@@ -117,12 +127,15 @@ def bench_bag(bag, sizes, every=1):
                 with d.renderer.ctx:     # each Drawer has its own GL context: make it current (moderngl does not)
                     d.draw(f["states"], d.intact, f.get("debris"), f.get("dust"))
                 times[name].append((time.perf_counter() - t0) * 1e3)
+                passes[name].append(dict(d.renderer.last_timings))
         for name, d in drawers.items():
             t = np.asarray(times[name][1:])      # the first frame compiles the shaders
+            parts = {p: round(float(np.median([tm.get(p, 0.0) for tm in passes[name][1:]])), 2)
+                     for p in passes[name][-1]}
             rows.append({"size": f"{w}x{h}", "path": name, "frames": len(t), "ms_median": float(np.median(t)),
-                         "ms_p90": float(np.percentile(t, 90))})
-            with d.renderer.ctx:
-                d.release()
+                         "ms_p90": float(np.percentile(t, 90)), "ms_max": float(t.max()), "passes_median": parts})
+            d.renderer.ctx.__enter__()   # current while its objects go; no __exit__: the release ends it
+            d.release()
     return rows
 
 
@@ -250,7 +263,8 @@ def main(argv=None):
         rows = bench_bag(a.bag, [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")])
         for r in rows:
             print(f"{r['size']:>9} {r['path']:>8} median {r['ms_median']:7.1f} ms/frame  p90 {r['ms_p90']:7.1f}  "
-                  f"({r['frames']} frames)")
+                  f"max {r['ms_max']:7.1f}  ({r['frames']} frames)  passes: "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in r["passes_median"].items()))
         if a.json:
             with open(a.json, "w") as f:
                 json.dump({"bag": a.bag, "rows": rows}, f, indent=1)
