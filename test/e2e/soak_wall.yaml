@@ -28,3 +28,9 @@ render_node:
   ros__parameters:
     width: 160
     height: 90
+dust_node:
+  ros__parameters:
+    # 32^3 (~4 ms a frame) instead of the default 64^3 (~23 ms, a whole core in realtime mode, where
+    # dust_node takes every frame it can): beside EDEM's core the 64^3 grid starved the debris, render
+    # and recorder processes, and the latency the soak checks was the 2-core scheduler's noise
+    resolution: 32
