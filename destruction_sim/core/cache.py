@@ -1,5 +1,6 @@
 """On-disk cache of the deterministic, expensive parts of building a scene: the packing
-(relaxation + Delaunay springs) and the clipped Voronoi cells of each object.
+(relaxation + Delaunay springs) and the clipped Voronoi cells of each object, and the
+measured critical step of the built network (core/edem/sim.py, ``_measure_critical_step``).
 
 Contract
 --------

@@ -43,13 +43,15 @@ def test_second_build_comes_from_the_cache_and_is_identical(tmp_path, monkeypatc
     a = scene.build(scene.load_scene_file(f))
     ga = scene_geometry(a)
     kinds = sorted(p.name.split("-")[0] for p in (tmp_path / "c").iterdir())
-    assert kinds == ["cells", "packing"]
+    assert kinds == ["cells", "critical_dt", "packing"]
 
     def boom(*a, **k):
         raise AssertionError("computed again")
     monkeypatch.setattr(packing, "fill", boom)
     from destruction_sim.core import cells
+    from destruction_sim.core.edem import critical_dt
     monkeypatch.setattr(cells, "compute_cells", boom)
+    monkeypatch.setattr(critical_dt, "critical_dt", boom)
     b = scene.build(scene.load_scene_file(f))
     gb = scene_geometry(b)
     assert np.array_equal(a.state.pos, b.state.pos) and np.array_equal(a.springs, b.springs)

@@ -180,8 +180,9 @@ def test_the_dt_check_uses_the_measured_step_where_the_pair_formula_is_above_it(
     assert build(cfg).dt_limit == pytest.approx(pair, rel=1e-9)
 
 
-def test_the_network_is_measured_again_only_for_a_new_bonded_object(block, monkeypatch):
+def test_the_network_is_measured_again_only_for_a_new_bonded_object(block, monkeypatch, tmp_path):
     from destruction_sim.core.edem import critical_dt as cd
+    monkeypatch.setenv("DSIM_CACHE_DIR", str(tmp_path))    # no measurement stored by another test
     calls = []
     real = cd.critical_dt
     monkeypatch.setattr(cd, "critical_dt", lambda s, *a, **k: calls.append(1) or real(s, *a, **k))
@@ -197,6 +198,33 @@ def test_the_network_is_measured_again_only_for_a_new_bonded_object(block, monke
         pr.positions + [0, 0, 1.0], pr.springs, pr.radius, {}), _mat())
     sim.advance_frame()
     assert len(calls) == 2
+
+
+def test_the_measurement_is_kept_on_disk_for_the_same_network_only(block, monkeypatch, tmp_path):
+    """A second build of the same network reads the stored critical step (no eigsh); a
+    different stiffness, or the cache off, measures again, and both give what a fresh
+    measurement gives."""
+    from destruction_sim.core.edem import critical_dt as cd
+    monkeypatch.setenv("DSIM_CACHE_DIR", str(tmp_path))
+    calls = []
+    real = cd.critical_dt
+    monkeypatch.setattr(cd, "critical_dt", lambda s, *a, **k: calls.append(1) or real(s, *a, **k))
+    shape, pr = block
+
+    def built(**ov):
+        sim = EdemSim(dt=1e-5, gravity=(0, 0, 0))
+        sim.add_edem_object("block", shape, pr, _mat(**ov))
+        sim.advance_frame()
+        return sim
+    first, again = built(), built()
+    assert len(calls) == 1 and again.dt_limit == first.dt_limit
+    assert again.dt_limit == pytest.approx(0.6 * real(again).dt_bound, rel=1e-9)
+    stiffer = built(k_p=4.0e5)
+    assert len(calls) == 2 and stiffer._measured[1] < first._measured[1]
+    assert stiffer._measured[1] == pytest.approx(real(stiffer).dt_bound, rel=1e-9)
+    monkeypatch.setenv("DSIM_CACHE_DIR", "off")
+    built()
+    assert len(calls) == 3
 
 
 def test_above_the_measured_size_the_pair_formulas_decide_and_say_so(block, monkeypatch):

@@ -46,12 +46,14 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numba
 import numpy as np
 
 from . import bundles as B
 from . import kernels as K
+from .. import cache
 from ..params import make_material
 from ..threads import ThreadChooser, auto_threads
 from .state import EdemScratch, EdemState
@@ -558,13 +560,26 @@ class EdemSim:
         # pair formulas cover, so the measurement is redone only for a new bonded object
         key = (n_el, s.n_springs, len(s.poly_d))
         if self._measured is None or self._measured[0] != key:
-            from .critical_dt import critical_dt    # deferred: scipy.sparse.linalg, ~0.5 s to import
-            cs = critical_dt(self)
+            cs = self._measure_critical_step()
             self._measured = (key, cs.dt_bound, f"the measured critical step of the spring network ({cs.n_springs} "
                               f"springs, {cs.n_contacts} contacts, {cs.n_dof} degrees of freedom; core/edem/"
                               f"critical_dt.py)")
         lim, what = self.stability_limit(pore_springs=False)
         return (self._measured[1], self._measured[2]) if self._measured[1] <= lim else (lim, what)
+
+    def _measure_critical_step(self):
+        """critical_dt(self), kept in the scene cache (core/cache.py) under a key of the whole
+        state, the material table and the EDEM sources: the same build gives the same
+        network, so a repeated start (a node restart, the next run of a scene) skips eigsh
+        and the scipy import (~0.5-1 s of every edem_node start)."""
+        s = self.state
+        ck = cache.key({f.name: getattr(s, f.name) for f in fields(s)}, self._mat, float(self.linear_damping),
+                       cache.source_tree_hash(Path(__file__).parent))
+
+        def measure():
+            from .critical_dt import critical_dt    # deferred: scipy.sparse.linalg, ~0.5 s to import
+            return critical_dt(self)
+        return cache.get_or_compute("critical_dt", ck, measure)
 
     def _check_dt(self):
         if not self._dirty:
