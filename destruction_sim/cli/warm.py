@@ -20,7 +20,10 @@ makes every EDEM entry stale, and the next warm compiles them again.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -44,6 +47,10 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
     warm_render_kernels()
     print(f"warm: renderer's vertex-cache kernel in {time.perf_counter() - t0:.1f} s", file=out, flush=True)
     t0 = time.perf_counter()
+    warm_build_kernels()
+    print(f"warm: scene building (a mesh object packed, its critical step) in {time.perf_counter() - t0:.1f} s",
+          file=out, flush=True)
+    t0 = time.perf_counter()
     cfg = scene_mod.load_scene_file(scene_mod.scene_path(scene))
     p = InProcess(cfg, dust_resolution=dust_resolution)
     print(f"warm: {scene} built (packing, springs) in {time.perf_counter() - t0:.1f} s", file=out, flush=True)
@@ -61,6 +68,46 @@ def warm(scene: str = DEFAULT_SCENE, max_frames: int = 120, dust_resolution: int
             return frame + 1
     raise RuntimeError(f"warm: no element of {scene} fractured in {max_frames} frames: the debris kernels "
                        f"were not compiled (raise --max-frames)")
+
+
+@contextlib.contextmanager
+def _scene_cache_off():
+    """DSIM_CACHE_DIR=off inside (core/cache.py), restored after."""
+    old = os.environ.get("DSIM_CACHE_DIR")
+    os.environ["DSIM_CACHE_DIR"] = "off"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["DSIM_CACHE_DIR"]
+        else:
+            os.environ["DSIM_CACHE_DIR"] = old
+
+
+def warm_build_kernels() -> None:
+    """Compile what building a scene runs when the scene cache (core/cache.py) has no entry
+    for it: the packing's relaxation, a mesh file's checks and BVH queries, the measured
+    critical step's polygon contacts. An octahedron written as OBJ, loaded, packed with a few
+    elements on a floor and its dt checked, with the cache off (an entry stored by an earlier
+    install would skip them, as the warm scene's build may)."""
+    from destruction_sim.core import packing  # deferred: numba, as above
+    from destruction_sim.core.edem.sim import EdemSim  # deferred: as above
+    from destruction_sim.core.params import make_material  # deferred: as above
+    from destruction_sim.core.shapes import TriangleMesh  # deferred: as above
+
+    v = 0.1 * np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    t = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "octahedron.obj")
+        with open(path, "w") as f:
+            f.writelines([f"v {x:g} {y:g} {z:g}\n" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t])
+        with _scene_cache_off():
+            shape = TriangleMesh.from_file(path)
+            pack = packing.fill(shape, 12, 0.02, seed=0)
+            sim = EdemSim(dt=1e-5)
+            sim.add_floor(float(pack.positions[:, 2].min()))     # the lowest element touches it
+            sim.add_edem_object("octahedron", shape, pack, make_material("concrete"))
+            sim.advance_frame()
 
 
 def warm_render_kernels() -> None:

@@ -1,4 +1,5 @@
 """dsim's argument and input checks (no processes started)."""
+import os
 import pytest
 
 from destruction_sim.cli import dsim
@@ -52,6 +53,8 @@ def test_warm_runs_to_the_first_fracture_and_says_when_there_is_none(capsys):
     frames = warm(max_frames=120, out=out)
     assert 1 < frames <= 121 and "elements fractured" in out.getvalue()
     assert "renderer's vertex-cache kernel" in out.getvalue()      # render_node's first frame compiles nothing
+    assert "scene building" in out.getvalue()                       # with the scene cache off,
+    assert os.environ.get("DSIM_CACHE_DIR") != "off"                # and the setting restored after
     capsys.readouterr()
     assert dsim.main(["warm", "--max-frames", "1"]) == 2
     assert "no element of fragile_wall_ball fractured in 1 frames" in capsys.readouterr().err
