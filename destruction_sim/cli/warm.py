@@ -111,14 +111,16 @@ def warm_build_kernels() -> None:
 
 
 def warm_render_kernels() -> None:
-    """Compile the renderer's CPU eq. (8) and its face sealing (render_node's first frame would pay
-    for them otherwise); no GL needed: they are called on a one-vertex cell."""
-    from destruction_sim.render.eq8_cpu import eq8_runs  # deferred: numba, as above
+    """Compile the renderer's CPU eq. (8), its run finder and its face sealing (render_node's first
+    frames would pay for them otherwise); no GL needed: they are called on a one-vertex cell."""
+    from destruction_sim.render.eq8_cpu import dirty_runs, eq8_runs  # deferred: numba, as above
 
     out = np.zeros((1, 4), np.float32)
     eq8_runs(np.zeros(1, np.int64), np.ones(1, np.int64), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32),
              np.zeros(1, np.int32), np.zeros((1, 4, 3), np.float32), np.array([[1, 0, 0, 0]], np.uint8),
              np.zeros((1, 3), np.float32), np.array([[0, 0, 0, 1]], np.float32), np.ones(1, np.float32), out)
+    dirty_runs(np.ones(1, bool), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32), np.zeros(1, bool),
+               np.zeros(1, np.int64), np.zeros(1, np.int64))
     from destruction_sim.render.sealing import sealed_within  # deferred: numba, as above
 
     i1 = np.zeros(1, np.int64)

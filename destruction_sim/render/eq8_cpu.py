@@ -50,3 +50,32 @@ def eq8_runs(starts, counts, elems, owner_slot, rel, weights, pos, quat, active,
             out[v, 1] = ay / d
             out[v, 2] = az / d
             out[v, 3] = active[owner]
+
+
+@njit(cache=True, nogil=True)
+def dirty_runs(moved, elems, pending, starts, counts):
+    """The runs of consecutive vertices to redo: a vertex with a moved element in one of its slots
+    (``vertex_cache.dirty_vertices``, whose runs this equals) or ``pending`` (weights changed).
+    moved (N,) bool, elems (V, 4) uint32, pending (V,) bool; writes starts / counts (int64, their
+    length the capacity) and returns the number of runs, or -1 when there are more than that."""
+    nr = 0
+    open_run = False
+    for v in range(elems.shape[0]):
+        hit = pending[v]
+        k = 0
+        while not hit and k < 4:
+            e = elems[v, k]
+            hit = e != NO_ELEMENT and moved[e]
+            k += 1
+        if not hit:
+            open_run = False
+        elif open_run:
+            counts[nr - 1] += 1
+        else:
+            if nr == len(starts):
+                return -1
+            starts[nr] = v
+            counts[nr] = 1
+            nr += 1
+            open_run = True
+    return nr

@@ -26,7 +26,7 @@ __all__ = ["VertexCache", "moved_elements", "dirty_vertices"]
 
 MAX_RUNS = 256   # more separate runs than this: one transform of every vertex instead
 ALL_MOVED = 0.5  # more of the elements moved than this: every vertex redone, without looking for runs
-                 # (finding them cost ~2 ms of wall_ball's frame, more than redoing all 41 k vertices)
+                 # (most vertices would be redone anyway, and one upload replaces many)
 
 
 def moved_elements(p, q, act, p_ref, q_ref, act_ref, radii, tol_world) -> np.ndarray:
@@ -86,8 +86,8 @@ class VertexCache:
             if moved.mean() > ALL_MOVED:
                 todo, moved = [(0, nv)], np.ones(n, bool)
             else:
-                todo = runs(dirty_vertices(moved, r._vertex_elements, self.pending))
-                if len(todo) > MAX_RUNS:
+                todo = self._dirty_runs(moved)
+                if todo is None:
                     todo, moved = [(0, nv)], np.ones(n, bool)
         if self.p_ref is None:
             self.p_ref, self.q_ref, self.act_ref = p.copy(), q.copy(), act.copy()
@@ -109,6 +109,16 @@ class VertexCache:
         self.last_transformed = int(sum(c for _, c in todo))
         self.last_runs = len(todo)
         return self.last_transformed
+
+    def _dirty_runs(self, moved):
+        """runs(dirty_vertices(...)) in one compiled pass, or None past MAX_RUNS runs (the numpy
+        pair took ~1.5 ms of a wall_ball frame, more than redoing every vertex)."""
+        from .eq8_cpu import dirty_runs  # deferred: numba, as eq8_runs
+        pend = np.zeros(self.r._nv, bool)
+        pend[self.pending] = True
+        starts, counts = np.empty(MAX_RUNS, np.int64), np.empty(MAX_RUNS, np.int64)
+        k = dirty_runs(moved, self.r._vertex_elements, pend, starts, counts)
+        return None if k < 0 else list(zip(starts[:k].tolist(), counts[:k].tolist()))
 
     def release(self) -> None:
         self.buffer.release()

@@ -261,6 +261,31 @@ def cache_positions(r):
     return np.frombuffer(r._vcache.buffer.read(), np.float32).reshape(-1, 4).copy()
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_dirty_runs_are_the_runs_of_dirty_vertices(seed):
+    """The compiled run finder of the vertex cache against the numpy reference (dirty_vertices +
+    runs): random slots (some empty), moved flags of every density, pending vertices; -1 past the
+    capacity."""
+    from destruction_sim.render.eq8_cpu import dirty_runs
+    from destruction_sim.render.vertex_cache import dirty_vertices, runs
+    rng = np.random.default_rng(seed)
+    n, nv = 300, 2000
+    ve = rng.integers(0, n, (nv, 4)).astype(np.uint32)
+    ve[rng.random((nv, 4)) < 0.3] = 0xFFFFFFFF
+    ve = np.sort(ve, axis=1)
+    for frac in (0.0, 0.002, 0.02, 0.3, 1.0):
+        moved = rng.random(n) < frac
+        pending = rng.choice(nv, 5, replace=False) if frac < 0.5 else np.zeros(0, np.int64)
+        pend = np.zeros(nv, bool)
+        pend[pending] = True
+        want = runs(dirty_vertices(moved, ve, pending))
+        starts, counts = np.empty(nv, np.int64), np.empty(nv, np.int64)
+        k = dirty_runs(moved, ve, pend, starts, counts)
+        assert list(zip(starts[:k].tolist(), counts[:k].tolist())) == want
+        if len(want) > 1:
+            assert dirty_runs(moved, ve, pend, starts[:len(want) - 1], counts[:len(want) - 1]) == -1
+
+
 def test_vertex_cache_redoes_exactly_the_vertices_of_moved_elements(ctx, scene):
     from scipy.spatial import cKDTree
     g, sp = scene
