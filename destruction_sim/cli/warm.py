@@ -116,15 +116,15 @@ def warm_render_kernels() -> None:
     from destruction_sim.render.eq8_cpu import dirty_runs, eq8_runs  # deferred: numba, as above
 
     out = np.zeros((1, 4), np.float32)
-    eq8_runs(np.zeros(1, np.int64), np.ones(1, np.int64), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32),
+    slots = np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32)   # the cell's one vertex: element 0 only
+    eq8_runs(np.zeros(1, np.int64), np.ones(1, np.int64), slots,
              np.zeros(1, np.int32), np.zeros((1, 4, 3), np.float32), np.array([[1, 0, 0, 0]], np.uint8),
              np.zeros((1, 3), np.float32), np.array([[0, 0, 0, 1]], np.float32), np.ones(1, np.float32), out)
-    dirty_runs(np.ones(1, bool), np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32), np.zeros(1, bool),
-               np.zeros(1, np.int64), np.zeros(1, np.int64))
+    dirty_runs(np.ones(1, bool), slots, np.zeros(1, bool), np.zeros(1, np.int64), np.zeros(1, np.int64))
     from destruction_sim.render.sealing import sealed_within  # deferred: numba, as above
 
     i1 = np.zeros(1, np.int64)
-    sealed_within(out, i1, 1, np.array([[0, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF]], np.uint32), np.ones(1, bool),
+    sealed_within(out, i1, 1, slots, np.ones(1, bool),
                   (np.zeros(3), np.array([0.0, 1.0, 0.0]), 100.0, 0.25), (i1, i1, np.ones(1, np.int64), i1, -1 - i1))
 
 

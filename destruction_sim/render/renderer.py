@@ -443,8 +443,8 @@ class Renderer:
         self.geometry = g
         self._n = n
         self._nv = nv
-        lo = g.world_vertices().min(axis=0)
-        hi = g.world_vertices().max(axis=0)
+        wv = g.world_vertices()
+        lo, hi = wv.min(axis=0), wv.max(axis=0)
         self.scene_bounds = (lo, hi)
         if self.camera is None:
             self.camera = Camera.frame_bounds(lo, hi, aspect=self.width / self.height)
