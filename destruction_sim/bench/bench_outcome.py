@@ -19,7 +19,8 @@ change of the built EdemSim after it. ``half_dt`` (the reference at half the ste
 the reference has converged), ``double_dt`` (2 dt, for the critical step of
 core.edem.critical_dt), ``threads1`` / ``threads2``, ``fused`` / ``unfused``
 (fuse_passes on / off; results bit-identical to the reference by design), ``sleep`` /
-``nosleep`` (sleeping elements on / off, whatever the scene's ``sleep`` key says).
+``nosleep`` (sleeping elements on / off, whatever the scene's ``sleep`` key says), and
+``dt_x<F>`` for any factor F (``dt_x0.25,dt_x1.5``: how the outcome moves with the step).
 """
 from __future__ import annotations
 
@@ -82,8 +83,8 @@ def _sleep(on):
 
 VARIANTS = {
     "reference": Variant("reference", setup=_sleep(False), description="full integration at the scene's dt"),
-    "half_dt": Variant("half_dt", configure=_with_dt(0.5), description="the reference at dt / 2"),
-    "double_dt": Variant("double_dt", configure=_with_dt(2.0, stability_safety=1.0),
+    "half_dt": Variant("half_dt", configure=_with_dt(0.5), setup=_sleep(False), description="the reference at dt / 2"),
+    "double_dt": Variant("double_dt", configure=_with_dt(2.0, stability_safety=1.0), setup=_sleep(False),
                          description="the reference at 2 dt (EdemSim's stability_safety raised to 1 to allow it)"),
     "threads1": Variant("threads1", configure=_with(threads=1), description="EDEM on 1 thread"),
     "threads2": Variant("threads2", configure=_with(threads=2), description="EDEM on 2 threads"),
@@ -189,9 +190,21 @@ def judge(cfg, variants, runs: int = 10, seed: int = 0, duration: float | None =
 
 
 def _variant(name):
-    if name not in VARIANTS:
-        raise SystemExit(f"bench_outcome: unknown variant {name!r} (known: {', '.join(VARIANTS)})")
-    return VARIANTS[name]
+    """A variant of VARIANTS, or ``dt_x<F>``: the reference at F times the scene's dt (F > 0;
+    a step above the scene's allowed dt is refused by the build, as in a run)."""
+    if name in VARIANTS:
+        return VARIANTS[name]
+    if name.startswith("dt_x"):
+        try:
+            f = float(name[4:])
+        except ValueError:
+            f = -1.0
+        if not (f > 0 and np.isfinite(f)):
+            raise SystemExit(f"bench_outcome: variant {name!r}: the factor after dt_x must be a positive number")
+        VARIANTS[name] = Variant(name, configure=_with_dt(f), setup=_sleep(False),
+                                 description=f"the reference at {f:g} x dt")
+        return VARIANTS[name]
+    raise SystemExit(f"bench_outcome: unknown variant {name!r} (known: {', '.join(VARIANTS)}, dt_x<factor>)")
 
 
 def main(argv=None) -> int:
@@ -199,7 +212,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default="wall_ball", help="built-in scene name or scene file")
     ap.add_argument("--runs", type=int, default=10, help="perturbed runs per ensemble (default 10)")
     ap.add_argument("--variants", default="half_dt",
-                    help="comma list (default half_dt; known: %s)" % ", ".join(VARIANTS))
+                    help="comma list (default half_dt; known: %s, dt_x<factor>)" % ", ".join(VARIANTS))
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default: the scene's)")
     ap.add_argument("--seed", type=int, default=0, help="perturbation seed")
     ap.add_argument("--dust-resolution", type=int, default=64, help="dust grid cells along the longest side")
