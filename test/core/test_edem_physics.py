@@ -456,20 +456,40 @@ def test_rotation_break_event():
     assert sim.springs_broken == 1
 
 
+def _pair_history(mat, frames, v=1.5, dt=1 / 30000, **kw):
+    """The pair pulled apart at +-v, one substep per frame: (sim, events, spring 0's W_I
+    share sp_row[0, 3] and energy sp_row[0, 7] after each substep)."""
+    pr = PackResult(np.array([[0.0, 0, 0], [2 * R, 0, 0]]), np.array([[0, 1]]), R)
+    sim = EdemSim(dt=dt, frame_rate=1.0 / dt, gravity=(0, 0, 0), **kw)
+    sim.add_edem_object("pair", Sphere([R, 0, 0], 3 * R), pr, mat)
+    sim.state.vel[0] = [-v, 0, 0]
+    sim.state.vel[1] = [v, 0, 0]
+    evs, share, energy = [], [], []
+    for _ in range(frames):
+        evs.append(sim.advance_frame())
+        rows = sim._ensure_scratch().sp_row
+        share.append(rows[0, 3])
+        energy.append(rows[0, 7])
+    return sim, evs, np.array(share), np.array(energy)
+
+
 def test_w_i_includes_the_spring_breaking_in_that_step():
     """Decision: W_I is sampled every substep over the springs intact at its start, so a
-    spring that breaks in the substep loads its elements with its energy at break."""
+    spring that breaks in the substep loads its elements with its share then
+    (laws.spring_energy_sample of its energies before and at the break)."""
     m = _mat(eta_p=0.0, break_strain=0.03)
-    # C_B such that R_max < r needs W_I > 1.000001 x the energy at the break stretch: only
-    # reached in the substep where the spring breaks (never while it is intact), so the
-    # element can fracture only if breaking springs count
-    e_break = 0.5 * m.k_p * (0.03 * 2 * R) ** 2
     mass = m.density * Sphere([R, 0, 0], 3 * R).volume / 2
-    c_b = 1.000001 * np.sqrt(R) * e_break / mass
-    sim = _pair(params.make_material("concrete", dict(eta_p=0.0, break_strain=0.03, c_b=c_b)))
-    sim.state.vel[0] = [-1.5, 0, 0]
-    sim.state.vel[1] = [1.5, 0, 0]
-    evs = [sim.advance_frame() for _ in range(10)]
+    _, evs, share, energy = _pair_history(m, 200)
+    k = next(n for n, e in enumerate(evs) if len(e.spring_breaks))      # the substep of the break
+    assert np.all(np.diff(share[1:k + 1]) > 0) and share[k + 1] == 0.0   # pulled apart (from rest), then cut
+    assert share[k] == np.sqrt(energy[k - 1] * energy[k]) and evs[k].spring_breaks.energy[0] == energy[k]
+    # C_B such that R_max < r needs W_I above the geometric mean of the last intact share and
+    # the share at the break: only reached in the substep where the spring breaks, so the
+    # element can fracture only if breaking springs count
+    w_need = np.sqrt(share[k - 1] * share[k])
+    c_b = np.sqrt(R) * w_need / mass
+    sim, evs, _, _ = _pair_history(params.make_material("concrete", dict(eta_p=0.0, break_strain=0.03, c_b=c_b)),
+                                   k + 3)
     fr = [e.element_fractures for e in evs if len(e.element_fractures)]
     br = [e.spring_breaks for e in evs if len(e.spring_breaks)]
     assert len(fr) == 1 and len(br) == 1
@@ -477,12 +497,32 @@ def test_w_i_includes_the_spring_breaking_in_that_step():
     assert sorted(fr.element.tolist()) == [0, 1]
     assert br.cause.tolist() == [1]  # broken by stretch in the same substep, counted once
     assert np.all(fr.time == br.time[0])
-    assert fr.w_i == pytest.approx([br.energy[0]] * 2)
+    assert fr.w_i == pytest.approx([share[k]] * 2, rel=1e-12)
     assert fr.w_i_per_mass == pytest.approx(fr.w_i / mass)
     assert fr.r_max == pytest.approx((c_b / fr.w_i_per_mass) ** 2)
     assert np.all(fr.r_max < R)
     assert np.all(fr.r_dust == m.r_dust) and np.all(fr.gs_modulus == m.gs_modulus)
     assert not sim.active[0] and not sim.active[1]
+
+
+def test_w_i_is_the_spring_energy_the_integrator_conserves():
+    """Why W_I takes the two-sample energy (laws.spring_energy_sample): the pair oscillating
+    along its bond (undamped) at a step of w dt = 0.9, w = sqrt(2 k_p / m) its frequency.
+    Semi-implicit Euler conserves 1/2 v^T M v + 1/2 x_(n-1)^T K x_n, so the energy the spring
+    holds at the turning points is the kinetic energy given at the start, E0, while the
+    sampled k_p/2 |dx_n|^2 overshoots to E0 / (1 - (w dt / 2)^2) = 1.25 E0, the more the larger
+    the step: a fracture test on it fired on energy the wall never held."""
+    m = _mat(eta_p=0.0, break_strain=0.5, k_cn=1.0e5)     # a softer contact: its bound is not the step's
+    mass = m.density * Sphere([R, 0, 0], 3 * R).volume / 2
+    w = np.sqrt(2.0 * m.k_p / mass)
+    v = 0.2
+    e0 = mass * v * v                      # 2 x 1/2 m v^2
+    for wdt in (0.9, 0.3):      # (not 1: its 6-step period samples no crest)
+        sim, evs, share, energy = _pair_history(m, 400, v=v, dt=wdt / w, stability_safety=1.0,
+                                                stability_check="bound")
+        assert sim.springs_broken == 0
+        assert share.max() == pytest.approx(e0, rel=1e-3)                      # measured: 3e-6
+        assert energy.max() == pytest.approx(e0 / (1.0 - (wdt / 2) ** 2), rel=1e-3)   # 1e-6
 
 
 def test_fracture_breaks_remaining_springs_with_cause_3(block):
@@ -941,7 +981,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     obj = (np.arange(s.n_elements) % 2).astype(np.int32)
     geom, ends, obj_const = np.empty((s.n_springs, 4)), np.empty((s.n_springs, 2), np.int32), np.empty((2, 4))
     K.spring_constants(s.pairs, obj, mat, s.rest, s.rest_len, geom, ends, obj_const)
-    row = K.aligned_rows(s.n_springs)
+    row = K.spring_rows(s.n_springs)      # no earlier substep: W_I shares are the energies now
     assert row.ctypes.data % 64 == 0
     stretch, angle = np.zeros(s.n_springs), np.zeros(s.n_springs)
     broke = np.zeros(-(-s.n_springs // 8) * 8, np.uint8)
@@ -951,7 +991,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     # shared among more threads (chunks of the springs claimed at run time; more shares
     # than numba threads run one after the other): the same output, bit for bit
     for nth in (2, 3, 7):
-        out = (K.aligned_rows(s.n_springs), np.zeros(s.n_springs), np.zeros(s.n_springs), np.zeros_like(broke))
+        out = (K.spring_rows(s.n_springs), np.zeros(s.n_springs), np.zeros(s.n_springs), np.zeros_like(broke))
         assert K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, obj, obj_const, s.intact, *out, awake, live,
                              nth) == nb
         for x, y in zip(out, (row, stretch, angle, broke)):
@@ -971,6 +1011,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
     assert np.abs(row[acting, 4:7] - torque[acting]).max() < 1e-9 * scale * R
     assert np.all(row[~acting][:, [0, 1, 2, 4, 5, 6]] == 0.0)
     np.testing.assert_allclose(row[on, 3], energy[on], rtol=1e-9, atol=1e-12 * energy[on].max())
+    np.testing.assert_array_equal(row[on, 7], row[on, 3])     # the energy now, and (first step) its share
     assert np.all(row[~on, 3] == 0.0)
     br = cause > 0
     np.testing.assert_allclose(stretch[br], st_ref[br], rtol=1e-9)
@@ -982,6 +1023,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         it = s.intact[:m].copy()
         it[4:8] = 0
         rows = np.full((m + 1, 8), 7.0)
+        rows[:m, 7] = -1.0
         st2, an2 = np.zeros(m), np.zeros(m)
         br2 = np.zeros(-(-m // 8) * 8, np.uint8)
         nb2 = K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends[:m], geom[:m], obj, obj_const, it, rows[:m],
@@ -991,7 +1033,7 @@ def test_spring_pass_and_the_gather_match_a_direct_computation(block):
         assert nb2 == np.count_nonzero(cause[:m][on2])
         np.testing.assert_array_equal(br2[:m], np.where(on2, cause[:m], 0))
         np.testing.assert_array_equal(rows[:m][act2], row[:m][act2])
-        assert np.all(rows[:m][~on2] == 0.0) and np.all(rows[:m, 7] == 0.0)
+        assert np.all(rows[:m][~on2] == 0.0) and np.array_equal(rows[:m][on2, 7], row[:m][on2, 7])
         assert np.all(rows[m] == 7.0)
     # the gather: one element pass on these rows, no gravity, contacts or damping
     n = s.n_elements

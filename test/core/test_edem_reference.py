@@ -80,20 +80,28 @@ def _rows_by_the_scalar_law(pos, vel, quat, omega, ends, geom, obj, obj_const, i
 
 def test_spring_rows4_is_the_scalar_spring_law_bit_for_bit():
     # spring_pass (four springs per lane of _spring_rows4, any tail length) against
-    # laws.spring_row1 spring by spring: the same row bits, the same breaks; the stretch
-    # and angle it records for the breaking ones from the scalar law's |dx|^2 and q_a . q_b
+    # laws.spring_row1 spring by spring (its share of W_I by laws.spring_energy_sample): the same row bits,
+    # the same breaks; the stretch and angle it records for the breaking ones from the
+    # scalar law's |dx|^2 and q_a . q_b. Energies of a last substep: none (-1: a first
+    # step) for some springs, earlier energies for the others
     rng = np.random.default_rng(17)
     st = _spring_state(rng)
     pos, vel, quat, omega, ends, geom, obj, obj_const, intact = st
+    last = np.where(rng.random(len(ends)) < 0.3, -1.0, rng.uniform(0.0, 1e-3, len(ends)))
     for S in (203, 202, 201, 200):        # every tail length S mod 4
         e, g, it = ends[:S].copy(), geom[:S].copy(), intact[:S].copy()
         ref = np.full((S, 8), 7.0)
+        ref[:, 7] = last[:S]
         brk, d2s, figs = np.zeros(S, np.uint8), np.zeros(S), np.zeros((S, 2))
         _rows_by_the_scalar_law(pos, vel, quat, omega, e, g, obj, obj_const, it, ref, brk, d2s, figs)
         assert 0 < np.count_nonzero(brk) < np.count_nonzero(it)
         assert np.count_nonzero(brk & (d2s > g[:, 3])) > 0 and np.count_nonzero(brk & (d2s <= g[:, 3])) > 0
+        on = it != 0
+        assert np.all(ref[on & (last[:S] < 0), 3] == ref[on & (last[:S] < 0), 7])    # a first step: e now
+        assert np.all(ref[on & (last[:S] > 0), 3] != ref[on & (last[:S] > 0), 7])    # the mean differs
         for nth in (1, 3):
-            rows = K.aligned_rows(S)
+            rows = K.spring_rows(S)
+            rows[:, 7] = last[:S]
             stretch, angle = np.zeros(S), np.zeros(S)
             broke = np.zeros(-(-S // 8) * 8, np.uint8)
             nb = K.spring_pass(pos, vel, quat, omega, e, g, obj, obj_const, it, rows, stretch, angle, broke,

@@ -126,9 +126,10 @@ def _bench():
 def test_small_ensemble_judges_variants():
     """5 perturbed runs of the 128-element wall (0.1 s each): the fused sweep (bit-identical
     by design) passes every metric, an impactor 10 % faster fails, and the reference at
-    half dt agrees in every metric except the dust mass (module docstring of the bench:
-    the fracture test samples W_I once per substep, so the larger step overshoots the
-    threshold further: smaller R_max, more dust)."""
+    half dt agrees in every metric except the dust mass (the same fractures, measured, but
+    the dust of one follows the W_I of the substep that detects it, which overshoots the
+    threshold by up to one substep's rise: the larger step, the smaller R_max and the more
+    dust; on wall_ball's 10-run ensembles the dust mass agrees too: docs/sleeping.md)."""
     from destruction_sim.core import scene
 
     b = _bench()

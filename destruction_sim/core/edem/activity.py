@@ -93,9 +93,10 @@ def sleep_speed(break_stretch):
 
 @njit(cache=True)
 def spring_stretch(s, ends, obj, mat, sp_row):
-    """|dx| (m) of spring s from its energy k_p/2 |dx|^2 (sp_row[s, 3], spring_pass)."""
+    """|dx| (m) of spring s from its energy k_p/2 |dx|^2 at its last substep (sp_row[s, 7],
+    spring_pass; negative before the first: 0)."""
     kp = mat[obj[ends[s, 0]], K_P]
-    e = sp_row[s, 3]
+    e = sp_row[s, 7]
     return np.sqrt(2.0 * e / kp) if (kp > 0.0 and e > 0.0) else 0.0
 
 

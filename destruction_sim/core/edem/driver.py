@@ -60,8 +60,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     (DriverSprings), bodies (Bodies), polys (Polygons), lists (DriverLists), events
     (DriverEvents); each field is described below by its name. marks: (C, n) uint8 scratch, all 0 (see nbr_build).
     sp_broke: uint8 scratch of n_springs entries padded with zeros to a multiple of 8.
-    sp_row (S, 8): scratch of spring_pass's output, best 64-byte aligned (aligned_rows; the
-    energy of spring s at its last step is sp_row[s, 3]).
+    sp_row (S, 8): spring_pass's rows, best 64-byte aligned (springs.spring_rows; the
+    energy of spring s at its last step is sp_row[s, 7], its share of W_I sp_row[s, 3]).
     sp_geom (S, 4), sp_ends (S, 2) int32 and obj_const (n_objects, 4) =
     spring_constants(pairs, obj, mat, rest, rest_len) and sp_code (2 S,) int32 =
     spring_codes(sp_idx, sp_sign), made by the caller and kept between calls while
@@ -484,7 +484,7 @@ def _apply_breaks(t, nb, nb_tot, springs, pos, cand, rebuild, ev_b):
                 ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
             ev_b_real[nb_tot, 4] = sp_stretch[s]
             ev_b_real[nb_tot, 5] = sp_angle[s]
-            ev_b_real[nb_tot, 6] = sp_row[s, 3]
+            ev_b_real[nb_tot, 6] = sp_row[s, 7]      # its energy k_p/2 |dx|^2 at the break
             ev_b_real[nb_tot, 7] = 0.0
             nb_tot += 1
     return nb_tot, rebuild, ev_b_int, ev_b_real
@@ -558,7 +558,7 @@ def _remove_fractured(t, frac_buf, active, use, springs, elems, mat, nb_tot, ev_
                     for c in range(3):
                         ev_b_real[nb_tot, 1 + c] = 0.5 * (pos[a, c] + pos[b, c])
                     kp = mat[obj[a], K_P]
-                    es = sp_row[s, 3]
+                    es = max(sp_row[s, 7], 0.0)     # its energy k_p/2 |dx|^2 now
                     ev_b_real[nb_tot, 4] = np.sqrt(2.0 * es / kp) if kp > 0 else 0.0
                     dq = abs(quat[a, 0] * quat[b, 0] + quat[a, 1] * quat[b, 1] + quat[a, 2] * quat[b, 2]
                              + quat[a, 3] * quat[b, 3])

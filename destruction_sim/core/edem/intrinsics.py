@@ -242,8 +242,9 @@ def _gather_rows(typingctx, sp_row, sp_code, q0, q1, fx, fy, fz, tx, ty, tz):
 def _spring_rows4(typingctx, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row, s0, nv):
     """Springs s0 .. s0 + nv - 1 (nv in 1..4), one per lane: spring_pass's formula (see
     there) and its row, written for each of the nv springs: columns 0-2 the force on end
-    a, 3 the energy, 4-6 the torque, 7 zero; all 0 for a spring not intact, force and
-    torque 0 for one that breaks. Returns (break mask: bit k set when spring s0 + k is
+    a, 3 the spring's share of W_I (laws.spring_energy_sample of the energy column 7 held
+    and the energy now), 4-6 the torque, 7 the energy now; all 0 for a spring not intact,
+    force and torque 0 for one that breaks. Returns (break mask: bit k set when spring s0 + k is
     intact and |dx|^2 > geom[s, 3] or the aligned q_a . q_b < obj_const[o, 2], o = obj[a]),
     (|dx|^2 per lane), (q_a . q_b, sign-aligned, per lane)). Each element row is read
     once per lane and the four rows transposed to one vector per component, so the
@@ -324,8 +325,16 @@ def _spring_rows4(typingctx, pos, vel, quat, omega, ends, geom, obj, obj_const, 
         brk = b.and_(ok, b.or_(b.fcmp_ordered(">", d2, lim2), b.fcmp_ordered("<", dot, cos_half)))
         live = b.and_(ok, b.not_(brk))
         fx, fy, fz, tx, ty, tz = (b.select(live, v, zero) for v in (fx, fy, fz, tx, ty, tz))
-        out0 = _transpose4(b, [fx, fy, fz, b.select(ok, e, zero)], 4)
-        out1 = _transpose4(b, [tx, ty, tz, zero], 4)
+        # the share of W_I: sqrt(e_last e) from the energy of the last substep (column 7;
+        # negative: none, then e), as laws.spring_energy_sample (sqrt rounds correctly in both)
+        e_last = ir.Constant(_V4, ir.Undefined)
+        for k in range(4):
+            p7 = b.gep(b.bitcast(b.gep(_row_ptr(b, arow, sp[k]), [_c64(1)]), _D.as_pointer()), [_c64(3)])
+            e_last = b.insert_element(e_last, b.load(p7), _c32(k))
+        vsqrt = cgutils.get_or_insert_function(b.module, ir.FunctionType(_V4, [_V4]), "llvm.sqrt.v4f64")
+        share = b.select(b.fcmp_ordered("<", e_last, zero), e, b.call(vsqrt, [b.fmul(e_last, e)]))
+        out0 = _transpose4(b, [fx, fy, fz, b.select(ok, share, zero)], 4)
+        out1 = _transpose4(b, [tx, ty, tz, b.select(ok, e, zero)], 4)
         for k in range(4):
             with b.if_then(b.icmp_signed("<", _c64(k), nvalid), likely=True):
                 rp = _row_ptr(b, arow, sp[k])

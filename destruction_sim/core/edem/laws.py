@@ -7,6 +7,7 @@ each, and the reference the vector code (intrinsics.py) is tested against bit fo
   ``gather_rows1`` (vector twin ``intrinsics._gather_rows``);
 - contact, normal spring and dashpot, tangential dashpot (Sect. 3.1.2):
   ``_contact_general``; the pair constants of two materials: ``_mix``;
+- the energy a spring gives W_I (eq. 3) at a substep: ``spring_energy_sample``;
 - the fracture law, eq. (4): ``fracture_radius``, the ``@njit`` twin of
   ``core.laws.bond_r_max`` on the specific energy W_I / m (tested equal to it);
 - the integration step (semi-implicit Euler, Sect. 4.1): ``_integrate1`` and its
@@ -138,12 +139,32 @@ def _cross_fma(ax, ay, az, bx, by, bz):
     return fma(ay, bz, -(az * by)), fma(az, bx, -(ax * bz)), fma(ax, by, -(ay * bx))
 
 
+@njit(cache=True, inline="always")
+def spring_energy_sample(e_prev, e_now):
+    """A spring's share of W_I (eq. 3) at a substep (J): sqrt(e_prev e_now), the geometric
+    mean of its energy k_p/2 |dx|^2 now (e_now) and at the substep before (e_prev; < 0 when
+    there is none: then e_now).
+
+    Why not e_now alone: for linear springs semi-implicit Euler conserves
+    1/2 v^T M v + 1/2 x_(n-1)^T K x_n, not 1/2 x_n^T K x_n. Sampled at x_n, the energy of a
+    mode of frequency w peaks at 1 / (1 - (w dt / 2)^2) times the energy it holds (+16 % for
+    the top mode of the paper's wall at its dt), so the fracture test R_max < r (eq. 4) fired
+    more often the larger the step: wall_ball's fractured elements 24 / 32 / 43 at 0.5 / 1 /
+    1.5 x its dt (10-run ensembles, docs/sleeping.md). k_p/2 |dx_(n-1)| |dx_n| is the spring's
+    share of the conserved energy (up to the angle between dx_(n-1) and dx_n); with it the
+    same ensembles give 20 / 22 / 26 and the scene's step passes its half-step check."""
+    if e_prev < 0.0:
+        return e_now
+    return np.sqrt(e_prev * e_now)
+
+
 @njit(cache=True)
 def spring_row1(s, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_row):
     """The pore-spring law of spring s = (a, b) = ends[s] (Sect. 3.1.2, eq. 3), its scalar
     reference: writes the spring's row sp_row[s] (columns 0-2 the force on end a, N;
-    3 the energy k_p/2 |dx|^2, J; 4-6 the torque on each end, N m; 7 zero) and returns
-    (breaks, |dx|^2, q_a . q_b sign-aligned). intrinsics._spring_rows4 computes the same
+    3 its share of W_I, spring_energy_sample of the energy column 7 held (the last
+    substep's) and the energy now, J; 4-6 the torque on each end, N m; 7 the energy
+    k_p/2 |dx|^2 now, J) and returns (breaks, |dx|^2, q_a . q_b sign-aligned). intrinsics._spring_rows4 computes the same
     for four springs at once, bit for bit (test/core/test_edem_reference.py).
 
     Co-rotation: dx = (x_b - x_a) - R_m d0, d0 = geom[s, 0:3] the rest offset in the
@@ -186,14 +207,15 @@ def spring_row1(s, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp
     brk = ok and (d2 > lim2 or dot < cos_half)
     if not (ok and not brk):
         fx, fy, fz, tx, ty, tz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    share = spring_energy_sample(sp_row[s, 7], e)
     sp_row[s, 0] = fx
     sp_row[s, 1] = fy
     sp_row[s, 2] = fz
-    sp_row[s, 3] = e if ok else 0.0
+    sp_row[s, 3] = share if ok else 0.0
     sp_row[s, 4] = tx
     sp_row[s, 5] = ty
     sp_row[s, 6] = tz
-    sp_row[s, 7] = 0.0
+    sp_row[s, 7] = e if ok else 0.0
     return brk, d2, dot
 
 

@@ -87,11 +87,13 @@ def spring_pass(pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp_ro
     Break: |dx| > break_strain * rest length (cause 1) or relative rotation angle
     2 acos|q_a . q_b| > break_angle (cause 2).
     Output, the spring's row sp_row[s] (S, 8), one 64-byte line when the array is 64-byte
-    aligned: columns 0-2 the force on end a (N; end b gets its negative), 3 the energy
-    k_p/2 |dx|^2 (J), 4-6 the torque (N m), the same on both ends: (mid - x_a) x F =
-    (mid - x_b) x (-F); column 7 is 0. The energy is written for every spring
-    intact at the start of the step, including those that break now, and 0 for the
-    others; force and torque are 0 for a spring not intact or breaking now.
+    aligned: columns 0-2 the force on end a (N; end b gets its negative), 3 its share of
+    W_I (J): laws.spring_energy_sample of its energy k_p/2 |dx|^2 now and the one column 7
+    held on entry (the last substep's; negative: none, as springs.spring_rows allocates),
+    4-6 the torque (N m), the same on both ends: (mid - x_a) x F = (mid - x_b) x (-F);
+    7 the energy k_p/2 |dx|^2 now. The energies are written for every spring intact at
+    the start of the step, including those that break now, and 0 for the others; force
+    and torque are 0 for a spring not intact or breaking now.
     The element pass gathers each of an element's rows (spring_codes), so the writes
     here are contiguous (scattered writes to the b ends' CSR slots each wait for their
     cache line once the slots no longer fit a cache).

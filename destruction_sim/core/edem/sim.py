@@ -997,14 +997,18 @@ class EdemSim:
 
     # ------------------------------------------------------------ diagnostics
     def fracture_energy(self) -> np.ndarray:
-        """W_I (J) of eq. (3) for every element on the current state (intact springs)."""
+        """W_I (J) of eq. (3) for every element on the current state (intact springs): the sum
+        of k_p/2 |dx|^2 at this instant. (The fracture test sums each spring's two-sample
+        energy, laws.spring_energy_sample.) Its own rows: the run's are not touched."""
         s = self.state
         sc = self._ensure_scratch()
         geom, ends, obj_const = self._spring_tables(sc)[:3]
+        rows = K.spring_rows(s.n_springs)
         K.spring_pass(s.pos, s.vel, s.quat, s.omega, ends, geom, s.object_id, obj_const, s.intact.copy(),
-                      sc.sp_row, sc.sp_stretch, sc.sp_angle, sc.sp_broke, np.ones(s.n_elements, np.uint8),
-                      (np.zeros(0, np.int64), np.zeros(0, np.int64)), numba.get_num_threads())
-        energy = sc.sp_row[:, 3]
+                      rows, np.zeros(s.n_springs), np.zeros(s.n_springs), np.zeros_like(sc.sp_broke),
+                      np.ones(s.n_elements, np.uint8), (np.zeros(0, np.int64), np.zeros(0, np.int64)),
+                      numba.get_num_threads())
+        energy = rows[:, 7]
         w = np.zeros(s.n_elements)
         on = s.intact.astype(bool)
         np.add.at(w, s.pairs[on, 0], energy[on])

@@ -71,3 +71,13 @@ def aligned_rows(n_rows, width=8, align=64):
     buf = np.zeros(n_rows * width + pad)
     off = (-buf.ctypes.data % align) // 8
     return buf[off:off + n_rows * width].reshape(n_rows, width)
+
+
+
+def spring_rows(n_springs):
+    """spring_pass's rows for ``n_springs`` springs: aligned_rows with column 7 (the energy
+    of the last substep) at -1, "no sample yet", so that a spring's first W_I share is its
+    energy then (laws.spring_energy_sample)."""
+    rows = aligned_rows(n_springs)
+    rows[:, 7] = -1.0
+    return rows

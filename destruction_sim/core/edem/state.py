@@ -63,7 +63,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .springs import aligned_rows
+from .springs import spring_rows
 
 
 def _z(shape, dtype=np.float64):
@@ -193,7 +193,7 @@ class EdemScratch:
         n, S = s.n_elements, s.n_springs
         return cls(
             n=n, S=S, state=s, pos_o=np.empty((n, 3)), vel_o=np.empty((n, 3)), quat_o=np.empty((n, 4)),
-            omega_o=np.empty((n, 3)), sp_row=aligned_rows(S), sp_stretch=_z(S), sp_angle=_z(S),
+            omega_o=np.empty((n, 3)), sp_row=spring_rows(S), sp_stretch=_z(S), sp_angle=_z(S),
             sp_broke=_z(-(-S // 8) * 8, np.uint8), w_buf=_z(n), frac_buf=_z(n, np.uint8),
             marks=_z((threads, n), np.uint8), lists_i=_z(6, np.int64), lists_f=_z(12), counts=_z(n, np.int64),
             nbr_idx=_z(17 * n + 1, np.int64), pos_ref=_z((n, 3)), disp2=_z(n), use=_z(n, np.uint8),
