@@ -147,8 +147,8 @@ def spring_energy_sample(e_prev, e_now):
 
     Why not e_now alone: for linear springs semi-implicit Euler conserves
     1/2 v^T M v + 1/2 x_(n-1)^T K x_n, not 1/2 x_n^T K x_n. Sampled at x_n, the energy of a
-    mode of frequency w peaks at 1 / (1 - (w dt / 2)^2) times the energy it holds (+16 % for
-    the top mode of the paper's wall at its dt), so the fracture test R_max < r (eq. 4) fired
+    mode of frequency w peaks at 1 / (1 - (w dt / 2)^2) times the energy it holds (about
+    +16 % for the top mode of the paper's wall at its dt), so the fracture test R_max < r (eq. 4) fired
     more often the larger the step: wall_ball's fractured elements 24 / 32 / 43 at 0.5 / 1 /
     1.5 x its dt (10-run ensembles, docs/sleeping.md). k_p/2 |dx_(n-1)| |dx_n| is the spring's
     share of the conserved energy (up to the angle between dx_(n-1) and dx_n); with it the
@@ -164,8 +164,9 @@ def spring_row1(s, pos, vel, quat, omega, ends, geom, obj, obj_const, intact, sp
     reference: writes the spring's row sp_row[s] (columns 0-2 the force on end a, N;
     3 its share of W_I, spring_energy_sample of the energy column 7 held (the last
     substep's) and the energy now, J; 4-6 the torque on each end, N m; 7 the energy
-    k_p/2 |dx|^2 now, J) and returns (breaks, |dx|^2, q_a . q_b sign-aligned). intrinsics._spring_rows4 computes the same
-    for four springs at once, bit for bit (test/core/test_edem_reference.py).
+    k_p/2 |dx|^2 now, J) and returns (breaks, |dx|^2, q_a . q_b sign-aligned).
+    intrinsics._spring_rows4 computes the same for four springs at once, bit for bit
+    (test/core/test_edem_reference.py).
 
     Co-rotation: dx = (x_b - x_a) - R_m d0, d0 = geom[s, 0:3] the rest offset in the
     pair's mean frame at creation, R_m the rotation of q_m = q_a + q_b (q_b sign-aligned

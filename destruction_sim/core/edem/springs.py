@@ -73,7 +73,6 @@ def aligned_rows(n_rows, width=8, align=64):
     return buf[off:off + n_rows * width].reshape(n_rows, width)
 
 
-
 def spring_rows(n_springs):
     """spring_pass's rows for ``n_springs`` springs: aligned_rows with column 7 (the energy
     of the last substep) at -1, "no sample yet", so that a spring's first W_I share is its
