@@ -421,9 +421,9 @@ def test_co_rotated_springs_let_a_body_rotate_rigidly(block):
     assert np.cos(ang) == pytest.approx(0.0, abs=0.02)  # really turned by 90 degrees
 
 
-def _pair(mat, dt=1 / 30000):
+def _pair(mat, dt=1 / 30000, **kw):
     pr = PackResult(np.array([[0.0, 0, 0], [2 * R, 0, 0]]), np.array([[0, 1]]), R)
-    sim = EdemSim(dt=dt, gravity=(0, 0, 0))
+    sim = EdemSim(dt=dt, gravity=(0, 0, 0), **kw)
     sim.add_edem_object("pair", Sphere([R, 0, 0], 3 * R), pr, mat)
     return sim
 
@@ -459,9 +459,7 @@ def test_rotation_break_event():
 def _pair_history(mat, frames, v=1.5, dt=1 / 30000, **kw):
     """The pair pulled apart at +-v, one substep per frame: (sim, events, spring 0's W_I
     share sp_row[0, 3] and energy sp_row[0, 7] after each substep)."""
-    pr = PackResult(np.array([[0.0, 0, 0], [2 * R, 0, 0]]), np.array([[0, 1]]), R)
-    sim = EdemSim(dt=dt, frame_rate=1.0 / dt, gravity=(0, 0, 0), **kw)
-    sim.add_edem_object("pair", Sphere([R, 0, 0], 3 * R), pr, mat)
+    sim = _pair(mat, dt, frame_rate=1.0 / dt, **kw)
     sim.state.vel[0] = [-v, 0, 0]
     sim.state.vel[1] = [v, 0, 0]
     evs, share, energy = [], [], []
