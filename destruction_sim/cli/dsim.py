@@ -156,7 +156,8 @@ def _add_nodes(launcher, args, paths, run, graph, where, topics):
         "-p", f"mode:={mode}", "-p", f"frames:={frames}",
         "-p", "consumers:=[" + ",".join(f"'{c}'" for c in consumers) + "]",
         "-p", f"report_file:={reports / 'edem_node.json'}", "-p", "progress:=true",
-        "-p", f"publish_velocities:={str(args.element_velocities).lower()}"],
+        "-p", f"publish_velocities:={str(args.element_velocities).lower()}",
+        "-p", f"wait_for_subscribers:={args.wait_for_subscribers}"],
         stdout_pipe=True, netns=where("edem_node"))
     return edem
 
@@ -264,6 +265,8 @@ def cmd_run(args) -> int:
     frame_rate = float(getattr(cfg, "frame_rate", FRAME_RATE_DEFAULT))
     if not args.slow_motion > 0:
         raise CliError(f"--slow-motion {args.slow_motion}: must be > 0 (1 = the simulated speed)")
+    if not 0 <= args.wait_for_subscribers <= 1000:
+        raise CliError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be 0 .. 1000 (subscriptions)")
     if args.duration is not None:
         frames = max(1, int(round(args.duration * frame_rate)))
     else:
@@ -430,6 +433,10 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--element-velocities", action="store_true",
                    help="fill /edem/element_states' velocity arrays (edem_node publish_velocities; empty "
                         "by default: +2.7 MB per simulated second of a wall_ball bag)")
+    r.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                   help="frame 0 waits until N subscriptions to /edem/element_fractures from programs "
+                        "outside the run have matched (edem_node wait_for_subscribers: start your "
+                        "subscribers first; at most startup_timeout_s, 60 s, then the run fails)")
     r.add_argument("--multi-host", action="append", default=[], metavar="NODE",
                    help="run NODE in its own network namespace joined by a veth pair (a second host on "
                         "this machine; needs root); opens discovery to the subnet")

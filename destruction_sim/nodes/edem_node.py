@@ -21,7 +21,8 @@ the node waits for the final acks, writes ``report_file`` and exits 0.
 consumer that falls behind drops state frames (best effort), never events.
 In both modes frame 0 also waits until the event publishers matched the subscriptions
 discovery shows, and, with ``/bag_recorder`` among ``consumers``, until the recorder has
-subscribed to the event topics (``_events_matched``).
+subscribed to the event topics and ``wait_for_subscribers`` programs outside the run to
+the fractures (``_events_matched``).
 
 Scene: the node's parameters other than those declared below are the scene (ROS params
 file keyed ``edem_node``, e.g. ``config/wall_ball.yaml``); or ``scene`` names a built-in
@@ -58,7 +59,7 @@ from destruction_sim.core.params import ConfigError, flatten
 from destruction_sim.core.scene_files import resolve_scene
 from destruction_sim.messages import conversions as cv
 from .lifecycle import run_node, write_report
-from .lockstep import Lockstep, matching_view, topics_without
+from .lockstep import Lockstep, matching_view, subscribers_outside, topics_without
 from .params import ParameterError, declare, overrides
 from .repeated_impact import PARAMS as REPEATED_IMPACT_PARAMS
 from .repeated_impact import RepeatedImpact
@@ -67,7 +68,7 @@ from .qos import MAX_LOCKSTEP_WINDOW, MODES, qos_for
 NODE_PARAMS = ("scene", "mode", "frames", "consumers", "join_wait_s", "lockstep_window", "startup_timeout_s",
                "ack_timeout_s", "report_file", "progress", "impactor", "impactor_radius",
                "impactor_mass", "spawn_rate_limit_hz", "max_impactor_speed", "max_impactor_spin",
-               "publish_velocities", "use_sim_time") + REPEATED_IMPACT_PARAMS
+               "publish_velocities", "wait_for_subscribers", "use_sim_time") + REPEATED_IMPACT_PARAMS
 
 
 # frame 0 waits until discovery has had DISCOVERY_MIN_S to find the programs already subscribed
@@ -117,6 +118,12 @@ class EdemNode(Node):
                               1, MAX_LOCKSTEP_WINDOW, unit="frames")
         self.startup_timeout = declare(self, "startup_timeout_s", 60.0,
                                        "how long to wait for consumers to say READY", 0.1, 3600.0, unit="s")
+        # discovery of a program already running can take longer than DISCOVERY_MIN_S on a loaded
+        # machine (a CI run lost a subscriber's first events): one that must not miss any says so
+        self.wait_for_subscribers = declare(
+            self, "wait_for_subscribers", 0, "frame 0 waits until this many subscriptions to "
+            "/edem/element_fractures from nodes outside consumers have matched (a program of yours "
+            "that must get every event); at most startup_timeout_s, then an error", 0, 1000, unit="subscriptions")
         self.ack_timeout = declare(self, "ack_timeout_s", 120.0,
                                    "how long to wait for a consumer's ack before giving up", 0.1, 3600.0, unit="s")
         self.report_file = declare(self, "report_file", "", "write a JSON report here at exit (empty: none)",
@@ -344,8 +351,9 @@ class EdemNode(Node):
         subscribed to the event topics, and the event publishers matched every subscription
         discovery shows, unchanged for EVENT_MATCH_SETTLE_S. Other subscribers are waited
         for at most EVENT_MATCH_LIMIT_S after the consumers were ready (then a warning), the
-        recorder up to startup_timeout_s (then an error: a bag without the events is not a
-        record of the run)."""
+        recorder and the ``wait_for_subscribers`` outside subscriptions to the fractures up to
+        startup_timeout_s (then an error: a bag without the events is not a record of the run,
+        and a program that asked for every event would silently miss some)."""
         pubs = {"/edem/spring_breaks": self.pub_breaks, "/edem/element_fractures": self.pub_frac}
         view = matching_view(self, pubs)
         # the recorder subscribes to a topic only once it has seen its publisher (to take its
@@ -359,6 +367,19 @@ class EdemNode(Node):
         if unrecorded and now - self.t_ready > self.startup_timeout:
             raise RuntimeError(f"{RECORDER} has not subscribed to {', '.join(unrecorded)} "
                                f"{self.startup_timeout:g} s after the other consumers were ready")
+        if self.wait_for_subscribers:
+            mine = [self.get_fully_qualified_name(), *self.lockstep.consumers, *self.consumers]
+            have = subscribers_outside(self, self.pub_frac, mine)
+            if have < self.wait_for_subscribers:
+                if now - self.t_ready > self.startup_timeout:
+                    raise RuntimeError(f"wait_for_subscribers: {self.wait_for_subscribers} subscriptions to "
+                                       f"/edem/element_fractures asked for, {have} matched "
+                                       f"{self.startup_timeout:g} s after the consumers were ready")
+                if now - self._told_waiting > 5.0:
+                    self._told_waiting = now
+                    self.get_logger().info(f"waiting for {self.wait_for_subscribers} subscriptions to "
+                                           f"/edem/element_fractures (wait_for_subscribers; {have} matched)")
+                return False
         if not settled and not unrecorded and now - self.t_ready > EVENT_MATCH_LIMIT_S:
             self.get_logger().warning(f"event topics not matched by every subscription {EVENT_MATCH_LIMIT_S:g} s "
                                       f"after the consumers were ready ({view}); frame 0 goes out anyway")

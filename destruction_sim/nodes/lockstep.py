@@ -515,6 +515,17 @@ def matching_view(node: Node, publishers: dict) -> dict[str, tuple[int, int]]:
     return view
 
 
+def subscribers_outside(node: Node, pub, names) -> int:
+    """Subscriptions to ``pub``'s topic (rclpy publisher of ``node``) that it has matched, of
+    nodes whose fully qualified name is not in ``names``: discovery's count of the others,
+    less any the publisher has not matched yet (its count is of all it matched)."""
+    subs = [f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+            for i in node.get_subscriptions_info_by_topic(pub.topic_name)
+            if qos_compatible(pub.qos_profile, i.qos_profile)]
+    others = sum(1 for s in subs if s not in names)
+    return max(0, min(others, pub.get_subscription_count() - (len(subs) - others)))
+
+
 def topics_without(node: Node, publishers: dict, subscriber: str) -> list[str]:
     """Names of ``publishers`` {name: rclpy publisher} on whose topic discovery shows no
     subscription of node ``subscriber`` (fully qualified, e.g. ``/bag_recorder``)."""

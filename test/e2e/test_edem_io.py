@@ -55,3 +55,18 @@ def test_named_scene_takes_the_nodes_own_overrides(ros_domain, tmp_path):
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     assert json.loads(report.read_text())["elements"] == 300 + 1        # the wall and the ball
+
+
+def test_waiting_for_subscribers_that_never_come_is_an_error(ros_domain, tmp_path):
+    """-p wait_for_subscribers:=1 with nothing subscribed to the fractures: frame 0 never goes
+    out, and after startup_timeout_s the node fails saying what it waited for."""
+    edem = ROOT / "install" / "destruction_sim" / "lib" / "destruction_sim" / "edem_node"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    res = subprocess.run(netns_cmd([str(edem), "--ros-args", "--params-file", str(HERE / "small_wall.yaml"),
+                                    "-p", "mode:=realtime", "-p", "frames:=3", "-p", "wait_for_subscribers:=1",
+                                    "-p", "startup_timeout_s:=2.0", "-p", "progress:=true"]),
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0, res.stdout[-2000:]
+    assert ("wait_for_subscribers: 1 subscriptions to /edem/element_fractures asked for, 0 matched"
+            in res.stderr), res.stderr[-3000:]
+    assert "PROGRESS" not in res.stdout        # no frame went out

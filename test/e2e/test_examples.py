@@ -157,14 +157,15 @@ def test_subscribers_against_dsim_play(examples, ros_domain, tmp_path):
 
 
 def test_subscribers_against_a_live_graph(examples, ros_domain, tmp_path):
-    # the ball starts 2 m further back, so the first events come ~6 frames in: edem_node does not
-    # wait for subscribers outside the lockstep, whose discovery can take longer than frame 1
+    # --wait-for-subscribers 2: frame 0 waits for both listeners (a CI run without it started
+    # before discovery showed them and they got no event); the ball starts 2 m further back, so
+    # the first events come ~6 frames in, after the run is under way
     scene = tmp_path / "late_ball.yaml"
     scene.write_text((HERE / "small_wall_ball.yaml").read_text().replace("center: [0.0, -0.15, 0.2]",
                                                                          "center: [0.0, -2.15, 0.2]"))
     assert "-2.15" in scene.read_text()
     body = (f'"{sys.executable}" -m destruction_sim.cli.dsim run "{scene}" --frames 20 '
-            f'--no-render --out "{tmp_path}/run" > "{tmp_path}/run.txt" 2>&1; echo "RUN_RC=$?"')
+            f'--wait-for-subscribers 2 --no-render --out "{tmp_path}/run" > "{tmp_path}/run.txt" 2>&1; echo "RUN_RC=$?"')
     res = run_in_netns(subscribers_script(examples, tmp_path, body), timeout=400,
                        env={"ROS_DOMAIN_ID": str(ros_domain)})
     assert "RUN_RC=0" in res.stdout, res.stdout + (tmp_path / "run.txt").read_text()[-3000:]

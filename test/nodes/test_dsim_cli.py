@@ -88,8 +88,11 @@ def test_play_options_reach_the_player():
     assert dsim.parser().parse_args(["play", "b"]).wait_for_match is True
 
 
-@pytest.mark.parametrize("flag, value", [([], "false"), (["--element-velocities"], "true")])
-def test_element_velocities_flag_reaches_edem_node(tmp_path, flag, value):
+@pytest.mark.parametrize("flag, param", [([], "publish_velocities:=false"),
+                                         (["--element-velocities"], "publish_velocities:=true"),
+                                         ([], "wait_for_subscribers:=0"),
+                                         (["--wait-for-subscribers", "2"], "wait_for_subscribers:=2")])
+def test_run_flags_reach_edem_node(tmp_path, flag, param):
     class Launcher:                                 # records the command lines, starts nothing
         def __init__(self):
             self.cmds = {}
@@ -102,4 +105,9 @@ def test_element_velocities_flag_reaches_edem_node(tmp_path, flag, value):
     la = Launcher()
     dsim._add_nodes(la, args, (tmp_path / "s.yaml", tmp_path, tmp_path), ("offline", 3, 60.0),
                     (["debris_node"], ["/debris_node"]), lambda n: None, ["/edem/element_states"])
-    assert f"publish_velocities:={value}" in la.cmds["edem_node"]
+    assert param in la.cmds["edem_node"]
+
+
+def test_wait_for_subscribers_must_be_a_count(capsys):
+    assert dsim.main(["run", "--wait-for-subscribers", "-1"]) == 2
+    assert "--wait-for-subscribers -1: must be 0 .. 1000" in capsys.readouterr().err
