@@ -288,8 +288,9 @@ def benchmarks_page(res: dict) -> str:
     if m["load_1min_at_start"] > 0.5 * m["cores"]:
         L += [f"The machine was busy with other work (load {m['load_1min_at_start']:.1f} on {m['cores']} cores at "
               "the start): these figures are slower, and noisier, than an idle machine's.", ""]
-    L += ["A frame is 1/60 s simulated (500 EDEM substeps for wall_ball). The node graph and the benchmarks' "
-          "in-process loop run the same coupling (`core.coupling`).", "",
+    sub = next((r["substeps_per_frame"] for r in res["sections"].get("table1", {}).get("a", [])), None)
+    L += [f"A frame is 1/60 s simulated{f' ({sub} EDEM substeps for wall_ball)' if sub else ''}. The node graph "
+          "and the benchmarks' in-process loop run the same coupling (`core.coupling`).", "",
           "## Headline figures", "", "| what | figure | target |", "|---|---|---|"]
     L += [f"| {a} | {b} | {c} |" for a, b, c in headline(res)]
     detail = markdown(res).split("\n")
