@@ -96,6 +96,8 @@ class RenderParams:
     dust_depth_tol: float = 0.02        # relative depth difference that counts as an edge
     dust_skip_empty: bool = True        # jump over empty bricks (exact: the samples are the same)
     dust_brick: int = 4                 # density cells per brick edge of the occupancy grid
+    dust_light_clip: bool = True        # light march only for the cells near the occupied box, stopped
+                                        # past it (exact: the view march reads no other cell, it adds 0 there)
     dust_scissor: bool = True           # march and upsample only over the occupied box's projection (exact)
     detail_strength: float = 0.6        # 0: detail field ignored
     noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
@@ -119,7 +121,8 @@ class RenderParams:
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
-                    dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0)
+                    dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0,
+                    dust_light_clip=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -1084,6 +1087,7 @@ class Renderer:
         h = float(dust.cell_size)
         box = (origin + h * np.array([r[0] for r in rng_]), origin + h * np.array([r[1] for r in rng_]))
         self._dust_frame = (origin, h, dims, len(layers), w, box)
+        self._dust_box_cells = tuple(np.array([r[i] for r in rng_], float) for i in (0, 1))
         occ = brick_occupancy(occ, max(1, int(self.params.dust_brick)))
         t = self._dust_tex.get("occ")
         if t is None or t.size != occ.shape[::-1]:
@@ -1107,7 +1111,8 @@ class Renderer:
         self._dust_tex["density"].use(0)
         cs["u_density"].value = 0
         self._dust_tex["light"].bind_to_image(0, read=False, write=True)
-        cs["u_dims"].value = lt.size
+        base, end = self._light_cells(lt.size, down)
+        cs["u_base"].value, cs["u_dims"].value = base, end
         cs["u_down"].value = down
         cs["u_light_dir"].value = tuple(self._light_dir())
         cs["u_sigma_cell"].value = self.params.dust_extinction * h
@@ -1118,8 +1123,21 @@ class Renderer:
         cs["u_brick"].value = brick
         # exact only when an empty brick lies beyond the light texels a dusty sample reads
         cs["u_skip"].value = int(bool(self.params.dust_skip_empty) and brick > 1 + down)
-        cs.run(*[-(-d // 4) for d in lt.size])
+        cs["u_box_lo"].value, cs["u_box_hi"].value = (tuple(b) for b in self._dust_box_cells)
+        cs["u_clip"].value = int(bool(self.params.dust_light_clip))
+        cs.run(*[-(-(e - b) // 4) for b, e in zip(base, end)])
         self.ctx.memory_barrier()
+
+    def _light_cells(self, size, down):
+        """(first, end) light cells (x y z) to compute: all of them, or with ``dust_light_clip`` those
+        a trilinear read of the view march can touch: it reads the light only where the density
+        is > 0, inside the occupied box (widened by a cell), so the other cells are never seen."""
+        if not self.params.dust_light_clip:
+            return (0, 0, 0), tuple(size)
+        lo, hi = self._dust_box_cells
+        first = np.maximum(np.floor(lo / down - 0.5), 0).astype(int)
+        end = np.minimum(np.floor(hi / down - 0.5) + 2, size).astype(int)
+        return tuple(int(v) for v in first), tuple(int(v) for v in end)
 
     @staticmethod
     def box_pixels(vp, lo, hi, width, height, margin=0):

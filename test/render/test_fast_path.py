@@ -229,7 +229,7 @@ def test_light_skip_changes_no_texel_the_march_reads(ctx, scene):
     inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
     light = []
     for skip in (False, True):
-        _, r = render_with(ctx, g, sp, RenderParams(dust_skip_empty=skip), 320, 180, inp)
+        _, r = render_with(ctx, g, sp, RenderParams(dust_skip_empty=skip, dust_light_clip=False), 320, 180, inp)
         lt = r._dust_tex["light"]
         light.append(np.frombuffer(lt.read(), np.float32).reshape(lt.size[::-1]).copy())
     rho = inp["dust"].density_xfast() > 0                       # (z, y, x)
@@ -331,3 +331,22 @@ def test_cached_vertices_draw_what_eq8_in_the_shader_draws(ctx, scene, tmp_path)
     a, _ = render_with(ctx, g, sp, RenderParams(cache_vertices=True), 320, 180, inp)
     b, _ = render_with(ctx, g, sp, RenderParams(cache_vertices=False), 320, 180, inp)
     assert np.array_equal(a, b)
+
+
+def test_light_clip_gives_the_same_image_over_fewer_cells(ctx, scene):
+    """The light march over the cells near the occupied box only, stopped past it: the same
+    pixels as the march of every cell to the grid's edge."""
+    g, sp = scene
+    inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
+    imgs, cells = [], []
+    for clip in (False, True):
+        prm = RenderParams(dust_light_clip=clip, dust_resolution_scale=1)
+        img, r = render_with(ctx, g, sp, prm, 320, 180, inp)
+        imgs.append(img)
+        first, end = r._light_cells(r._dust_tex["light"].size, prm.dust_light_downsample)
+        cells.append(np.prod(np.subtract(end, first)))
+    assert np.array_equal(imgs[0], imgs[1])
+    assert cells[0] == 16 ** 3 and 0 < cells[1] < cells[0] / 8
+    no_dust, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": None})
+    assert (np.abs(imgs[1].astype(int) - no_dust).max(axis=2) > 3).sum() > 50   # there is dust to see
+
