@@ -48,10 +48,14 @@ TRI_KIND_WIDTH = 2048
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 
 
-def _shader(name: str) -> str:
+def _shader(name: str, defines=()) -> str:
+    """A shader's source with eq8.glsl included and ``#define NAME`` lines after its #version."""
     src = (SHADER_DIR / name).read_text()
     if "//#include eq8.glsl" in src:
         src = src.replace("//#include eq8.glsl", (SHADER_DIR / "eq8.glsl").read_text())
+    if defines:
+        head, rest = src.split("\n", 1)
+        src = head + "\n" + "".join(f"#define {d}\n" for d in defines) + rest
     return src
 
 
@@ -109,6 +113,8 @@ class RenderParams:
     vertex_tolerance_px: float = 0.25   # ... by more than this many pixels
     sort_front_to_back: bool = True     # draw the cells nearest first (by rest centre; early depth test)
     floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
+    split_interior: bool = True         # interior (fracture) triangles drawn after the others, tinted by a
+                                        # uniform: no per-fragment lookup of its kind (llvmpipe: ~1/4 of the cells' draw)
     floor_cache: bool = True            # the floor's shaded colour kept while the camera stays (exact)
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
@@ -122,7 +128,7 @@ class RenderParams:
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
                     dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0,
-                    dust_light_clip=False)
+                    dust_light_clip=False, split_interior=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -403,6 +409,10 @@ class Renderer:
         self.fbo = ctx.framebuffer(color_attachments=[self.color_tex], depth_attachment=self.depth_tex)
         self.fbo_dust = ctx.framebuffer(color_attachments=[self.color_tex])
         self.prog_mesh = ctx.program(vertex_shader=_shader("mesh.vert"), fragment_shader=_shader("lit.frag"))
+        # the cells with each triangle's kind looked up per fragment (split_interior off)
+        kind = _shader("lit.frag", ["TRI_KIND"])
+        self.prog_mesh_kind = ctx.program(vertex_shader=_shader("mesh.vert"), fragment_shader=kind)
+        self.prog_cached_kind = ctx.program(vertex_shader=_shader("mesh_cached.vert"), fragment_shader=kind)
         self.prog_debris = ctx.program(vertex_shader=_shader("debris.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_cached = ctx.program(vertex_shader=_shader("mesh_cached.vert"), fragment_shader=_shader("lit.frag"))
         self.prog_proxy = ctx.program(vertex_shader=_shader("debris_proxy.vert"), fragment_shader=_shader("lit.frag"))
@@ -562,15 +572,17 @@ class Renderer:
         fmt = "4u4 i4 3f4 3f4 3f4 3f4 3f4"
         names = ["in_elems", "in_owner_slot", "in_rel0", "in_rel1", "in_rel2", "in_rel3", "in_color"]
         self._mesh_ibo = ctx.buffer(tris.tobytes())
-        self._mesh_vao = ctx.vertex_array(self.prog_mesh, [(self._vbo, fmt, *names)], index_buffer=self._mesh_ibo,
-                                          index_element_size=4)
+        self._mesh_vao, self._mesh_vao_kind = (
+            ctx.vertex_array(prog, [(self._vbo, fmt, *names)], index_buffer=self._mesh_ibo, index_element_size=4)
+            for prog in (self.prog_mesh, self.prog_mesh_kind))
         self.n_drawn_triangles = len(tris)
         self._fb_vao = ctx.vertex_array(self.prog_feedback, [(self._vbo, "4u4 i4 3f4 3f4 3f4 3f4 12x", *names[:6])])
         self._n, self._nv = n, nv
         self._vcache = VertexCache(self)
-        self._cached_vao = ctx.vertex_array(self.prog_cached, [(self._vcache.buffer, "4f4", "in_pos"),
-                                                               (self._vbo, "68x 3f4", "in_color")],
-                                            index_buffer=self._mesh_ibo, index_element_size=4)
+        self._cached_vao, self._cached_vao_kind = (
+            ctx.vertex_array(prog, [(self._vcache.buffer, "4f4", "in_pos"), (self._vbo, "68x 3f4", "in_color")],
+                             index_buffer=self._mesh_ibo, index_element_size=4)
+            for prog in (self.prog_cached, self.prog_cached_kind))
         self._debris_vbo = ctx.buffer(g.vertex_positions.astype(np.float32).tobytes())
         self._debris_inst = None
         self._debris_vao = None
@@ -638,7 +650,7 @@ class Renderer:
     def _release_geometry(self):
         for name in ("_mesh_vao", "_fb_vao", "_debris_vao", "_vbo", "_ibo", "_mesh_ibo", "_debris_vbo", "_debris_inst",
                      "_debris_ind", "_pose_tex", "_weight_tex", "_tri_kind_tex", "_proxy_vao", "_proxy_vbo",
-                     "_proxy_ibo", "_proxy_inst", "_cached_vao", "_vcache"):
+                     "_proxy_ibo", "_proxy_inst", "_cached_vao", "_vcache", "_mesh_vao_kind", "_cached_vao_kind"):
             obj = getattr(self, name, None)
             if obj is not None:
                 obj.release()
@@ -698,7 +710,7 @@ class Renderer:
         that moves as one stay culled after a spring near them broke."""
         act = np.ones(self._n, bool) if active is None else np.asarray(active, bool).reshape(self._n)
         cull = bool(self.params.cull_hidden_faces) and not naive   # rigid cells do not seal
-        view = (bool(self.params.sort_front_to_back),
+        view = (bool(self.params.sort_front_to_back), bool(self.params.split_interior),
                 None if self.camera is None else tuple(np.r_[self.camera.eye, self.camera.target]))
         tol = float(self.params.seal_tolerance_px)
         keep_face = None
@@ -725,13 +737,18 @@ class Renderer:
         if self.params.sort_front_to_back and self.camera is not None:
             # nearest cells first: the depth test then rejects most hidden fragments before shading
             keep = keep[np.argsort(self._element_depth()[self._owners[self._tris[keep, 0]]], kind="stable")]
+        if self.params.split_interior:
+            # exterior first, then interior, each still nearest first: two draws, the tint a uniform
+            keep = keep[np.argsort(self._tri_interior[keep] > 0, kind="stable")]
         tris = self._tris[keep]
         self._mesh_ibo.orphan(max(tris.nbytes, 12))
         if len(tris):
             self._mesh_ibo.write(tris.tobytes())
-        tk = np.zeros(self._tri_kind_tex.width * self._tri_kind_tex.height, np.uint8)
-        tk[:len(tris)] = self._tri_interior[keep]
-        self._tri_kind_tex.write(tk.tobytes())
+        self.n_exterior_triangles = int(np.count_nonzero(self._tri_interior[keep] == 0))
+        if not self.params.split_interior:
+            tk = np.zeros(self._tri_kind_tex.width * self._tri_kind_tex.height, np.uint8)
+            tk[:len(tris)] = self._tri_interior[keep]
+            self._tri_kind_tex.write(tk.tobytes())
         self.n_drawn_triangles = int(len(tris))
 
     def _focal_px(self) -> float:
@@ -861,17 +878,12 @@ class Renderer:
             self.last_vertices_transformed = self._vcache.update(
                 positions, orientations, active, f_px, np.asarray(cam.eye, float), fwd / np.linalg.norm(fwd),
                 float(pr.vertex_tolerance_px))
-        p = self.prog_cached if cached else self.prog_mesh
+        p, vao = self._cell_program(cached)
         self._set_common(p, vp, cam.eye)
         if not cached:
             self._bind_eq8(p, naive)
-        self._tri_kind_tex.use(2)
-        p["u_tri_kind"].value = 2
-        p["u_tri_kind_width"].value = TRI_KIND_WIDTH
-        p["u_use_tri_kind"].value = 1
         self._update_culling(active, naive, self._vcache.cpu if cached else None)
-        if self.n_drawn_triangles:
-            (self._cached_vao if cached else self._mesh_vao).render(mgl.TRIANGLES, vertices=3 * self.n_drawn_triangles)
+        self._draw_cells(p, vao)
         lap("meshes")
 
         if n_near:           # one multi-draw: each piece its scaled cell mesh
@@ -905,6 +917,32 @@ class Renderer:
         tm["total"] = (time.perf_counter() - t0) * 1e3
         self.last_timings = tm
         return img
+
+    def _cell_program(self, cached):
+        """(program, vertex array) of the cells: from the cached vertices or eq. (8) in the shader,
+        with the per-fragment kind lookup unless ``split_interior``."""
+        if self.params.split_interior:
+            return (self.prog_cached, self._cached_vao) if cached else (self.prog_mesh, self._mesh_vao)
+        return (self.prog_cached_kind, self._cached_vao_kind) if cached else (self.prog_mesh_kind, self._mesh_vao_kind)
+
+    def _draw_cells(self, p, vao):
+        """The culled cells' triangles (the index buffer _update_culling wrote) with program ``p``:
+        one draw looking up each triangle's kind, or with ``split_interior`` the exterior and
+        the interior runs, each tinted by ``u_tint``."""
+        mgl, n = self._mgl, self.n_drawn_triangles
+        if not self.params.split_interior:
+            self._tri_kind_tex.use(2)
+            p["u_tri_kind"].value = 2
+            p["u_tri_kind_width"].value = TRI_KIND_WIDTH
+            p["u_use_tri_kind"].value = 1
+            if n:
+                vao.render(mgl.TRIANGLES, vertices=3 * n)
+            return
+        ne = self.n_exterior_triangles
+        for first, count, tint in ((0, ne, 1.0), (ne, n - ne, self.params.interior_tint)):
+            if count:
+                p["u_tint"].value = tint
+                vao.render(mgl.TRIANGLES, vertices=3 * count, first=3 * first)
 
     def _draw_floor(self, vp):
         c, half = self._floor_extent()
@@ -1258,7 +1296,7 @@ class Renderer:
             for obj in self._floor_cache[1:]:
                 obj.release()
             self._floor_cache = None
-        for obj in (self.prog_mesh, self.prog_cached, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
+        for obj in (self.prog_mesh, self.prog_cached, self.prog_mesh_kind, self.prog_cached_kind, self.prog_debris, self.prog_proxy, self.prog_floor, self.prog_dust, self.prog_feedback,
                     self.prog_floor_cached, self.floor_cached_vao, self.floor_vao, self._floor_quad,
                     self.cs_light, self.fbo, self.fbo_dust, self.color_tex, self.depth_tex, self._noise_tex):
             if obj is not None:

@@ -350,3 +350,19 @@ def test_light_clip_gives_the_same_image_over_fewer_cells(ctx, scene):
     no_dust, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": None})
     assert (np.abs(imgs[1].astype(int) - no_dust).max(axis=2) > 3).sum() > 50   # there is dust to see
 
+
+@pytest.mark.parametrize("cache", [False, True])
+def test_split_interior_draws_what_the_kind_lookup_draws(ctx, scene, tmp_path, cache):
+    """Interior triangles as a second draw tinted by a uniform: the image of the per-fragment
+    lookup of each triangle's kind (a rounding step of the tint aside)."""
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"dust": None}
+    imgs = []
+    for split in (False, True):
+        img, r = render_with(ctx, g, sp, RenderParams(split_interior=split, cache_vertices=cache), 320, 180, inp)
+        imgs.append(img)
+    assert 0 < r.n_exterior_triangles < r.n_drawn_triangles            # both runs drawn
+    _, _, d = diff_stats(imgs[1], imgs[0], tmp_path, "split")
+    assert d.max() <= 1
+    untinted, _ = render_with(ctx, g, sp, RenderParams(interior_tint=1.0), 320, 180, inp)
+    assert (np.abs(imgs[1].astype(int) - untinted).max(axis=2) > 3).sum() > 20   # the tint shows
