@@ -2,7 +2,7 @@
 edem_node:
   ros__parameters:
     description: "Fig. 8: 2048-element concrete column (r 0.13 m, 1.5 m tall, r = 0.017 m) hit at 1.0 m by a rigid steel ball (r 0.12 m, 15 m/s); C_B scaled x0.004 for effect"
-    dt: 3.3333333333333335e-05     # s (500 substeps per 60 Hz frame)
+    dt: 3.996802557953637e-05      # s (417 substeps per 60 Hz frame; 1.2x the old 500: docs/sleeping.md)
     frame_rate: 60.0               # Hz
     duration: 2.0                  # s
     gravity: [0.0, 0.0, -9.81]     # m/s^2

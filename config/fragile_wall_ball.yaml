@@ -2,7 +2,7 @@
 edem_node:
   ros__parameters:
     description: "Fig. 7: 256-element glass-like ball (r 0.14 m, 10 m/s) crumbles against a 2048-element concrete wall 1.0 x 1.0 x 0.08 m; C_B scaled for effect"
-    dt: 3.3333333333333335e-05     # s (500 substeps per 60 Hz frame)
+    dt: 3.996802557953637e-05      # s (417 substeps per 60 Hz frame; 1.2x the old 500: docs/sleeping.md)
     frame_rate: 60.0               # Hz
     duration: 1.5                  # s
     gravity: [0.0, 0.0, -9.81]     # m/s^2

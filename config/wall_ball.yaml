@@ -2,7 +2,7 @@
 edem_node:
   ros__parameters:
     description: "Fig. 6: rigid steel ball (r 0.15 m, 20 m/s) through a 2048-element concrete wall 1.0 x 1.0 x 0.08 m (r = 0.017 m); the ball passes, a hole opens, the rest stays joined; C_B scaled x0.004 for effect"
-    dt: 3.3333333333333335e-05     # s (500 substeps per 60 Hz frame; the network's measured critical step 8.8e-5 s)
+    dt: 3.996802557953637e-05      # s (417 substeps per 60 Hz frame, 1.2x the old 500: docs/sleeping.md; measured critical step 8.8e-5 s)
     frame_rate: 60.0               # Hz
     duration: 1.5                  # s
     gravity: [0.0, 0.0, -9.81]     # m/s^2
