@@ -48,6 +48,29 @@ TRI_KIND_WIDTH = 2048
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 
 
+_GL_FLUSH = []
+
+
+def _gl_flush() -> None:
+    """glFlush on the current context (moderngl 5 has none), looked up through EGL as the
+    context's own functions are; a no-op where EGL does not load. It only hands the commands so
+    far to the driver, so it changes no pixel."""
+    if not _GL_FLUSH:
+        import ctypes  # deferred: only a draw needs it
+
+        fn = None
+        try:
+            get = ctypes.CDLL("libEGL.so.1").eglGetProcAddress
+            get.restype, get.argtypes = ctypes.c_void_p, [ctypes.c_char_p]
+            addr = get(b"glFlush")
+            fn = ctypes.CFUNCTYPE(None)(addr) if addr else None
+        except (OSError, AttributeError):
+            pass
+        _GL_FLUSH.append(fn)
+    if _GL_FLUSH[0] is not None:
+        _GL_FLUSH[0]()
+
+
 def _shader(name: str, defines=()) -> str:
     """A shader's source with eq8.glsl included and ``#define NAME`` lines after its #version."""
     src = (SHADER_DIR / name).read_text()
@@ -115,6 +138,8 @@ class RenderParams:
     floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
     split_interior: bool = True         # interior (fracture) triangles drawn after the others, tinted by a
                                         # uniform: no per-fragment lookup of its kind (llvmpipe: ~1/4 of the cells' draw)
+    flush_runs: bool = True             # glFlush after the cells' exterior run and the near debris: llvmpipe rasterizes
+                                        # them on its threads while this one sets up the next draws (same commands, same image)
     floor_cache: bool = True            # the floor's shaded colour kept while the camera stays (exact)
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
@@ -128,7 +153,7 @@ class RenderParams:
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
                     dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0,
-                    dust_light_clip=False, split_interior=False)
+                    dust_light_clip=False, split_interior=False, flush_runs=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -892,6 +917,8 @@ class Renderer:
             if "u_use_tri_kind" in p:
                 p["u_use_tri_kind"].value = 0
             self._debris_vao.render_indirect(self._debris_ind, mgl.TRIANGLES, count=n_near)
+            if pr.flush_runs:
+                _gl_flush()      # as the cells' runs: rasterized while the proxies and the floor are set up
         if n_far:            # one instanced draw: the few-pixel pieces as their 20-triangle proxy
             p = self.prog_proxy
             self._set_common(p, vp, cam.eye)
@@ -943,6 +970,8 @@ class Renderer:
             if count:
                 p["u_tint"].value = tint
                 vao.render(mgl.TRIANGLES, vertices=3 * count, first=3 * first)
+                if first == 0 and self.params.flush_runs:
+                    _gl_flush()
 
     def _draw_floor(self, vp):
         c, half = self._floor_extent()

@@ -366,3 +366,21 @@ def test_split_interior_draws_what_the_kind_lookup_draws(ctx, scene, tmp_path, c
     assert d.max() <= 1
     untinted, _ = render_with(ctx, g, sp, RenderParams(interior_tint=1.0), 320, 180, inp)
     assert (np.abs(imgs[1].astype(int) - untinted).max(axis=2) > 3).sum() > 20   # the tint shows
+
+
+def test_flush_between_runs_draws_the_same_image(ctx, scene):
+    """A glFlush after the cells' exterior run and the near debris hands the same commands to the
+    driver earlier: the same pixels, cells, debris and floor, as without it."""
+    from destruction_sim.render import renderer
+
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"dust": None}
+    imgs = []
+    for flush in (False, True):
+        img, r = render_with(ctx, g, sp, RenderParams(flush_runs=flush, cache_vertices=True), 320, 180, inp)
+        imgs.append(img)
+    assert 0 < r.n_exterior_triangles < r.n_drawn_triangles            # a flush between two runs
+    assert renderer._GL_FLUSH and renderer._GL_FLUSH[0] is not None    # the flush was found and called
+    assert np.array_equal(imgs[0], imgs[1])
+    no_debris, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"debris": None})
+    assert (np.abs(imgs[1].astype(int) - no_debris).max(axis=2) > 3).sum() > 20   # the debris shows
