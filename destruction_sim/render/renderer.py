@@ -30,6 +30,7 @@ march, composited against the opaque depth), readback.
 """
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,8 +57,6 @@ def _gl_flush() -> None:
     context's own functions are; a no-op where EGL does not load. It only hands the commands so
     far to the driver, so it changes no pixel."""
     if not _GL_FLUSH:
-        import ctypes  # deferred: only a draw needs it
-
         fn = None
         try:
             get = ctypes.CDLL("libEGL.so.1").eglGetProcAddress
