@@ -90,8 +90,10 @@ SPAWN_REPEAT_WINDOW_S = 30.0
 
 
 def stamp_of(t: float):
-    sec = int(math.floor(t))
-    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    """The stamp of sim time ``t`` [s], rounded to the nanosecond. Rounded as a whole: t just
+    below a second (a sum of substeps, 0.99999999999) is that second, not 0 s again."""
+    sec, nanosec = divmod(int(round(t * 1e9)), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 class EdemNode(Node):

@@ -121,3 +121,21 @@ def test_element_velocities_are_empty_unless_asked_for():
         assert np.array_equal(cv.get(bare, f), cv.get(full, f)), f
     assert (bare.frame, bare.count, bare.spring_breaks_in_frame, bare.fractures_in_frame) == (3, n, 1, 2)
     assert cv.check_count(bare, {"positions": 3, "orientations": 4, "active": 1}) == n
+
+
+def test_frame_stamps_carry_into_the_next_second():
+    """A frame's stamp from sim time summed substep by substep (417 a frame: 1.0 s comes out as
+    0.99999999999) is the frame's time to the nanosecond, increasing; it went back to 0 s at
+    t = 1 s once (two frames of one stamp in a bag)."""
+    from destruction_sim.nodes.edem_node import stamp_of
+
+    assert (stamp_of(0.99999999999).sec, stamp_of(0.99999999999).nanosec) == (1, 0)
+    assert (stamp_of(2.5).sec, stamp_of(2.5).nanosec) == (2, 500_000_000)
+    dt, t, prev = 1.0 / 60.0 / 417, 0.0, -1
+    for k in range(1, 181):
+        for _ in range(417):
+            t += dt
+        s = stamp_of(t)
+        ns = s.sec * 10**9 + s.nanosec
+        assert 0 <= s.nanosec < 10**9 and ns > prev and abs(ns - k * 1e9 / 60) <= 1, (k, s)
+        prev = ns
