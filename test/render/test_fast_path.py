@@ -61,6 +61,13 @@ def render_with(ctx, g, sp, params, w, h, inputs):
     return img, r
 
 
+def off_and_on(ctx, g, sp, inputs, flag, w=320, h=180, **kw):
+    """The frame with RenderParams' ``flag`` off and on (the other parameters ``kw``):
+    ([image off, image on], [renderer off, renderer on])."""
+    out = [render_with(ctx, g, sp, RenderParams(**kw, **{flag: on}), w, h, inputs) for on in (False, True)]
+    return [img for img, _ in out], [r for _, r in out]
+
+
 @pytest.mark.parametrize("w,h", [(320, 180), (640, 360)])
 def test_fast_path_matches_the_full_detail_path(ctx, scene, tmp_path, w, h):
     g, sp = scene
@@ -164,11 +171,8 @@ def _small_plume(inp):
 def test_dust_scissor_gives_the_same_image(ctx, scene, tmp_path, scale):
     g, sp = scene
     inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
-    imgs, rays = [], []
-    for on in (False, True):
-        img, r = render_with(ctx, g, sp, RenderParams(dust_resolution_scale=scale, dust_scissor=on), 320, 180, inp)
-        imgs.append(img)
-        rays.append(r.last_dust_rays)
+    imgs, rs = off_and_on(ctx, g, sp, inp, "dust_scissor", dust_resolution_scale=scale)
+    rays = [r.last_dust_rays for r in rs]
     assert np.array_equal(imgs[0], imgs[1])
     w, h = -(-320 // scale), -(-180 // scale)
     assert rays[0] == w * h and 0 < rays[1] < 0.5 * rays[0]     # the plume's rectangle only
@@ -228,8 +232,7 @@ def test_light_skip_changes_no_texel_the_march_reads(ctx, scene):
     g, sp = scene
     inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
     light = []
-    for skip in (False, True):
-        _, r = render_with(ctx, g, sp, RenderParams(dust_skip_empty=skip, dust_light_clip=False), 320, 180, inp)
+    for r in off_and_on(ctx, g, sp, inp, "dust_skip_empty", dust_light_clip=False)[1]:
         lt = r._dust_tex["light"]
         light.append(np.frombuffer(lt.read(), np.float32).reshape(lt.size[::-1]).copy())
     rho = inp["dust"].density_xfast() > 0                       # (z, y, x)
@@ -338,12 +341,10 @@ def test_light_clip_gives_the_same_image_over_fewer_cells(ctx, scene):
     pixels as the march of every cell to the grid's edge."""
     g, sp = scene
     inp = _small_plume(frame_inputs(g, sp) | {"debris": None})
-    imgs, cells = [], []
-    for clip in (False, True):
-        prm = RenderParams(dust_light_clip=clip, dust_resolution_scale=1)
-        img, r = render_with(ctx, g, sp, prm, 320, 180, inp)
-        imgs.append(img)
-        first, end = r._light_cells(r._dust_tex["light"].size, prm.dust_light_downsample)
+    imgs, rs = off_and_on(ctx, g, sp, inp, "dust_light_clip", dust_resolution_scale=1)
+    cells = []
+    for r in rs:
+        first, end = r._light_cells(r._dust_tex["light"].size, r.params.dust_light_downsample)
         cells.append(np.prod(np.subtract(end, first)))
     assert np.array_equal(imgs[0], imgs[1])
     assert cells[0] == 16 ** 3 and 0 < cells[1] < cells[0] / 8
@@ -357,10 +358,7 @@ def test_split_interior_draws_what_the_kind_lookup_draws(ctx, scene, tmp_path, c
     lookup of each triangle's kind (a rounding step of the tint aside)."""
     g, sp = scene
     inp = frame_inputs(g, sp) | {"dust": None}
-    imgs = []
-    for split in (False, True):
-        img, r = render_with(ctx, g, sp, RenderParams(split_interior=split, cache_vertices=cache), 320, 180, inp)
-        imgs.append(img)
+    imgs, (_, r) = off_and_on(ctx, g, sp, inp, "split_interior", cache_vertices=cache)
     assert 0 < r.n_exterior_triangles < r.n_drawn_triangles            # both runs drawn
     _, _, d = diff_stats(imgs[1], imgs[0], tmp_path, "split")
     assert d.max() <= 1
@@ -375,10 +373,7 @@ def test_flush_between_runs_draws_the_same_image(ctx, scene):
 
     g, sp = scene
     inp = frame_inputs(g, sp) | {"dust": None}
-    imgs = []
-    for flush in (False, True):
-        img, r = render_with(ctx, g, sp, RenderParams(flush_runs=flush, cache_vertices=True), 320, 180, inp)
-        imgs.append(img)
+    imgs, (_, r) = off_and_on(ctx, g, sp, inp, "flush_runs", cache_vertices=True)
     assert 0 < r.n_exterior_triangles < r.n_drawn_triangles            # a flush between two runs
     assert renderer._GL_FLUSH and renderer._GL_FLUSH[0] is not None    # the flush was found and called
     assert np.array_equal(imgs[0], imgs[1])
