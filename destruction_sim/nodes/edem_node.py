@@ -370,7 +370,7 @@ class EdemNode(Node):
             raise RuntimeError(f"{RECORDER} has not subscribed to {', '.join(unrecorded)} "
                                f"{self.startup_timeout:g} s after the other consumers were ready")
         if self.wait_for_subscribers:
-            mine = [self.get_fully_qualified_name(), *self.lockstep.consumers, *self.consumers]
+            mine = [self.get_fully_qualified_name(), *self.lockstep.consumers]    # consumers, joined ones too
             have = subscribers_outside(self, self.pub_frac, mine)
             if have < self.wait_for_subscribers:
                 if now - self.t_ready > self.startup_timeout:

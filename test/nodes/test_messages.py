@@ -124,8 +124,8 @@ def test_element_velocities_are_empty_unless_asked_for():
 
 
 def test_frame_stamps_carry_into_the_next_second():
-    """A frame's stamp from sim time summed substep by substep (417 a frame: 1.0 s comes out as
-    0.99999999999) is the frame's time to the nanosecond, increasing; it went back to 0 s at
+    """A frame's stamp from sim time summed substep by substep (417 a frame: 1.0 s comes out just
+    below 1, 0.9999999999999999 as 25020 x dt) is the frame's time to the nanosecond, increasing; it went back to 0 s at
     t = 1 s once (two frames of one stamp in a bag)."""
     from destruction_sim.nodes.edem_node import stamp_of
 
