@@ -120,6 +120,9 @@ class RenderParams:
     dust_upsample: str = "depth"        # low-res dust to the screen: "depth" (bilinear, nearest
                                         # depth across edges) or "nearest"
     dust_depth_tol: float = 0.02        # relative depth difference that counts as an edge
+    dust_gather: bool = True            # the depth upsample reads its 4 dust pixels by textureGather and
+                                        # writes a dust-free block instead of discarding it (same pixels;
+                                        # llvmpipe: ~1/4 less of the upsample at 1280x720)
     dust_skip_empty: bool = True        # jump over empty bricks (exact: the samples are the same)
     dust_brick: int = 4                 # density cells per brick edge of the occupancy grid
     dust_light_clip: bool = True        # light march only for the cells near the occupied box, stopped
@@ -140,6 +143,9 @@ class RenderParams:
     flush_runs: bool = True             # glFlush after the cells' exterior run and the near debris: llvmpipe rasterizes
                                         # them on its threads while this one sets up the next draws (same commands, same image)
     floor_cache: bool = True            # the floor's shaded colour kept while the camera stays (exact)
+    floor_blit: bool = True             # with floor_cache: each frame starts as a copy of the cached floor's
+                                        # colour and depth (the floor drawn first, as without floor_last)
+                                        # instead of a clear and a floor draw (llvmpipe: ~4 ms at 1280x720)
     cull_back_faces: bool = True        # cells and debris are closed convex meshes wound CCW outwards:
                                         # their back faces are hidden by their own front faces
     seal_tolerance_px: float = 0.25     # interior faces whose vertex copies all agree within this many
@@ -151,8 +157,8 @@ class RenderParams:
         """The renderer before the fast path (for side-by-side timing): no back-face culling,
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
-                    dust_skip_empty=False, dust_scissor=False, floor_cache=False, seal_tolerance_px=0.0,
-                    dust_light_clip=False, split_interior=False, flush_runs=False)
+                    dust_skip_empty=False, dust_scissor=False, floor_cache=False, floor_blit=False, seal_tolerance_px=0.0,
+                    dust_light_clip=False, split_interior=False, flush_runs=False, dust_gather=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -449,12 +455,12 @@ class Renderer:
         self.prog_floor_cached = ctx.program(vertex_shader=_shader("floor.vert"),
                                              fragment_shader=_shader("floor_cached.frag"))
         self.floor_cached_vao = ctx.vertex_array(self.prog_floor_cached, [(self._floor_quad, "2f", "in_xy")])
-        self._floor_cache = None        # (key, colour texture, depth renderbuffer, framebuffer)
+        self._floor_cache = None        # (key, colour texture, depth texture, framebuffer)
         self.fullscreen_vao = ctx.vertex_array(self.prog_dust, [])
         self._noise_tex = None
         self._dust_tex = {}
         self._dust_lo_targets: dict = {}
-        self._prog_comp = None
+        self._comp: dict = {}            # dust upsample programs, by dust_gather: (program, vertex array)
         self.geometry = None
         self.last_timings: dict = {}
         self.last_weight_texels: np.ndarray = np.zeros(0, dtype=np.int64)
@@ -887,10 +893,14 @@ class Renderer:
         vp = cam.view_projection(aspect)
         self.fbo.use()
         ctx.viewport = (0, 0, self.width, self.height)
-        ctx.clear(*pr.background, 1.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST)
         ctx.disable(mgl.BLEND | mgl.CULL_FACE)
-        if pr.floor and not pr.floor_last:
+        blit = pr.floor and pr.floor_cache and pr.floor_blit
+        if blit:             # the clear and the floor in one copy of the cached floor frame
+            ctx.copy_framebuffer(self.fbo, self._floor_cache_fbo(vp))
+        else:
+            ctx.clear(*pr.background, 1.0, depth=1.0)
+        if pr.floor and not pr.floor_last and not blit:
             self._draw_floor(vp)
         if pr.cull_back_faces:
             ctx.enable(mgl.CULL_FACE)
@@ -925,7 +935,7 @@ class Renderer:
                 p["u_use_tri_kind"].value = 0
             self._proxy_vao.render(mgl.TRIANGLES, instances=n_far)
         ctx.disable(mgl.CULL_FACE)
-        if pr.floor and pr.floor_last:
+        if pr.floor and pr.floor_last and not blit:
             self._draw_floor(vp)
         lap("debris")
 
@@ -995,18 +1005,26 @@ class Renderer:
             return self._floor_cache[1]
         if self._floor_cache is None:
             tex = self.ctx.texture((self.width, self.height), 4)
-            depth = self.ctx.depth_renderbuffer((self.width, self.height))
+            depth = self.ctx.depth_texture((self.width, self.height))     # the frame's format: it can be copied
             self._floor_cache = (None, tex, depth, self.ctx.framebuffer(color_attachments=[tex],
                                                                         depth_attachment=depth))
         _, tex, depth, fbo = self._floor_cache
         fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        # the frame's clear around it (floor_blit starts each frame as this; the cached draw reads floor texels only)
+        fbo.clear(*pr.background, 1.0, depth=1.0)
+        self.ctx.enable(self._mgl.DEPTH_TEST)
+        self.ctx.disable(self._mgl.BLEND | self._mgl.CULL_FACE)
         self._draw_floor_shaded(vp)
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
         self._floor_cache = (key, tex, depth, fbo)
         return tex
+
+    def _floor_cache_fbo(self, vp):
+        """The framebuffer of _floor_color: the cleared frame with the floor drawn, colour and depth."""
+        self._floor_color(vp)
+        return self._floor_cache[3]
 
     def _draw_floor_shaded(self, vp):
         p, pr = self.prog_floor, self.params
@@ -1248,12 +1266,15 @@ class Renderer:
                 lo = ctx.texture(lo_size, 4, dtype="f2")
                 lo_depth = ctx.texture(lo_size, 1, dtype="f4")
                 lo.filter = lo_depth.filter = (mgl.NEAREST, mgl.NEAREST)
+                # clamped at the edges: the gather upsample reads what the texelFetch one reads there
+                lo.repeat_x = lo.repeat_y = lo_depth.repeat_x = lo_depth.repeat_y = False
                 self._dust_lo_targets[lo_size] = (lo, lo_depth, ctx.framebuffer(color_attachments=[lo, lo_depth]))
             self._dust_lo, self._dust_lo_depth, self._fbo_lo = self._dust_lo_targets[lo_size]
-            if self._prog_comp is None:
-                self._prog_comp = ctx.program(vertex_shader=_shader("fullscreen.vert"),
-                                              fragment_shader=_shader("composite.frag"))
-                self._comp_vao = ctx.vertex_array(self._prog_comp, [])
+            gather = bool(pr.dust_gather)
+            if gather not in self._comp:
+                prog = ctx.program(vertex_shader=_shader("fullscreen.vert"),
+                                   fragment_shader=_shader("composite.frag", ["GATHER"] if gather else []))
+                self._comp[gather] = (prog, ctx.vertex_array(prog, []))
             self._fbo_lo.use()
             ctx.viewport = (0, 0) + lo_size
             ctx.disable(mgl.BLEND)
@@ -1295,7 +1316,7 @@ class Renderer:
             self.fbo_dust.scissor = (x * sc, y * sc, min(rw * sc, self.width - x * sc), min(rh * sc, self.height - y * sc))
             ctx.enable(mgl.BLEND)
             ctx.blend_func = (mgl.ONE, mgl.SRC_ALPHA)
-            pc = self._prog_comp
+            pc, comp_vao = self._comp[bool(pr.dust_gather)]
             self._dust_lo.use(0)
             self._dust_lo_depth.use(1)
             self.depth_tex.use(2)
@@ -1306,7 +1327,7 @@ class Renderer:
             for k, v in vals.items():
                 if k in pc:
                     pc[k].value = v
-            self._comp_vao.render(mgl.TRIANGLES, vertices=3)
+            comp_vao.render(mgl.TRIANGLES, vertices=3)
         self.fbo_dust.scissor = None
         ctx.disable(mgl.BLEND)
         self.fbo.use()
@@ -1320,6 +1341,10 @@ class Renderer:
             for obj in targets:
                 obj.release()
         self._dust_lo_targets = {}
+        for prog, vao in self._comp.values():
+            vao.release()
+            prog.release()
+        self._comp = {}
         if self._floor_cache is not None:
             for obj in self._floor_cache[1:]:
                 obj.release()

@@ -198,7 +198,7 @@ def test_cached_floor_is_the_shaded_floor_and_follows_the_camera(ctx, scene):
     from destruction_sim.render.camera import Camera
     g, sp = scene
     inp = frame_inputs(g, sp) | {"dust": None}
-    r = {on: Renderer(320, 180, params=RenderParams(floor_cache=on), ctx=ctx) for on in (False, True)}
+    r = {on: Renderer(320, 180, params=RenderParams(floor_cache=on, floor_blit=False), ctx=ctx) for on in (False, True)}
     for rr in r.values():
         rr.set_geometry(g, sp)
     for eye in ((0.3, -2.0, 0.9), (1.5, -1.5, 0.4)):           # the second view must redraw the cache
@@ -379,3 +379,41 @@ def test_flush_between_runs_draws_the_same_image(ctx, scene):
     assert np.array_equal(imgs[0], imgs[1])
     no_debris, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"debris": None})
     assert (np.abs(imgs[1].astype(int) - no_debris).max(axis=2) > 3).sum() > 20   # the debris shows
+
+
+@pytest.mark.parametrize("scale", [2, 4])
+def test_gather_upsample_draws_what_the_texel_fetch_upsample_draws(ctx, scene, scale):
+    """The depth-aware upsample reading its 4 dust pixels and depths by textureGather, and writing
+    a dust-free block as (0, 0, 0, 1) instead of discarding it: the same pixels, silhouettes and
+    depth edges included."""
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"debris": None}
+    imgs, _ = off_and_on(ctx, g, sp, inp, "dust_gather", dust_resolution_scale=scale)
+    assert np.array_equal(imgs[0], imgs[1])
+    no_dust, _ = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": None})
+    assert (np.abs(imgs[1].astype(int) - no_dust).max(axis=2) > 3).sum() > 500   # there is dust to see
+
+
+def test_floor_blit_is_the_floor_drawn_last_but_at_depth_ties(ctx, scene, tmp_path):
+    """Each frame starting as a copy of the cached floor frame (colour and depth) draws the floor
+    first, where the default draws it last: a cell fragment at exactly the floor's depth (the
+    wall's foot on the floor) then shows the floor. Nothing else may differ."""
+    g, sp = scene
+    inp = frame_inputs(g, sp)
+    imgs, _ = off_and_on(ctx, g, sp, inp, "floor_blit")
+    _, _, d = diff_stats(imgs[1], imgs[0], tmp_path, "floor_blit")
+    assert (d > 0).sum() <= 8, (d > 0).sum()
+    no_floor, _ = render_with(ctx, g, sp, RenderParams(floor=False), 320, 180, inp)
+    assert (np.abs(imgs[1].astype(int) - no_floor).max(axis=2) > 3).sum() > 5000   # the floor is there
+    # and it follows the camera: a second view redraws the cached frame
+    from destruction_sim.render.camera import Camera
+    r = {on: Renderer(320, 180, params=RenderParams(floor_blit=on), ctx=ctx) for on in (False, True)}
+    for rr in r.values():
+        rr.set_geometry(g, sp)
+    for eye in ((0.3, -2.0, 0.9), (1.5, -1.5, 0.4)):
+        for rr in r.values():
+            rr.camera = Camera(np.array(eye), np.array([0.3, 0.0, 0.2]))
+        a, b = r[False].render(**inp), r[True].render(**inp)
+        assert (np.abs(a.astype(int) - b).max(axis=2) > 0).sum() <= 8, eye
+    for rr in r.values():
+        rr.release_geometry()
