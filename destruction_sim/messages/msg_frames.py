@@ -124,7 +124,8 @@ class Drawer:
         if dust_msg is not None:
             g = dust_msg
             dims = tuple(int(x) for x in g.dims)
-            dens = decode(int(g.encoding), float(g.scale), cv.get(g, "data"), dims)
+            # float16 kept: the renderer uploads it as it is (the same texels, no conversion of every cell)
+            dens = decode(int(g.encoding), float(g.scale), cv.get(g, "data"), dims, half=True)
             detail = None
             if len(g.detail):
                 nx, ny, nz = dims

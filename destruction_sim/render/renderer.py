@@ -128,6 +128,8 @@ class RenderParams:
     dust_light_clip: bool = True        # light march only for the cells near the occupied box, stopped
                                         # past it (exact: the view march reads no other cell, it adds 0 there)
     dust_scissor: bool = True           # march and upsample only over the occupied box's projection (exact)
+    dust_detail_box: bool = True        # the detail layers uploaded over the occupied box only (exact:
+                                        # the march reads no other detail texel)
     detail_strength: float = 0.6        # 0: detail field ignored
     noise_period_cells: float = 8.0     # advected coordinates (in cells) per noise tile
     noise_size: int = 32
@@ -158,7 +160,8 @@ class RenderParams:
         every debris its cell mesh, dust at half resolution, nearest upsample, no skip."""
         base = dict(cull_back_faces=False, cache_vertices=False, sort_front_to_back=False, floor_last=False, debris_lod_px=0.0, dust_resolution_scale=2, dust_upsample="nearest",
                     dust_skip_empty=False, dust_scissor=False, floor_cache=False, floor_blit=False, seal_tolerance_px=0.0,
-                    dust_light_clip=False, split_interior=False, flush_runs=False, dust_gather=False)
+                    dust_light_clip=False, split_interior=False, flush_runs=False, dust_gather=False,
+                    dust_detail_box=False)
         return cls(**(base | kw))
 
     @classmethod
@@ -216,9 +219,10 @@ class DustFrame:
         return tuple(int(s) for s in d.shape)
 
     def density_xfast(self) -> np.ndarray:
-        """float32 C-array of shape (nz, ny, nx) (flat order x fastest)."""
+        """float32 C-array of shape (nz, ny, nx) (flat order x fastest); float16 when the density is."""
         nx, ny, nz = self.grid_dims()
-        d = np.asarray(self.density, dtype=np.float32)
+        d = np.asarray(self.density)
+        d = d if d.dtype == np.float16 else d.astype(np.float32, copy=False)
         if d.ndim == 3:
             if d.shape != (nx, ny, nz):
                 raise ValueError(f"density shape {d.shape} != dims {(nx, ny, nz)}")
@@ -331,6 +335,27 @@ def sealed_faces(weights, vertex_elements, active, cluster, face_vertex_indices,
         face_full[face_nonempty] = np.minimum.reduceat(fv, face_starts[face_nonempty]).astype(bool)
     nb = face_neighbor
     return (nb >= 0) & face_full & active[face_owner] & active[np.maximum(nb, 0)]
+
+
+def _positive(a: np.ndarray) -> np.ndarray:
+    """a > 0 (bool, same shape); for float16 on the bits (numpy converts every half to compare it):
+    the positive halves, inf included, are the bit patterns 1 .. 0x7C00."""
+    if a.dtype != np.float16:
+        return a > 0
+    return (a.view(np.uint16) - np.uint16(1)) < np.uint16(0x7C00)
+
+
+def occupied_ranges(occupied: np.ndarray) -> list:
+    """[(first, end) along x, y, z] of the cells of ``occupied`` (nz, ny, nx) bool holding a True,
+    widened by one cell each way (clamped to the grid; end exclusive): the cells a trilinear
+    sample with a nonzero result reads. Needs one True. Each axis is searched only within the
+    ranges found before it (z, then y, then x), so a small plume costs one pass over the grid."""
+    nz, ny, nx = occupied.shape
+    zs = np.flatnonzero(occupied.reshape(nz, ny * nx).any(axis=1))
+    sub = occupied[zs[0]:zs[-1] + 1]
+    ys = np.flatnonzero(sub.any(axis=(0, 2)))
+    xs = np.flatnonzero(sub[:, ys[0]:ys[-1] + 1].any(axis=(0, 1)))
+    return [(max(int(a[0]) - 1, 0), min(int(a[-1]) + 2, n)) for a, n in ((xs, nx), (ys, ny), (zs, nz))]
 
 
 def brick_occupancy(occupied: np.ndarray, brick: int) -> np.ndarray:
@@ -1151,22 +1176,26 @@ class Renderer:
     def _upload_dust(self, dust: DustFrame) -> bool:
         dims = dust.grid_dims()
         rho = dust.density_xfast()
-        if not np.any(rho > 0):
+        occ = _positive(rho)
+        if not occ.any():
             return False
-        self._tex3d("density", dims, 1).write(rho.tobytes())
+        self._tex3d("density", dims, 1, "f2" if rho.dtype == np.float16 else "f4").write(rho.tobytes())
         down = max(1, int(self.params.dust_light_downsample))
         self._tex3d("light", tuple(-(-d // down) for d in dims), 1)
+        # occupied box (x y z index ranges, widened by one cell for the linear filter)
+        rng_ = occupied_ranges(occ)
         layers, w = dust.detail_layers()
+        (x0, x1), (y0, y1), (z0, z1) = rng_
         for i, layer in enumerate(layers):
             # half floats (the DustGrid message's) go up as they are: half the bytes, the same texels
-            self._tex3d(f"detail{i}", dims, 3, "f2" if layer.dtype == np.float16 else "f4").write(layer.tobytes())
-        # occupied box (x y z index ranges, widened by one cell for the linear filter)
-        occ = rho > 0
-        rng_ = []
-        for ax in (2, 1, 0):   # rho is (z, y, x)
-            other = tuple(a for a in (0, 1, 2) if a != ax)
-            nz = np.nonzero(occ.any(axis=other))[0]
-            rng_.append((max(int(nz[0]) - 1, 0), min(int(nz[-1]) + 2, rho.shape[ax])))
+            tex = self._tex3d(f"detail{i}", dims, 3, "f2" if layer.dtype == np.float16 else "f4")
+            if self.params.dust_detail_box:
+                # the march reads the detail only at samples with density > 0, whose trilinear
+                # footprint lies in this box: the texels beyond it are never read
+                tex.write(np.ascontiguousarray(layer[z0:z1, y0:y1, x0:x1]).tobytes(),
+                          viewport=(x0, y0, z0, x1 - x0, y1 - y0, z1 - z0))
+            else:
+                tex.write(layer.tobytes())
         origin = np.asarray(dust.origin, float).reshape(3)
         h = float(dust.cell_size)
         box = (origin + h * np.array([r[0] for r in rng_]), origin + h * np.array([r[1] for r in rng_]))

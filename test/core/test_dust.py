@@ -306,7 +306,10 @@ def test_encodings_round_trip():
         enc, scale, data = sim.encode(name)
         assert enc == enc_id and data.dtype == np.uint8
         back = decode(enc, scale, data, sim.grid.dims)
-        assert back.shape == sim.density.shape
+        assert back.shape == sim.density.shape and back.dtype == np.float32
+        kept = decode(enc, scale, data, sim.grid.dims, half=True)     # float16 stays float16, else as before
+        assert kept.dtype == (np.float16 if name == "float16" else np.float32)
+        assert np.array_equal(kept.astype(np.float32), back)
         err = np.abs(back - sim.density).max()
         if tol is None:
             assert err <= 0.5 * scale + 1e-7 and scale == pytest.approx(sim.density.max() / 255)

@@ -417,3 +417,66 @@ def test_floor_blit_is_the_floor_drawn_last_but_at_depth_ties(ctx, scene, tmp_pa
         assert (np.abs(a.astype(int) - b).max(axis=2) > 0).sum() <= 8, eye
     for rr in r.values():
         rr.release_geometry()
+
+
+def test_half_float_density_draws_as_float32(ctx, scene):
+    """Density given as float16 (DustGrid's float16 encoding, which render_node no longer widens)
+    is uploaded as a half-float texture: the image is the one of the same values in float32."""
+    g, sp = scene
+    inp = frame_inputs(g, sp) | {"debris": None}
+    d = inp["dust"]
+    half = d.density.astype(np.float16)
+    assert (half > 0).sum() > 1000
+    imgs = []
+    for rho in (half, half.astype(np.float32)):
+        frame = DustFrame(rho, origin=d.origin, cell_size=d.cell_size, detail=d.detail.astype(np.float16))
+        img, r = render_with(ctx, g, sp, RenderParams(), 320, 180, inp | {"dust": frame})
+        imgs.append(img)
+        assert r._dust_tex["density"].dtype == ("f2" if rho.dtype == np.float16 else "f4")
+    assert np.array_equal(imgs[0], imgs[1])
+
+
+def test_positive_halves_by_their_bits():
+    from destruction_sim.render.renderer import _positive
+    a = np.array([0.0, -0.0, 6e-8, -6e-8, 1.0, -1.0, 65504.0, np.inf, -np.inf, np.nan], np.float16)
+    assert _positive(a).tolist() == (a > 0).tolist()
+    allbits = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16)
+    with np.errstate(invalid="ignore"):
+        assert np.array_equal(_positive(allbits), allbits > 0)
+
+
+def test_occupied_ranges_are_the_brute_force_ones():
+    from destruction_sim.render.renderer import occupied_ranges
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        occ = rng.random(tuple(rng.integers(1, 10, 3))) > rng.choice([0.5, 0.97])
+        if not occ.any():
+            continue
+        idx = np.argwhere(occ)           # (z, y, x)
+        want = [(max(int(idx[:, a].min()) - 1, 0), min(int(idx[:, a].max()) + 2, occ.shape[a])) for a in (2, 1, 0)]
+        assert occupied_ranges(occ) == want
+
+
+def test_detail_uploaded_over_the_occupied_box_draws_the_same_frames(ctx, scene):
+    """Only the occupied box of the detail layers goes up; the texels left from earlier frames
+    beyond it are never read: frame by frame, while the plume moves and shrinks, the images of
+    the whole upload."""
+    g, sp = scene
+    base = frame_inputs(g, sp) | {"debris": None}
+    d = base["dust"]
+    r = {on: Renderer(320, 180, params=RenderParams(dust_detail_box=on), ctx=ctx) for on in (False, True)}
+    for rr in r.values():
+        rr.set_geometry(g, sp)
+    rng = np.random.default_rng(4)
+    n = d.density.shape[0]
+    for k, (lo, size) in enumerate(((2, 20), (10, 8), (4, 4), (20, 10))):
+        rho = np.zeros_like(d.density)
+        rho[lo:lo + size, 8:8 + size, 2:2 + size] = 0.004 * (1 + rng.random((size, size, size)))
+        det = (np.indices((n, n, n)) + 0.5 * k + rng.normal(0, 0.3, (3, n, n, n))).astype(np.float16)
+        frame = DustFrame(rho, origin=d.origin, cell_size=d.cell_size, detail=det)
+        a, b = (r[on].render(**(base | {"dust": frame})) for on in (False, True))
+        assert np.array_equal(a, b), k
+        no_dust = r[False].render(**(base | {"dust": None}))
+        assert (np.abs(a.astype(int) - no_dust).max(axis=2) > 3).sum() > 20, k     # the plume shows
+    for rr in r.values():
+        rr.release_geometry()

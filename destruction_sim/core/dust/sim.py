@@ -601,14 +601,16 @@ def dilate26(mask):
     return out[1:-1, 1:-1, 1:-1]
 
 
-def decode(encoding, scale, data, dims):
-    """Inverse of ``DustSim.encode``: (nx, ny, nz) float32 density (x fastest in memory)."""
+def decode(encoding, scale, data, dims, half=False):
+    """Inverse of ``DustSim.encode``: (nx, ny, nz) float32 density (x fastest in memory); with
+    ``half``, float16 data stays float16 (the same values: a renderer uploads it as it is)."""
     nx, ny, nz = dims
     data = np.asarray(data, dtype=np.uint8)
     if encoding == ENCODING_FLOAT32:
         a = np.frombuffer(data.tobytes(), dtype="<f4")
     elif encoding == ENCODING_FLOAT16:
-        a = np.frombuffer(data.tobytes(), dtype="<f2").astype(np.float32)
+        a = np.frombuffer(data.tobytes(), dtype="<f2")
+        a = a if half else a.astype(np.float32)
     elif encoding == ENCODING_UINT8:
         a = data.astype(np.float32) * np.float32(scale)
     else:
