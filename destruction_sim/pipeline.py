@@ -92,11 +92,22 @@ class InProcess:
             numba.set_num_threads(self.threads)
             self.dust.step(1.0 / self.sim.frame_rate)
 
-    def render(self) -> np.ndarray:
+    def another_renderer(self, params) -> Renderer:
+        """A second renderer of the same frames (camera, geometry and GL context of this one) with
+        other ``params``: the benchmarks draw each frame with both. Release it before this one."""
+        if self.renderer is None:
+            raise RuntimeError("InProcess was built without a renderer (width, height = 0)")
+        r = self.renderer
+        other = Renderer(r.width, r.height, r.camera, params=params, ctx=r.ctx)
+        other.set_geometry(self.geometry, self.sim.springs, radii=self.sim.element_radius)
+        return other
+
+    def render(self, renderer: Renderer | None = None) -> np.ndarray:
+        """The frame drawn by this pipeline's renderer, or by ``renderer`` (another_renderer)."""
         if self.renderer is None:
             raise RuntimeError("InProcess was built without a renderer (width, height = 0)")
         sim, s, d = self.sim, (self.debris.state if self.debris is not None else None), self.dust
-        return self.renderer.render(
+        return (renderer or self.renderer).render(
             sim.positions, sim.orientations, active=sim.active,
             debris=DebrisFrame(s.positions, s.orientations, s.sizes, s.source_elements) if s is not None and s.n
             else None,

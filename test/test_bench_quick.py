@@ -75,7 +75,12 @@ def test_table1(bench):
                 positive(r, k)
             for part in ("edem",) + (("dust", "render") if tab != "d" else ()):
                 positive(r["parts_ms"], part)
-    assert "Table 1" in md and "paper fps" in md and "substeps/frame" in md
+            if tab != "d":       # the previous renderer drew the same frames
+                positive(r, "fps_previous_renderer")
+                positive(r["parts_ms"], "render_previous")
+            else:
+                assert "fps_previous_renderer" not in r
+    assert "Table 1" in md and "paper fps" in md and "substeps/frame" in md and "previous renderer: fps" in md
 
 
 def test_edem_vs_yade(bench):

@@ -35,7 +35,9 @@ def res():
                     "platform": "Linux-test"},
         "sections": {
             "table1": {"base": {"elements": 2048, "screen": "1280x720", "dust": 64}, "frames_timed": 5,
-                       "gl_renderer": "llvmpipe", "a": [row("1280x720", 4.0, 8.8)],
+                       "gl_renderer": "llvmpipe", "a": [dict(row("1280x720", 4.0, 8.8), fps_previous_renderer=2.5,
+                                                             parts_ms={"edem": 100.0, "debris": 1.0, "dust": 2.0,
+                                                                       "render": 3.0, "render_previous": 9.5})],
                        "b": [row(128, 36.2, 11.0), row(2048, 4.1, 8.8)], "c": [row(64, 4.0, 8.8)],
                        "d": [row(2048, 5.7, 9.0)]},
             "edem_vs_yade": {"runs": [yade_run("wall_ball", 1, 5.5e6, 0.32e6), yade_run("wall_ball", 2, 9.4e6, 0.7e6)],
@@ -109,3 +111,11 @@ def test_command_line_writes_the_page_and_refuses_a_bad_file(res, tmp_path):
     r = subprocess.run([sys.executable, "-m", "destruction_sim.bench.report", str(tmp_path / "bad.json"),
                         "--out", str(tmp_path / "x.md")], capture_output=True, text=True)
     assert r.returncode == 2 and "not a dsim bench result" in r.stderr and not (tmp_path / "x.md").exists()
+
+
+def test_table1_shows_the_previous_renderer_beside_ours_where_it_was_measured(res):
+    page = report.benchmarks_page(res)
+    a = page.split("### (a) screen")[1].split("###")[0]
+    b = page.split("### (b) elements, rendering")[1].split("###")[0]
+    assert "previous renderer: fps / render ms" in a and "| 2.50 / 9.5 |" in a
+    assert "previous renderer" not in b         # rows of an older bench.json: no such column

@@ -45,14 +45,22 @@ def _md_table1(t1) -> list:
               "Paper: Core 2 X6800 + GeForce 8800 GTX.", ""]
         names = {"a": "(a) screen", "b": "(b) elements, rendering", "c": "(c) dust grid", "d": "(d) elements, no rendering"}
         for tab in "abcd":
+            prev = any("fps_previous_renderer" in r for r in t1[tab])
             L += [f"### {names[tab]}", "", "| row | ours fps | paper fps | ours / paper | substeps/frame | "
-                  "edem ms | debris ms | dust ms | render ms | first frame s |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "edem ms | debris ms | dust ms | render ms | first frame s |"
+                  + (" previous renderer: fps / render ms |" if prev else ""),
+                  "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if prev else "")]
             for r in t1[tab]:
                 p = r["parts_ms"]
                 L.append(f"| {r['key']} | {r['fps']:.2f} | {r['paper_fps']} | {r['ratio_to_paper']:.2f} | "
                          f"{r['substeps_per_frame']} | {p['edem']:.0f} | {p['debris']:.1f} | {p['dust']:.1f} | "
-                         f"{p['render']:.1f} | {r['first_call_s']:.2f} |")
+                         f"{p['render']:.1f} | {r['first_call_s']:.2f} |"
+                         + (f" {r['fps_previous_renderer']:.2f} / {p['render_previous']:.1f} |"
+                            if "fps_previous_renderer" in r else (" - |" if prev else "")))
             L.append("")
+            if prev:
+                L += ["The previous renderer (`RenderParams.previous()`, before issue 25's fast path) drew "
+                      "each of these frames too, in the same process, alternately before and after ours.", ""]
     return L
 
 

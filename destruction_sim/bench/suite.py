@@ -78,6 +78,7 @@ from destruction_sim.core import outcome, scene
 from destruction_sim.core.packing import PackResult
 from destruction_sim.core.scene import make_shape
 from destruction_sim.pipeline import InProcess
+from destruction_sim.render.renderer import RenderParams
 
 from . import (OPTIONAL_SECTIONS, SECTIONS, add_arguments, bench_activity, bench_debris_dust, bench_edem,
                bench_outcome, bench_transport)
@@ -168,8 +169,11 @@ def make_pipeline(sim, width=640, height=360, dust_n=64, render=True, debris=Tru
                               debris=debris, dust=dust)
 
 
-def timed_frame(p: InProcess) -> dict:
-    """One frame; returns {part: seconds} with 'total'."""
+def timed_frame(p: InProcess, previous=None, previous_first=False) -> dict:
+    """One frame; returns {part: seconds} with 'total'. With ``previous`` (a second renderer of
+    the pipeline, p.another_renderer) the frame is drawn by it too, before or after the pipeline's
+    own renderer (``previous_first``): 'render_previous', and 'total_previous' = the frame with it
+    in place of the pipeline's renderer."""
     t = {}
     t0 = time.perf_counter()
     ev = p.step_edem()
@@ -181,22 +185,33 @@ def timed_frame(p: InProcess) -> dict:
     p.step_dust()
     t3 = time.perf_counter()
     t["dust"] = t3 - t2
-    if p.renderer is not None:
-        p.render()
-    t["render"] = time.perf_counter() - t3
-    t["total"] = time.perf_counter() - t0
+    draws = [("render", None)] if p.renderer is not None else []
+    if previous is not None:
+        draws.insert(0 if previous_first else 1, ("render_previous", previous))
+    t["render"] = 0.0
+    for name, r in draws:
+        ta = time.perf_counter()
+        p.render(r)
+        t[name] = time.perf_counter() - ta
+    t["total"] = t3 - t0 + t["render"]
+    if previous is not None:
+        t["total_previous"] = t3 - t0 + t["render_previous"]
     return t
 
 
-def run_frames(pipe, frames):
-    """First frame (compile / cache load, scene start) apart, then the median of ``frames``."""
-    first = timed_frame(pipe)["total"]
-    ts = [timed_frame(pipe) for _ in range(frames)]
+def run_frames(pipe, frames, previous=None):
+    """First frame (compile / cache load, scene start) apart, then the median of ``frames``; with
+    ``previous`` (a second renderer) each frame drawn by both, which goes first alternating."""
+    first = timed_frame(pipe, previous)["total"]
+    ts = [timed_frame(pipe, previous, previous_first=k % 2 == 1) for k in range(frames)]
     med = {k: _median([x[k] for x in ts]) for k in ts[0]}
-    return {"fps": 1.0 / med["total"], "ms_per_frame": med["total"] * 1e3,
-            "parts_ms": {k: v * 1e3 for k, v in med.items() if k != "total"},
-            "mean_ms_per_frame": float(np.mean([x["total"] for x in ts])) * 1e3,
-            "first_call_s": first, "frames": frames}
+    out = {"fps": 1.0 / med["total"], "ms_per_frame": med["total"] * 1e3,
+           "parts_ms": {k: v * 1e3 for k, v in med.items() if not k.startswith("total")},
+           "mean_ms_per_frame": float(np.mean([x["total"] for x in ts])) * 1e3,
+           "first_call_s": first, "frames": frames}
+    if previous is not None:
+        out["fps_previous_renderer"] = 1.0 / med["total_previous"]
+    return out
 
 
 class _Scenes:
@@ -248,10 +263,14 @@ def bench_table1(quick):
                 pipe = make_pipeline(sim, render=False, debris=False, dust=False)
             else:
                 pipe = make_pipeline(sim, c["res"][0], c["res"][1], c["dust"], render=c["render"])
+            # the renderer before the fast path beside it, on the same frames (issue 25's comparison)
+            prev = pipe.another_renderer(RenderParams.previous()) if pipe.renderer is not None else None
             try:
-                r = run_frames(pipe, frames)
+                r = run_frames(pipe, frames, prev)
             finally:
                 gl = pipe.renderer.gl_renderer if pipe.renderer is not None else None
+                if prev is not None:
+                    prev.release()
                 pipe.release()
             paper = PAPER[tab][key]
             r.update(key=str(key), elements=int(sim.state.n_elements), screen="%dx%d" % c["res"] if tab != "d" else "-",
