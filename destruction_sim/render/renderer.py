@@ -140,6 +140,7 @@ class RenderParams:
     vertex_tolerance_px: float = 0.25   # ... by more than this many pixels
     sort_front_to_back: bool = True     # draw the cells nearest first (by rest centre; early depth test)
     floor_last: bool = True             # the floor after the meshes: its hidden fragments fail the depth test
+                                        # (a drawn floor only: floor_blit, the default, copies it in first)
     split_interior: bool = True         # interior (fracture) triangles drawn after the others, tinted by a
                                         # uniform: no per-fragment lookup of its kind (llvmpipe: ~1/4 of the cells' draw)
     flush_runs: bool = True             # glFlush after the cells' exterior run and the near debris: llvmpipe rasterizes
