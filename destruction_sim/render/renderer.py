@@ -926,7 +926,8 @@ class Renderer:
             ctx.copy_framebuffer(self.fbo, self._floor_cache_fbo(vp))
         else:
             ctx.clear(*pr.background, 1.0, depth=1.0)
-        if pr.floor and not pr.floor_last and not blit:
+        draw_floor = pr.floor and not blit
+        if draw_floor and not pr.floor_last:
             self._draw_floor(vp)
         if pr.cull_back_faces:
             ctx.enable(mgl.CULL_FACE)
@@ -961,7 +962,7 @@ class Renderer:
                 p["u_use_tri_kind"].value = 0
             self._proxy_vao.render(mgl.TRIANGLES, instances=n_far)
         ctx.disable(mgl.CULL_FACE)
-        if pr.floor and pr.floor_last and not blit:
+        if draw_floor and pr.floor_last:
             self._draw_floor(vp)
         lap("debris")
 
@@ -1039,8 +1040,6 @@ class Renderer:
         self.ctx.viewport = (0, 0, self.width, self.height)
         # the frame's clear around it (floor_blit starts each frame as this; the cached draw reads floor texels only)
         fbo.clear(*pr.background, 1.0, depth=1.0)
-        self.ctx.enable(self._mgl.DEPTH_TEST)
-        self.ctx.disable(self._mgl.BLEND | self._mgl.CULL_FACE)
         self._draw_floor_shaded(vp)
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)

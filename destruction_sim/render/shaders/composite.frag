@@ -44,7 +44,7 @@ void main() {
     s4[2] = vec4(R.x, G.x, B.x, A.x);
     s4[3] = vec4(R.y, G.y, B.y, A.y);
     // no dust in any of the 4: bilinear and nearest both give (0, 0, 0, 1), which blends to nothing
-    if (all(equal(A, vec4(1.0))) && R == vec4(0.0) && G == vec4(0.0) && B == vec4(0.0)) {
+    if (A == vec4(1.0) && R == vec4(0.0) && G == vec4(0.0) && B == vec4(0.0)) {
         f_color = vec4(0.0, 0.0, 0.0, 1.0);
         return;
     }
