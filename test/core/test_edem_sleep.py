@@ -140,6 +140,33 @@ def test_sleeping_runs_are_the_same_for_any_thread_count(wall):
     assert runs[0][1:] == runs[1][1:] and runs[0][1] > 0
 
 
+def test_with_every_element_awake_sleeping_on_computes_what_sleeping_off_does(wall):
+    """While no element sleeps, the passes run without their sleeping tests
+    (activity.S_ALL_AWAKE counts those substeps): the same states, bit for bit, as the
+    full integration; a substep that starts with an element asleep runs with the tests."""
+    ball = ([0, -0.3, 0.2], [0, 20.0, 0])
+    sim, ref = _sim(wall, ball=ball), _sim(wall, sleep=False, ball=ball)
+    sim.wake_all()
+    for _ in range(2):
+        sim.advance_frame()
+        ref.advance_frame()
+    assert sim.springs_broken > 0 and sim.sleeps == 0
+    np.testing.assert_array_equal(sim.state.pos, ref.state.pos)
+    np.testing.assert_array_equal(sim.state.omega, ref.state.omega)
+    assert sim._act[0].stats[A.S_ALL_AWAKE] == sim.substeps
+    asleep = _sim(wall, ball=ball)          # built at rest: asleep until the ball comes near
+    asleep.step()
+    seen = {True: 0, False: 0}
+    for _ in range(asleep.substeps_per_frame):    # a substep runs without the tests iff none sleeps
+        act = asleep._act[0]
+        none = bool((act.awake == 1).all())
+        before = int(act.stats[A.S_ALL_AWAKE])
+        asleep.step()
+        assert act.stats[A.S_ALL_AWAKE] - before == int(none)
+        seen[none] += 1
+    assert seen[True] > 0 and seen[False] > 0     # the ball woke the wall within the frame
+
+
 def test_a_kinematic_tool_wakes_the_sleeping_wall_it_pushes(wall):
     """A kinematic EDEM tool gets no forces computed, so its contacts must ask for the
     wake-ups themselves: pushed into the sleeping wall, it wakes what it touches and the

@@ -42,6 +42,8 @@ springs (BALANCE_SPRING_BLOCKS x SPRING_LANES) whose ``el_live`` / ``sp_live`` (
 number of its elements not fully asleep / of awake spring ends) is not 0, from lists
 run_substeps rebuilds when a count may have changed; these counts are kept by
 ``set_awake`` / ``set_asleep`` / ``settle_copies``, the only places that change ``awake``.
+While every element is awake (``none_asleep``; the paper's walls after the impact) the
+passes get no lists and run as with sleeping off: the same sums without the sleeping tests.
 
 ``wake`` (wake_size(n),) uint8: one request flag per element (n padded to a multiple of
 8), then one flag per WAKE_BLOCK elements saying that a request may be in that block, so
@@ -83,7 +85,8 @@ S_WAKE_BREAK = 6
 S_WAKE_SWEEP = 7
 S_NEAR_GRIDS = 8  # grids binned near activity (driver._near_grid), of them for the large pass alone:
 S_BODY_GRIDS = 9
-STATS = 10
+S_ALL_AWAKE = 10  # substeps run with every element awake (the passes without their sleeping tests)
+STATS = 11
 
 
 def sleep_speed(break_stretch):
@@ -300,6 +303,18 @@ def sleep_check(act, springs, state):
             quiet[i] += SLEEP_CHECK_STEPS
             if quiet[i] >= settle:
                 set_asleep(i, act, springs, vel, omega)
+
+
+@njit(cache=True)
+def none_asleep(awake, n_live, n_chunks):
+    """Every element awake (all flags 1), read only when every one of the n_chunks element
+    chunks is live (n_live of them): the passes then need no sleeping tests."""
+    if n_live != n_chunks:
+        return False
+    for a in awake:
+        if a != 1:
+            return False
+    return True
 
 
 @njit(cache=True)

@@ -21,9 +21,9 @@ from .neighbours import (REFRESH_FRACTION, _grid, _row_append, grid_build_list, 
                          nbr_build, verify_candidates)
 from .bundles import ActSprings, Bonds, Candidates, ElementOut, Elements, Grid, Kinematics, SpringRows, SpringSide
 from .passes import element_pass, fused_pass, large_pass, spring_pass
-from .activity import (S_BODY_GRIDS, S_NEAR_GRIDS, S_NJUST, S_SLEEPS, S_WAKE_CONTACT, S_WAKEUPS, SLEEP_CHECK_STEPS,
-                       apply_wakes, ask_wake, check_boundary, near_elements, settle_copies, sleep_check, sweep_wake,
-                       wake_near_breaks, wake_size)
+from .activity import (S_ALL_AWAKE, S_BODY_GRIDS, S_NEAR_GRIDS, S_NJUST, S_SLEEPS, S_WAKE_CONTACT, S_WAKEUPS,
+                       SLEEP_CHECK_STEPS, apply_wakes, ask_wake, check_boundary, near_elements, none_asleep,
+                       settle_copies, sleep_check, sweep_wake, wake_near_breaks, wake_size)
 from .scheduler import FUSE_ELEMENTS, _live_list
 
 
@@ -111,8 +111,11 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     activity (_near_grid: those within reach of the moved elements and of the large
     bodies, found chunk by chunk, activity.near_elements) while fewer than half the
     element chunks are live, so a refresh costs what the awake part of the scene costs;
-    the large pass re-bins when a body leaves the box the grid covers. With act.settle == 0, act.awake all 1 and
-    act.el_live, act.sp_live empty, the passes compute what they compute without it.
+    the large pass re-bins when a body leaves the box the grid covers. While no element
+    sleeps the passes get no live lists, so they run their copies without the sleeping
+    tests (the same sums; act.stats[S_ALL_AWAKE] counts those substeps). With
+    act.settle == 0, act.awake all 1 and act.el_live, act.sp_live empty, the passes compute
+    what they compute without it.
     Returns (status, steps_done, nb, nf, arrays..., n_rebuilds, n_refreshes, n_missed,
     n_fused (substeps run by fused_pass), nbr_idx, cell_start) with status 0 ok, 1 non-finite state.
     (~240 lines: the substep loop as one piece; it is rewritten by the activity-driven
@@ -227,6 +230,10 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
     # changed (a wake-up, a sleep, a settled copy): the same lists as a scan every substep
     el_list = _live_list(act.el_live)
     sp_list = _live_list(act.sp_live)
+    # with every element awake the passes run their copies without the sleeping tests (the
+    # same sums: nothing to skip, no one to wake), as with sleeping off
+    no_chunks = np.zeros(0, np.int64)
+    all_awake = sleep and none_asleep(awake, el_list.shape[0], act.el_live.shape[0])
     seen_w = act.stats[S_WAKEUPS]
     seen_s = act.stats[S_SLEEPS]
     counts_moved = False
@@ -235,6 +242,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         if sleep and (counts_moved or act.stats[S_WAKEUPS] != seen_w or act.stats[S_SLEEPS] != seen_s):
             el_list = _live_list(act.el_live)
             sp_list = _live_list(act.sp_live)
+            all_awake = none_asleep(awake, el_list.shape[0], act.el_live.shape[0])
             seen_w = act.stats[S_WAKEUPS]
             seen_s = act.stats[S_SLEEPS]
             counts_moved = False
@@ -262,7 +270,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         else:
             # pore springs: stretch, break, force, energy
             nb = spring_pass(pos, vel, quat, omega, sp_ends, sp_geom, obj, obj_const, intact, sp_row, sp_stretch,
-                             sp_angle, sp_broke, awake, (act.sp_live, sp_list), nth)
+                             sp_angle, sp_broke, awake,
+                             (no_chunks, no_chunks) if all_awake else (act.sp_live, sp_list), nth)
         # springs broken by stretch/rotation: record and apply in one pass
         if nb > 0:
             nb_tot, rebuild, ev_b_int, ev_b_real = _apply_breaks(
@@ -334,7 +343,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
                                          SpringSide(sp_ptr, sp_code, sp_row, sp_broke, sp_other),
                                          Candidates(counts, nbr_stride, nbr_idx), bodies, polys,
                                          ElementOut(pos_o, vel_o, quat_o, omega_o, pos_ref, disp2, w_buf, frac_buf),
-                                         half_skin2, detect, (act.el_live, el_list), nth)
+                                         half_skin2, detect,
+                                         (no_chunks, no_chunks) if all_awake else (act.el_live, el_list), nth)
             redo = True
             if nf == 0:
                 break
@@ -366,6 +376,8 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         omega, omega_o = omega_o, omega
         kin_pose[:] = kin_next
         done += 1
+        if all_awake:
+            act.stats[S_ALL_AWAKE] += 1
         if sleep:
             counts_moved = act.stats[S_NJUST] > 0     # settle_copies lowers chunk counts
             settle_copies(act)
