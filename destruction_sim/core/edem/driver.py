@@ -290,7 +290,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
             moved = moved_elements(use, disp2, refresh2, act.el_live if sleep else every)
             if sleep and 2 * el_list.shape[0] < act.el_live.shape[0]:
                 ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, moved, h_local,
-                                                               (large_idx, active, reach_b), act, sel, max_cells,
+                                                               (large_idx, active, reach_b), act, sel, max_cells_factor,
                                                                (cell_start, cell_elems, elem_cell), gq)
                 near = True
             else:            # most of the scene awake: binning all is cheaper than finding the near part
@@ -360,7 +360,7 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
         n_moved = n_new
         if sleep and not _covers(gq, pos, radius, active, large_idx, reach_b):
             ok, lo, h, dims, cell_start, nsel = _near_grid(pos, radius, use, every, h_local,
-                                                           (large_idx, active, reach_b), act, sel, max_cells,
+                                                           (large_idx, active, reach_b), act, sel, max_cells_factor,
                                                            (cell_start, cell_elems, elem_cell), gq)
             near = True
             if not ok:
@@ -408,13 +408,16 @@ def run_substeps(nsteps, step0, loads, opts, state, springs, bodies, polys, list
 
 
 @njit(cache=True)
-def _near_grid(pos, radius, use, moved, reach_m, bodies, act, sel, max_cells, grid_arrays, gq):
+def _near_grid(pos, radius, use, moved, reach_m, bodies, act, sel, cells_per, grid_arrays, gq):
     """The grid (cell size reach_m) of the used elements within reach_m of an element in
     moved, or within r + reach_b + reach_m of an active large body (bodies = (large_idx,
     active, reach_b); reach_m more, so that it serves the large pass for a while), found
-    with activity.near_elements; gq = the box it covers. grid_arrays = (cell_start,
-    cell_elems, elem_cell). Returns (ok, lo, h, dims, cell_start, k): sel[:k] binned; ok
-    False when an awake position is not finite."""
+    with activity.near_elements; gq = the box it covers. At most cells_per * k + 64 cells
+    for the k elements binned (the full grid's rule for n): a box stretched by a few pieces
+    flying far would otherwise cost its volume in cells at every refresh (a row of walls,
+    1M elements: frames 5x one wall's by 0.3 s). grid_arrays = (cell_start, cell_elems,
+    elem_cell). Returns (ok, lo, h, dims, cell_start, k): sel[:k] binned; ok False when an
+    awake position is not finite."""
     large_idx, active, reach_b = bodies
     cell_start, cell_elems, elem_cell = grid_arrays
     lo = np.full(3, np.inf)
@@ -436,7 +439,8 @@ def _near_grid(pos, radius, use, moved, reach_m, bodies, act, sel, max_cells, gr
     k = near_elements(act, pos, use, lo, hi, sel)
     if k < 0:
         return False, lo, reach_m, np.ones(3, np.int64), cell_start, 0
-    glo, h, dims, cell_start = grid_build_list(pos, sel, k, reach_m, max_cells, cell_start, cell_elems, elem_cell)
+    glo, h, dims, cell_start = grid_build_list(pos, sel, k, reach_m, cells_per * k + 64, cell_start, cell_elems,
+                                               elem_cell)
     gq[:3] = lo
     gq[3:] = hi
     return True, glo, h, dims, cell_start, k
