@@ -191,4 +191,5 @@ def test_activity(bench):
         positive(c, "speedup")
         assert c["sleep"]["awake_mean"] <= c["sleep"]["elements"]
     positive(a, "scale_ratio")
+    positive(a, "scale_ratio_worst")
     assert "Cost that follows activity" in md

@@ -6,11 +6,12 @@ integration (the reference) measured in the same process.
 
 Cases: ``tiles`` copies of the wall_ball wall (2048 elements, its material and packing)
 in a row on the floor, 0.1 m apart (512 copies = 1,048,576 elements over 563 m), one
-object, hit by the wall_ball ball (0.15 m steel, 20 m/s) at the first copy. Per case and loop (sleep on, then
-off for ``ref_frames`` frames: the reference costs ~40 s a frame at 1M): the frame times
-(mean, 99th percentile, worst), the awake EDEM elements per frame, wake-ups and sleeps.
-``scale_ratio``: the largest case's mean frame time with sleeping over the 1-copy case's,
-at about the same number of awake elements (issue target: within 3x).
+object, hit by the wall_ball ball (0.15 m steel, 20 m/s) at the first copy. Per case and loop (sleep on, all
+cases' frames alternated in one process; then off for ``ref_frames`` frames: the reference
+costs ~40 s a frame at 1M): the frame times (mean, 99th percentile, worst), the awake EDEM
+elements per frame, wake-ups and sleeps. ``scale_ratio``: the largest case's mean frame time
+with sleeping over the 1-copy case's, at about the same number of awake elements (issue
+target: within 3x); ``scale_ratio_worst``: the same for their worst frames.
 Also the paper's own scenes with sleeping on and off (``--scenes``), where after the impact
 the whole object keeps vibrating above the sleep speed for the run (see activity.py).
 """
@@ -91,26 +92,54 @@ def summary(t, aw, wk, sl, elements):
     a = np.asarray(t[1:] if len(t) > 1 else t)     # frame 1 holds the first call's set-up
     return {"elements": int(elements), "frames": len(t), "mean_ms": float(a.mean() * 1e3),
             "p99_ms": float(np.percentile(a, 99) * 1e3), "worst_ms": float(a.max() * 1e3),
-            "first_ms": float(t[0] * 1e3), "fps": float(1.0 / a.mean()), "awake": aw, "wakeups": wk, "sleeps": sl,
+            "first_ms": float(t[0] * 1e3), "fps": float(1.0 / a.mean()),
+            "frame_ms": [round(x * 1e3, 2) for x in t], "awake": aw, "wakeups": wk, "sleeps": sl,
             "awake_mean": float(np.mean(aw[1:] if len(aw) > 1 else aw))}
 
 
-def run_case(n_tiles, parts, n_frames, ref_frames, threads, log=print):
-    res = {"tiles": n_tiles}
-    for key, sleep, n in (("sleep", True, n_frames), ("reference", False, ref_frames)):
-        if n <= 0:
-            continue
-        sim = tiled_ball(n_tiles, parts, sleep, threads)
-        sim._run(1)          # compile / build the lists outside the timed frames
-        r = summary(*frames(sim, n), sim.state.n_elements)
-        r["springs_broken"], r["elements_fractured"] = int(sim.springs_broken), int(sim.elements_fractured)
-        res[key] = r
-        log(f"activity {n_tiles} tile(s), {r['elements']} elements, {key}: mean {r['mean_ms']:.0f} ms, "
-            f"p99 {r['p99_ms']:.0f} ms, worst {r['worst_ms']:.0f} ms, awake {r['awake_mean']:.0f}")
-        del sim
-    if "sleep" in res and "reference" in res:
-        res["speedup"] = res["reference"]["mean_ms"] / res["sleep"]["mean_ms"]
-    return res
+def _result(sim, t, aw, wk, sl):
+    r = summary(t, aw, wk, sl, sim.state.n_elements)
+    r["springs_broken"], r["elements_fractured"] = int(sim.springs_broken), int(sim.elements_fractured)
+    return r
+
+
+def run_cases(tiles, parts, n_frames, ref_frames, threads, log=print):
+    """Every case with sleeping, their frames alternated (frame k of each case in turn, the
+    order reversed every frame: the machine's swings hit all cases alike, so the scale ratio
+    is a paired figure); then each case's reference alone (at 1M it is ~40 s a frame)."""
+    cases = [{"tiles": n} for n in tiles]
+    if n_frames > 0:
+        sims = [tiled_ball(n, parts, True, threads) for n in tiles]
+        for sim in sims:
+            sim._run(1)      # compile / build the lists outside the timed frames
+        runs = [([], [], [], []) for _ in sims]
+        for f in range(n_frames):
+            order = range(len(sims)) if f % 2 == 0 else reversed(range(len(sims)))
+            for k in order:
+                t, aw, wk, sl = runs[k]
+                t0 = time.perf_counter()
+                ev = sims[k].advance_frame()
+                t.append(time.perf_counter() - t0)
+                aw.append(ev.awake)
+                wk.append(ev.wakeups)
+                sl.append(ev.sleeps)
+        for res, sim, run in zip(cases, sims, runs):
+            res["sleep"] = _result(sim, *run)
+        del sims
+    for res in cases:
+        if ref_frames > 0:
+            sim = tiled_ball(res["tiles"], parts, False, threads)
+            sim._run(1)
+            res["reference"] = _result(sim, *frames(sim, ref_frames))
+            del sim
+        for key in ("sleep", "reference"):
+            if key in res:
+                r = res[key]
+                log(f"activity {res['tiles']} tile(s), {r['elements']} elements, {key}: mean {r['mean_ms']:.0f} ms, "
+                    f"p99 {r['p99_ms']:.0f} ms, worst {r['worst_ms']:.0f} ms, awake {r['awake_mean']:.0f}")
+        if "sleep" in res and "reference" in res:
+            res["speedup"] = res["reference"]["mean_ms"] / res["sleep"]["mean_ms"]
+    return cases
 
 
 def run_scenes(names, n_frames, threads, log=print):
@@ -134,14 +163,15 @@ def bench(tiles=(1, 512), n_frames=20, ref_frames=3, threads=1, scenes=("wall_ba
           log=print):
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     parts = wall_ball_parts()
-    res = {"threads": threads, "cases": [run_case(n, parts, n_frames, ref_frames, threads, log) for n in tiles]}
+    res = {"threads": threads, "cases": run_cases(tiles, parts, n_frames, ref_frames, threads, log)}
     small = next((c for c in res["cases"] if c["tiles"] == 1), None)
     big = max(res["cases"], key=lambda c: c["tiles"])
     if small is not None and big is not small and "sleep" in small and "sleep" in big:
         res["scale_ratio"] = big["sleep"]["mean_ms"] / small["sleep"]["mean_ms"]
+        res["scale_ratio_worst"] = big["sleep"]["worst_ms"] / small["sleep"]["worst_ms"]
         res["scale_awake"] = [small["sleep"]["awake_mean"], big["sleep"]["awake_mean"]]
-        log(f"activity: {big['tiles']} tiles / 1 tile frame time with sleeping {res['scale_ratio']:.2f} "
-            f"(awake {res['scale_awake'][0]:.0f} vs {res['scale_awake'][1]:.0f})")
+        log(f"activity: {big['tiles']} tiles / 1 tile frame time with sleeping {res['scale_ratio']:.2f}, worst frames "
+            f"{res['scale_ratio_worst']:.2f} (awake {res['scale_awake'][0]:.0f} vs {res['scale_awake'][1]:.0f})")
     if scenes:
         res["scenes"] = run_scenes(scenes, scene_frames, threads, log)
     return res

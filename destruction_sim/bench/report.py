@@ -177,8 +177,9 @@ def _md_activity(a) -> list:
     elif a:
         L += ["## Cost that follows activity (sleeping elements)", "",
               f"A row of wall_ball walls hit by the ball at the first; EDEM alone, {a['threads']} thread(s); "
-              "sleeping on against full integration, in the same process. Frame times in ms (frame 1, "
-              "which builds the lists, left out).", "",
+              "sleeping on against full integration, in the same process (the rows' sleeping frames "
+              "alternated, so their ratio is paired). Frame times in ms (frame 1, which builds the lists, "
+              "left out).", "",
               "| walls | elements | awake (mean) | sleep mean / p99 / worst | reference mean | speed-up |",
               "|---|---|---|---|---|---|"]
         for c in a["cases"]:
@@ -187,8 +188,9 @@ def _md_activity(a) -> list:
                      f"{sl.get('mean_ms', 0):.0f} / {sl.get('p99_ms', 0):.0f} / {sl.get('worst_ms', 0):.0f} | "
                      f"{rf.get('mean_ms', 0):.0f} | {c.get('speedup', 0):.2f} |")
         if "scale_ratio" in a:
-            L += ["", f"Largest row / one wall, frame time with sleeping: {a['scale_ratio']:.2f} "
-                      f"(awake {a['scale_awake'][0]:.0f} vs {a['scale_awake'][1]:.0f})."]
+            worst = f", worst frames {a['scale_ratio_worst']:.2f}" if "scale_ratio_worst" in a else ""
+            L += ["", f"Largest row / one wall, frame time with sleeping: {a['scale_ratio']:.2f}{worst} "
+                      f"(awake {a['scale_awake'][0]:.0f} vs {a['scale_awake'][1]:.0f}; target: within 3x)."]
         for name, r in a.get("scenes", {}).items():
             L += ["", f"{name}: sleeping {r['sleep']['mean_ms']:.0f} ms / frame (awake {r['sleep']['awake_mean']:.0f}), "
                       f"reference {r['reference']['mean_ms']:.0f} ms: x{r['speedup']:.2f}"]
