@@ -11,7 +11,7 @@ import pytest
 
 from harness import ROOT, run_in_netns
 
-pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.netns, pytest.mark.slow, pytest.mark.long]
 
 
 def test_soak_60s(ros_domain, tmp_path):

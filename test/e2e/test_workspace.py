@@ -104,6 +104,7 @@ def copy_kernel_cache(src_pkg: Path, dst_pkg: Path) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_readme_workspace_plain_build(ros_domain, tmp_path):
     ws = tmp_path / "ws"
     src = ws / "src" / "destruction_sim"
