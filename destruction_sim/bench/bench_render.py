@@ -10,7 +10,8 @@ Usage: python -m destruction_sim.bench.bench_render [--frames N] [--sizes 320x18
 Scene: a 2048-element wall, box 1.0 x 0.08 x 1.0 m (standing on the floor), random centres,
 r = 0.017 m, every element jittered and a quarter of the springs broken (so eq. (8) and the
 weight texture do real work); debris: D pieces of random source elements (default 2000);
-dust: an N^3 grid (default 64) with a plume in front of the wall and a detail field.
+dust: an N^3 grid (default 64) with a plume in front of the wall and a detail field, in float16
+as a DustGrid message carries them.
 Prints per configuration and resolution the median frame time, fps and each pass's share, for
 the fast path (``RenderParams()``) and the previous renderer (``RenderParams.previous()``), their
 frames alternated in one process; and the fast path's per-pixel difference from the full-detail
@@ -33,6 +34,7 @@ from scipy.spatial.transform import Rotation
 from destruction_sim.bag.reader import BagReader
 from destruction_sim.cli.render_bag import render_params, scene_frame_rate, scene_from_bag
 from destruction_sim.core.cells import compute_cells
+from destruction_sim.core.dust.sim import to_float16
 from destruction_sim.messages import conversions as cv
 from destruction_sim.messages.msg_frames import Drawer, settings
 from destruction_sim.render.camera import Camera
@@ -290,8 +292,12 @@ def main(argv=None):
     rho = (0.004 * np.exp(-(((x - 0.5) / 0.35) ** 2 + ((y + 0.25) / 0.25) ** 2 + ((z - 0.25) / 0.3) ** 2))
            ).astype(np.float32)
     rho[rho < 1e-5] = 0
-    detail = None if a.no_detail else (np.indices((m, m, m)).astype(np.float32) + rng.normal(0, 0.3, (3, m, m, m)).astype(np.float32))
-    dust = DustFrame(rho, origin=origin, cell_size=h, detail=detail)
+    coords = None if a.no_detail else (np.indices((m, m, m)).astype(np.float32) + rng.normal(0, 0.3, (3, m, m, m)).astype(np.float32))
+    # as a DustGrid message carries it (dust_node's float16 density, x fastest; the detail
+    # float16 (nz, ny, nx, 3)) and render_node hands it over: the renderer uploads it as it is
+    dens = to_float16(np.ascontiguousarray(rho.T)).T
+    detail = None if coords is None else to_float16(np.ascontiguousarray(coords.transpose(3, 2, 1, 0))).transpose(3, 2, 1, 0)
+    dust = DustFrame(dens, origin=origin, cell_size=h, detail=detail)
     radii = np.full(n, 0.017)
 
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
