@@ -75,17 +75,22 @@ def tiled_ball(n_tiles, parts, sleep, threads):
     return sim
 
 
+def frame(sim, run):
+    """One frame of sim, its time (s) and activity appended to run = (t, aw, wk, sl)."""
+    t0 = time.perf_counter()
+    ev = sim.advance_frame()
+    run[0].append(time.perf_counter() - t0)
+    run[1].append(ev.awake)
+    run[2].append(ev.wakeups)
+    run[3].append(ev.sleeps)
+
+
 def frames(sim, n):
     """Frame times (s) and activity of n frames."""
-    t, aw, wk, sl = [], [], [], []
+    run = ([], [], [], [])
     for _ in range(n):
-        t0 = time.perf_counter()
-        ev = sim.advance_frame()
-        t.append(time.perf_counter() - t0)
-        aw.append(ev.awake)
-        wk.append(ev.wakeups)
-        sl.append(ev.sleeps)
-    return t, aw, wk, sl
+        frame(sim, run)
+    return run
 
 
 def summary(t, aw, wk, sl, elements):
@@ -116,13 +121,7 @@ def run_cases(tiles, parts, n_frames, ref_frames, threads, log=print):
         for f in range(n_frames):
             order = range(len(sims)) if f % 2 == 0 else reversed(range(len(sims)))
             for k in order:
-                t, aw, wk, sl = runs[k]
-                t0 = time.perf_counter()
-                ev = sims[k].advance_frame()
-                t.append(time.perf_counter() - t0)
-                aw.append(ev.awake)
-                wk.append(ev.wakeups)
-                sl.append(ev.sleeps)
+                frame(sims[k], runs[k])
         for res, sim, run in zip(cases, sims, runs):
             res["sleep"] = _result(sim, *run)
         del sims
